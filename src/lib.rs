@@ -1,0 +1,22 @@
+//! morphlink: a companion-computer service that plans and flies a morphing
+//! quadrotor (arms that change length in flight) over MAVLink.
+//!
+//! # Layout
+//! The data flow is mission in → plan → control → commands out → telemetry
+//! back (see `ARCHITECTURE.md`); one module per step:
+//!
+//! - [`mission`]: mission items, file readers (QGC `.plan`, `QGC WPL 110`),
+//!   validation and the interpreted [`mission::Mission`].
+//! - [`planner`]: the morph-aware minimum-snap planner (Bernstein QP solved
+//!   with Clarabel), time allocation and the feasibility report.
+//! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
+//!
+//! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
+//! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
+//! is `morphlink-sim`.
+
+pub mod mission;
+pub mod planner;
+pub mod qp_json;
+
+pub use morphlink_vehicle as vehicle;

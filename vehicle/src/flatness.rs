@@ -1,0 +1,271 @@
+//! Differential flatness of the morphing quadrotor (seed §2.2).
+//!
+//! The flat output is ξ = (x, y, z, ψ, l). Given its derivatives (position to
+//! snap, yaw to ψ̈, arm to l̈) every state and input follows algebraically:
+//! attitude, body rates and accelerations, thrust, torques (including the
+//! İ(l)·ω term while the arms move), motor speeds through B(l)⁻¹, and the
+//! servo angle through the inverse of seed eq. 8.
+//!
+//! NED world, FRD body: `m·p̈ = m·g·e3 − T·R·e3`, so the body z axis is
+//! `z_b = (g·e3 − p̈)/‖g·e3 − p̈‖` and `T = m·‖g·e3 − p̈‖`. The body x axis is
+//! chosen perpendicular to `y_c = (−sin ψ, cos ψ, 0)`, which makes ψ the ZYX
+//! yaw MAVLink reports (the seed's construction with `x_c` gives ZXY angles).
+
+use crate::{frames, ArmServo, Vehicle};
+use nalgebra::{Matrix3, Vector3, Vector4};
+
+/// The flat output and its derivatives at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FlatOutput {
+    /// Position, velocity, acceleration, jerk, snap (NED).
+    pub pos: [Vector3<f64>; 5],
+    /// ψ, ψ̇, ψ̈.
+    pub yaw: [f64; 3],
+    /// l, l̇, l̈.
+    pub arm: [f64; 3],
+}
+
+/// Every state and input implied by a flat output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlatState {
+    /// Body (FRD) → world (NED).
+    pub rotation: Matrix3<f64>,
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+    /// Body rates p, q, r, rad/s.
+    pub body_rate: Vector3<f64>,
+    /// Body angular acceleration, rad/s².
+    pub body_accel: Vector3<f64>,
+    /// Total thrust, N.
+    pub thrust: f64,
+    /// Body torques τx, τy, τz, N·m.
+    pub torque: Vector3<f64>,
+    /// Squared motor speeds from B(l)⁻¹, unsaturated, (rad/s)².
+    pub motor_w2: Vector4<f64>,
+    /// Motor speeds, rad/s (√ of the squared speeds; NaN where negative).
+    pub motor_speed: Vector4<f64>,
+    /// Servo angle from the inverse of seed eq. 8, unsaturated, rad.
+    pub servo_angle: f64,
+}
+
+/// Where the flatness map is singular.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum FlatnessError {
+    #[error("thrust vanishes (free fall): attitude undefined")]
+    FreeFall,
+    #[error("body z axis parallel to the heading axis: 90° tilt")]
+    Sideways,
+    #[error("non-finite input")]
+    NotFinite,
+}
+
+impl FlatState {
+    /// Map a flat output to the full state and inputs of vehicle `v`.
+    pub fn from_flat(v: &Vehicle, f: &FlatOutput) -> Result<Self, FlatnessError> {
+        let finite = f.pos.iter().all(|x| x.iter().all(|c| c.is_finite()))
+            && f.yaw.iter().chain(f.arm.iter()).all(|c| c.is_finite());
+        if !finite {
+            return Err(FlatnessError::NotFinite);
+        }
+        let m = v.body.mass;
+        let [_, _, acc, jerk, snap] = f.pos;
+        let [psi, psi_d, psi_dd] = f.yaw;
+        let [l, l_d, l_dd] = f.arm;
+
+        // u = g·e3 − p̈ is the specific thrust vector along +z_body.
+        let u = v.body.gravity * frames::down() - acc;
+        let u_d = -jerk;
+        let u_dd = -snap;
+        let s = u.norm();
+        if s < 1e-9 {
+            return Err(FlatnessError::FreeFall);
+        }
+        let z = u / s;
+        let s_d = u_d.dot(&z);
+        let z_d = (u_d - s_d * z) / s;
+        let z_dd = (u_dd - (u_dd.dot(&z) + u_d.dot(&z_d)) * z - 2.0 * s_d * z_d) / s;
+
+        let y_c = Vector3::new(-psi.sin(), psi.cos(), 0.0);
+        let xc = y_c.cross(&z);
+        let n = xc.norm();
+        if n < 1e-9 {
+            return Err(FlatnessError::Sideways);
+        }
+        let x = xc / n;
+        let y = z.cross(&x);
+        let rotation = Matrix3::from_columns(&[x, y, z]);
+        let (roll, pitch, yaw) = frames::euler_from_rotation(&rotation);
+
+        // ω × z_b = ż_b with ω = p·x_b + q·y_b + r·z_b gives p and q; r
+        // follows from the ZYX yaw rate.
+        let p = -z_d.dot(&y);
+        let q = z_d.dot(&x);
+        let (sr, cr) = roll.sin_cos();
+        let (sp, cp) = pitch.sin_cos();
+        let r = (psi_d * cp - q * sr) / cr;
+        let omega_b = Vector3::new(p, q, r);
+        let omega_w = rotation * omega_b;
+
+        // Differentiate ω × z_b = ż_b once more: ω̇ × z_b = z̈_b − ω × ż_b.
+        let k = z_dd - omega_w.cross(&z_d);
+        let p_d = -k.dot(&y);
+        let q_d = k.dot(&x);
+        let roll_d = p + (q * sr + r * cr) * sp / cp;
+        let pitch_d = q * cr - r * sr;
+        let r_d = ((psi_dd * cp - psi_d * sp * pitch_d - q_d * sr - q * cr * roll_d) * cr
+            + (psi_d * cp - q * sr) * sr * roll_d)
+            / (cr * cr);
+        let omega_d = Vector3::new(p_d, q_d, r_d);
+
+        // d/dt(I·ω) + ω × I·ω = τ, with I = I(l) changing while the arms move.
+        let inertia = v.inertia_diag(l);
+        let inertia_d = v.inertia_rate_diag(l, l_d);
+        let i_omega = inertia.component_mul(&omega_b);
+        let torque = inertia.component_mul(&omega_d)
+            + inertia_d.component_mul(&omega_b)
+            + omega_b.cross(&i_omega);
+        let thrust = m * s;
+
+        let eff = v.effectiveness(l);
+        let motor_w2 = eff.inverse(&Vector4::new(thrust, torque.x, torque.y, torque.z));
+        let motor_speed = motor_w2.map(|w| if w >= 0.0 { w.sqrt() } else { f64::NAN });
+        let servo_angle = ArmServo::new(v).angle_for(l, l_d, l_dd);
+
+        Ok(Self {
+            rotation,
+            roll,
+            pitch,
+            yaw,
+            body_rate: omega_b,
+            body_accel: omega_d,
+            thrust,
+            torque,
+            motor_w2,
+            motor_speed,
+            servo_angle,
+        })
+    }
+
+    /// Tilt from vertical, rad.
+    pub fn tilt(&self) -> f64 {
+        frames::tilt(&self.rotation)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth test trajectory with non-trivial derivatives of every order.
+    fn flat_at(t: f64) -> FlatOutput {
+        let w = [1.3, 0.9, 1.7];
+        let amp = [2.0, 1.5, 0.4];
+        let mut pos = [Vector3::zeros(); 5];
+        for axis in 0..3 {
+            let (a, om) = (amp[axis], w[axis]);
+            let ph = om * t + axis as f64;
+            let vals = [
+                a * ph.sin(),
+                a * om * ph.cos(),
+                -a * om * om * ph.sin(),
+                -a * om.powi(3) * ph.cos(),
+                a * om.powi(4) * ph.sin(),
+            ];
+            for (d, v) in vals.into_iter().enumerate() {
+                pos[d][axis] = v;
+            }
+        }
+        let yaw = [0.3 * (0.7 * t).sin(), 0.21 * (0.7 * t).cos(), -0.147 * (0.7 * t).sin()];
+        let arm = [
+            0.145 + 0.03 * (2.0 * t).sin(),
+            0.06 * (2.0 * t).cos(),
+            -0.12 * (2.0 * t).sin(),
+        ];
+        FlatOutput { pos, yaw, arm }
+    }
+
+    #[test]
+    fn flat_state_satisfies_the_forward_model() {
+        let v = Vehicle::paper();
+        let h = 1e-5;
+        for &t in &[0.0, 0.37, 1.2, 2.9] {
+            let f = flat_at(t);
+            let st = FlatState::from_flat(&v, &f).unwrap();
+            // Translational dynamics: p̈ = g·e3 − (T/m)·R·e3.
+            let acc = v.body.gravity * frames::down() - st.thrust / v.body.mass * st.rotation.column(2);
+            assert!((acc - f.pos[2]).norm() < 1e-10, "acc mismatch");
+            assert!((st.yaw - f.yaw[0]).abs() < 1e-12);
+
+            // Ṙ = R·[ω]×, by central differences.
+            let rp = FlatState::from_flat(&v, &flat_at(t + h)).unwrap();
+            let rm = FlatState::from_flat(&v, &flat_at(t - h)).unwrap();
+            let r_dot = (rp.rotation - rm.rotation) / (2.0 * h);
+            let skew = st.rotation.transpose() * r_dot;
+            let omega = Vector3::new(skew[(2, 1)], skew[(0, 2)], skew[(1, 0)]);
+            assert!((omega - st.body_rate).norm() < 1e-6, "{omega} vs {}", st.body_rate);
+
+            // ω̇ by central differences.
+            let om_dot = (rp.body_rate - rm.body_rate) / (2.0 * h);
+            assert!((om_dot - st.body_accel).norm() < 1e-5, "{om_dot} vs {}", st.body_accel);
+
+            // Euler's equation with I(l) and İ(l).
+            let i = v.inertia_diag(f.arm[0]);
+            let id = v.inertia_rate_diag(f.arm[0], f.arm[1]);
+            let lhs = i.component_mul(&st.body_accel)
+                + id.component_mul(&st.body_rate)
+                + st.body_rate.cross(&i.component_mul(&st.body_rate));
+            assert!((lhs - st.torque).norm() < 1e-12);
+
+            // Motor speeds reproduce the wrench through B(l).
+            let wrench = v.effectiveness(f.arm[0]).wrench(&st.motor_w2);
+            assert!((wrench[0] - st.thrust).abs() < 1e-9);
+            assert!((wrench.fixed_rows::<3>(1) - st.torque).norm() < 1e-9);
+
+            // The servo angle produces the arm's acceleration.
+            let s = ArmServo::new(&v);
+            assert!((s.acceleration(f.arm[0], f.arm[1], st.servo_angle) - f.arm[2]).abs() < 1e-10);
+        }
+    }
+
+    #[test]
+    fn hover_is_level_at_hover_speed() {
+        let v = Vehicle::paper();
+        let f = FlatOutput {
+            arm: [0.18, 0.0, 0.0],
+            ..Default::default()
+        };
+        let st = FlatState::from_flat(&v, &f).unwrap();
+        assert!(st.roll.abs() < 1e-15 && st.pitch.abs() < 1e-15);
+        assert!((st.thrust - v.weight()).abs() < 1e-12);
+        for w in st.motor_speed.iter() {
+            assert!((w - v.hover_speed()).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn forward_acceleration_pitches_nose_down() {
+        let v = Vehicle::paper();
+        let mut f = FlatOutput {
+            arm: [0.18, 0.0, 0.0],
+            ..Default::default()
+        };
+        f.pos[2] = Vector3::new(2.0, 0.0, 0.0);
+        let st = FlatState::from_flat(&v, &f).unwrap();
+        assert!(st.pitch < 0.0 && st.roll.abs() < 1e-12);
+        assert!((st.pitch + (2.0f64 / 9.81).atan()).abs() < 1e-12);
+        f.pos[2] = Vector3::new(0.0, 2.0, 0.0);
+        let st = FlatState::from_flat(&v, &f).unwrap();
+        assert!(st.roll > 0.0);
+    }
+
+    #[test]
+    fn singular_and_bad_inputs_are_errors_not_panics() {
+        let v = Vehicle::paper();
+        let mut f = FlatOutput::default();
+        f.pos[2] = Vector3::new(0.0, 0.0, 9.81);
+        assert_eq!(FlatState::from_flat(&v, &f), Err(FlatnessError::FreeFall));
+        f.pos[2] = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert_eq!(FlatState::from_flat(&v, &f), Err(FlatnessError::NotFinite));
+    }
+}
