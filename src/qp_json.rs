@@ -50,7 +50,12 @@ impl Csc {
 
     /// From a dense column-major matrix with `rows` rows; `upper` keeps the
     /// upper triangle only (for P).
-    pub fn from_dense(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64, upper: bool) -> Self {
+    pub fn from_dense(
+        rows: usize,
+        cols: usize,
+        at: impl Fn(usize, usize) -> f64,
+        upper: bool,
+    ) -> Self {
         let mut colptr = vec![0];
         let mut rowval = Vec::new();
         let mut nzval = Vec::new();

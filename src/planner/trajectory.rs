@@ -55,8 +55,8 @@ impl Segment {
             }
         }
         let m = n - order;
-        let scale: f64 = (0..order).map(|k| (n - k) as f64).product::<f64>()
-            / self.duration.powi(order as i32);
+        let scale: f64 =
+            (0..order).map(|k| (n - k) as f64).product::<f64>() / self.duration.powi(order as i32);
         scale * de_casteljau(&mut c[..=m], s)
     }
 

@@ -125,7 +125,11 @@ impl Effectiveness {
     /// while losing thrust or tilt costs the path.
     pub fn allocate(&self, wrench: &Vector4<f64>) -> Allocation {
         let (tmin, tmax) = self.thrust_range();
-        let t = if wrench[0].is_finite() { wrench[0] } else { 0.5 * (tmin + tmax) };
+        let t = if wrench[0].is_finite() {
+            wrench[0]
+        } else {
+            0.5 * (tmin + tmax)
+        };
         let t_sat = t.clamp(tmin, tmax);
         let thrust_clipped = (t_sat - t).abs() > 1e-12 * tmax;
         let base = t_sat / (4.0 * self.k_f);
@@ -257,6 +261,9 @@ mod tests {
     fn nan_wrench_gives_a_safe_in_range_allocation() {
         let e = eff(0.18);
         let a = e.allocate(&Vector4::new(f64::NAN, f64::NAN, 1.0, f64::INFINITY));
-        assert!(a.w2.iter().all(|x| x.is_finite() && *x >= e.w2_min && *x <= e.w2_max));
+        assert!(a
+            .w2
+            .iter()
+            .all(|x| x.is_finite() && *x >= e.w2_min && *x <= e.w2_max));
     }
 }

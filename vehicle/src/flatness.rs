@@ -176,7 +176,11 @@ mod tests {
                 pos[d][axis] = v;
             }
         }
-        let yaw = [0.3 * (0.7 * t).sin(), 0.21 * (0.7 * t).cos(), -0.147 * (0.7 * t).sin()];
+        let yaw = [
+            0.3 * (0.7 * t).sin(),
+            0.21 * (0.7 * t).cos(),
+            -0.147 * (0.7 * t).sin(),
+        ];
         let arm = [
             0.145 + 0.03 * (2.0 * t).sin(),
             0.06 * (2.0 * t).cos(),
@@ -193,7 +197,8 @@ mod tests {
             let f = flat_at(t);
             let st = FlatState::from_flat(&v, &f).unwrap();
             // Translational dynamics: p̈ = g·e3 − (T/m)·R·e3.
-            let acc = v.body.gravity * frames::down() - st.thrust / v.body.mass * st.rotation.column(2);
+            let acc =
+                v.body.gravity * frames::down() - st.thrust / v.body.mass * st.rotation.column(2);
             assert!((acc - f.pos[2]).norm() < 1e-10, "acc mismatch");
             assert!((st.yaw - f.yaw[0]).abs() < 1e-12);
 
@@ -203,11 +208,19 @@ mod tests {
             let r_dot = (rp.rotation - rm.rotation) / (2.0 * h);
             let skew = st.rotation.transpose() * r_dot;
             let omega = Vector3::new(skew[(2, 1)], skew[(0, 2)], skew[(1, 0)]);
-            assert!((omega - st.body_rate).norm() < 1e-6, "{omega} vs {}", st.body_rate);
+            assert!(
+                (omega - st.body_rate).norm() < 1e-6,
+                "{omega} vs {}",
+                st.body_rate
+            );
 
             // ω̇ by central differences.
             let om_dot = (rp.body_rate - rm.body_rate) / (2.0 * h);
-            assert!((om_dot - st.body_accel).norm() < 1e-5, "{om_dot} vs {}", st.body_accel);
+            assert!(
+                (om_dot - st.body_accel).norm() < 1e-5,
+                "{om_dot} vs {}",
+                st.body_accel
+            );
 
             // Euler's equation with I(l) and İ(l).
             let i = v.inertia_diag(f.arm[0]);

@@ -15,18 +15,21 @@
 //!   `(x, y, z, ψ, l)` and derivatives to attitude, rates, thrust, torques and
 //!   motor speeds.
 //! - [`frames`]: NED/FRD conventions and ZYX Euler angles.
+//! - [`actuator`]: how motor speeds, thrust and the servo are scaled on MAVLink.
 //!
 //! # Conventions
 //! World frame: local NED. Body frame: FRD. Thrust acts along −z_body. Motor
 //! numbering ("+" configuration, seed eq. 6): 1 front, 2 right, 3 back,
 //! 4 left; 1 and 3 spin counter-clockwise seen from above.
 
+pub mod actuator;
 pub mod effectiveness;
 pub mod flatness;
 pub mod frames;
 pub mod params;
 pub mod servo;
 
+pub use actuator::ActuatorScaling;
 pub use effectiveness::{Allocation, Effectiveness};
 pub use flatness::{FlatOutput, FlatState};
 pub use params::{Vehicle, VehicleError};

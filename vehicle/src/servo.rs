@@ -180,6 +180,8 @@ mod tests {
             t += dt;
         }
         assert!((l - s.step_response(0.18, 0.12, t)).abs() < 1e-5);
-        assert!((s.step_response(0.18, 0.12, s.settling_time()) - 0.12).abs() <= 0.02 * 0.06 + 1e-9);
+        assert!(
+            (s.step_response(0.18, 0.12, s.settling_time()) - 0.12).abs() <= 0.02 * 0.06 + 1e-9
+        );
     }
 }
