@@ -10,6 +10,7 @@
 //! - [`planner`]: the morph-aware minimum-snap planner (Bernstein QP solved
 //!   with Clarabel), time allocation and the feasibility report.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
+//! - [`report`]: CSV tables and PNG plots that runs leave behind.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
@@ -18,5 +19,6 @@
 pub mod mission;
 pub mod planner;
 pub mod qp_json;
+pub mod report;
 
 pub use morphlink_vehicle as vehicle;
