@@ -13,6 +13,21 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+pub mod error;
+pub mod geo;
+mod interpret;
+pub mod plan;
+pub mod wire;
+pub mod wpl;
+
+pub use error::{MissionError, MissionErrorKind};
+pub use geo::LocalProjection;
+pub use interpret::{MissionLimits, MAX_CORRIDOR_SAMPLES};
+pub use plan::{parse_plan, write_plan};
+pub use wire::{MissionItemFloat, MissionItemInt};
+pub use wpl::{parse_waypoints, write_waypoints};
 
 /// MAV_CMD values this module understands.
 pub mod cmd {
@@ -33,6 +48,9 @@ pub mod cmd {
 pub mod frame {
     pub const GLOBAL: u8 = 0;
     pub const LOCAL_NED: u8 = 1;
+    /// Not a coordinate frame: a command whose x/y/z are not a position
+    /// (QGC writes DO commands so). Accepted for non-positional commands.
+    pub const MISSION: u8 = 2;
     pub const GLOBAL_RELATIVE_ALT: u8 = 3;
     pub const GLOBAL_INT: u8 = 5;
     pub const GLOBAL_RELATIVE_ALT_INT: u8 = 6;
@@ -129,4 +147,166 @@ pub struct Mission {
     pub ending: Ending,
     /// The items as they came, home item included.
     pub items: Vec<MissionItem>,
+}
+
+/// Is this item a home item: item 0 NAV_WAYPOINT in MAV_FRAME_GLOBAL
+/// (INTERFACES.md §3)? Only meaningful for item 0.
+pub fn is_home_item(item: &MissionItem) -> bool {
+    item.seq == 0 && item.command == cmd::NAV_WAYPOINT && item.frame == frame::GLOBAL
+}
+
+/// The home item for `home`, as QGC and MAVProxy write it (current = 1).
+pub fn home_item(home: GeoPoint) -> MissionItem {
+    MissionItem {
+        seq: 0,
+        frame: frame::GLOBAL,
+        command: cmd::NAV_WAYPOINT,
+        current: true,
+        autocontinue: true,
+        params: [0.0; 4],
+        x: home.lat,
+        y: home.lon,
+        z: home.alt,
+    }
+}
+
+/// `items` with a home item 0: unchanged if they have one, else `home`
+/// prepended and the rest renumbered from 1 (only the home item is then
+/// `current`).
+pub fn with_home_item(items: &[MissionItem], home: GeoPoint) -> Vec<MissionItem> {
+    if items.first().is_some_and(is_home_item) {
+        return items.to_vec();
+    }
+    let mut out = Vec::with_capacity(items.len() + 1);
+    out.push(home_item(home));
+    out.extend(items.iter().enumerate().map(|(i, it)| MissionItem {
+        seq: u16::try_from(i + 1).unwrap_or(u16::MAX),
+        current: false,
+        ..*it
+    }));
+    out
+}
+
+/// The home an item list carries in item 0, if it does.
+pub fn home_of(items: &[MissionItem]) -> Option<GeoPoint> {
+    items
+        .first()
+        .filter(|it| is_home_item(it))
+        .map(|it| GeoPoint {
+            lat: it.x,
+            lon: it.y,
+            alt: it.z,
+        })
+}
+
+/// Mission file formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileFormat {
+    /// QGroundControl `.plan` (JSON).
+    Plan,
+    /// `QGC WPL 110` text (`.waypoints`).
+    Waypoints,
+}
+
+impl FileFormat {
+    /// By extension: `.plan`; `.waypoints`, `.txt`, `.mission` (MAVProxy's
+    /// names for WPL files). `None` for anything else.
+    pub fn from_path(path: &Path) -> Option<FileFormat> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "plan" => Some(FileFormat::Plan),
+            "waypoints" | "txt" | "mission" => Some(FileFormat::Waypoints),
+            _ => None,
+        }
+    }
+
+    /// By content: JSON object → plan, `QGC WPL` header → waypoints.
+    pub fn sniff(text: &str) -> Option<FileFormat> {
+        let t = text.trim_start_matches('\u{feff}').trim_start();
+        if t.starts_with('{') {
+            Some(FileFormat::Plan)
+        } else if t.starts_with("QGC WPL") {
+            Some(FileFormat::Waypoints)
+        } else {
+            None
+        }
+    }
+}
+
+/// Parse mission file text in `format`.
+pub fn parse_mission(text: &str, format: FileFormat) -> Result<Vec<MissionItem>, MissionError> {
+    match format {
+        FileFormat::Plan => parse_plan(text),
+        FileFormat::Waypoints => parse_waypoints(text),
+    }
+}
+
+/// Read a `.plan` or `QGC WPL 110` file (chosen by extension, else by
+/// content). Home, when the file gives one, is item 0.
+pub fn load_mission_file(path: &Path) -> Result<Vec<MissionItem>, MissionError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        MissionError::new(
+            None,
+            MissionErrorKind::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            },
+        )
+    })?;
+    let format = FileFormat::from_path(path)
+        .or_else(|| FileFormat::sniff(&text))
+        .ok_or_else(|| {
+            MissionError::format(
+                None,
+                format!("{}: not a .plan or QGC WPL 110 file", path.display()),
+            )
+        })?;
+    parse_mission(&text, format)
+}
+
+/// Write items to `path` in the format its extension names (`.plan`, else
+/// `QGC WPL 110`).
+pub fn save_mission_file(path: &Path, items: &[MissionItem]) -> Result<(), MissionError> {
+    let text = match FileFormat::from_path(path) {
+        Some(FileFormat::Plan) => write_plan(items),
+        _ => write_waypoints(items),
+    };
+    std::fs::write(path, text).map_err(|e| {
+        MissionError::new(
+            None,
+            MissionErrorKind::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            },
+        )
+    })
+}
+
+impl Mission {
+    /// Load, interpret and validate a mission file.
+    pub fn load(path: &Path, limits: &MissionLimits) -> Result<Mission, MissionError> {
+        Mission::from_items(&load_mission_file(path)?, limits)
+    }
+
+    /// The mission flown from `start` (NED) instead: for a mission without
+    /// take-off, whose `start` defaults to home on the ground, the service
+    /// gives the vehicle's hover position. Refused if that makes the first
+    /// leg zero-length.
+    pub fn starting_at(mut self, start: Vector3<f64>) -> Result<Mission, MissionError> {
+        if let Some(first) = self.legs.first() {
+            if (first.to - start).norm() < 1e-3 {
+                return Err(MissionError::at(
+                    first.item,
+                    MissionErrorKind::ZeroLengthLeg,
+                ));
+            }
+        }
+        self.start = start;
+        Ok(self)
+    }
+
+    /// Number of legs the planner flies.
+    pub fn leg_count(&self) -> usize {
+        self.legs.len()
+    }
 }
