@@ -22,6 +22,9 @@ pub mod plan;
 pub mod wire;
 pub mod wpl;
 
+#[cfg(test)]
+mod tests;
+
 pub use error::{MissionError, MissionErrorKind};
 pub use geo::LocalProjection;
 pub use interpret::{MissionLimits, MAX_CORRIDOR_SAMPLES};

@@ -52,16 +52,19 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionError> {
     }
     let mut items = Vec::with_capacity(plan.mission.items.len() + 1);
     if let Some(h) = &plan.mission.planned_home {
+        // null (QGC's NaN) is read as NaN; `Mission::from_items` then
+        // refuses the home item naming the coordinate.
+        let nan = |v: &Option<f64>| v.unwrap_or(f64::NAN);
         let home = match h.as_slice() {
-            [Some(lat), Some(lon), Some(alt)] => GeoPoint {
-                lat: *lat,
-                lon: *lon,
-                alt: *alt,
+            [lat, lon, alt] => GeoPoint {
+                lat: nan(lat),
+                lon: nan(lon),
+                alt: nan(alt),
             },
             _ => {
                 return Err(MissionError::format(
                     None,
-                    "plannedHomePosition must be [lat, lon, alt] numbers",
+                    "plannedHomePosition must be [lat, lon, alt]",
                 ))
             }
         };
@@ -112,8 +115,8 @@ fn altitude_mode(frame: u8) -> Option<u8> {
 
 /// Write items as a `.plan` file. Item 0, when it is a home item, becomes
 /// `plannedHomePosition`; a list without one gets [`GeoPoint::DEFAULT_HOME`]
-/// (use [`with_home_item`] first to give another). `current` flags are not
-/// part of the format.
+/// (use [`with_home_item`] first to give another). Not part of the format:
+/// `current` flags (the reader marks item 0) and the home item's params.
 pub fn write_plan(items: &[MissionItem]) -> String {
     let items = if items.first().is_some_and(is_home_item) {
         items.to_vec()
