@@ -10,6 +10,31 @@
 //!
 //! Morphing items use MAVLink's user command range (INTERFACES.md §3) and
 //! apply to the next leg.
+//!
+//! # Files
+//! [`load_mission_file`] reads QGC `.plan` ([`plan`]) and `QGC WPL 110`
+//! ([`wpl`]) files into the item list that would travel over MAVLink:
+//! home (a `.plan`'s `plannedHomePosition`, a `.waypoints` file's line 0)
+//! is item 0, a NAV_WAYPOINT in MAV_FRAME_GLOBAL, so both formats of one
+//! scenario give identical items. [`save_mission_file`] writes either.
+//! [`wire`] converts items to and from MISSION_ITEM_INT / MISSION_ITEM.
+//!
+//! # Interpretation ([`Mission::from_items`])
+//! - Home: item 0 if it is a home item ([`is_home_item`]), else the home
+//!   given ([`Mission::from_items_with_home`]), else
+//!   [`GeoPoint::DEFAULT_HOME`]. Global frames (0, 3, 5, 6) are projected
+//!   to local NED about it with PX4's projection ([`geo`]).
+//! - NAV_TAKEOFF must come before any waypoint; the plan starts above the
+//!   take-off point at its altitude. In MAV_FRAME_LOCAL_NED its z is NED
+//!   down like every other item's (z = −1 → 1 m up); in global frames it is
+//!   the altitude (relative or AMSL). Without a take-off `start` is home
+//!   on the ground until [`Mission::starting_at`] gives the vehicle's hover.
+//! - NAV_LAND ends the plan above the last waypoint, or flies a leg to the
+//!   point above its own position if it gives one (x/y not NaN; in global
+//!   frames not 0/0). RTL ends it where it is; the commander flies both.
+//! - Positional commands (16, 21, 22) take frames 0, 1, 3, 5, 6; the others
+//!   ignore the frame (QGC writes them in MAV_FRAME_MISSION, 2).
+//! - `autocontinue` = 0 is carried but not acted on: the mission flies on.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -311,5 +336,12 @@ impl Mission {
     /// Number of legs the planner flies.
     pub fn leg_count(&self) -> usize {
         self.legs.len()
+    }
+
+    /// The points the plan passes through, NED: `start`, then each leg's end.
+    pub fn points(&self) -> Vec<Vector3<f64>> {
+        std::iter::once(self.start)
+            .chain(self.legs.iter().map(|l| l.to))
+            .collect()
     }
 }

@@ -445,6 +445,15 @@ fn morphing_items_apply_to_the_next_leg_only() {
     assert_eq!(m.takeoff, Some((1, 1.0)));
     assert_eq!(m.start, Vector3::new(0.0, 0.0, -1.0));
     assert_eq!(m.legs.len(), 3);
+    assert_eq!(
+        m.points(),
+        vec![
+            Vector3::new(0.0, 0.0, -1.0),
+            Vector3::new(5.0, 0.0, -1.0),
+            Vector3::new(10.0, 0.0, -1.0),
+            Vector3::new(10.0, 5.0, -1.0)
+        ]
+    );
     let [a, b, c] = [m.legs[0], m.legs[1], m.legs[2]];
     assert_eq!(
         (a.item, a.duration, a.corridor, a.speed, a.arm_at_end),
@@ -856,4 +865,41 @@ proptest! {
         let _ = parse_plan(&text);
         let _ = parse_plan(&format!("{{\"fileType\":\"Plan\",\"mission\":{{\"items\":[{text}]}}}}"));
     }
+}
+
+#[test]
+fn takeoff_in_global_frames_is_an_altitude() {
+    let h = GeoPoint::DEFAULT_HOME;
+    let dlat = (30.0 / geo::EARTH_RADIUS).to_degrees();
+    // Relative altitude, lat/lon 0/0 = "here" (PX4): straight up from home.
+    let rel = (
+        frame::GLOBAL_RELATIVE_ALT,
+        cmd::NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, NAN, 0.0, 0.0, 5.0],
+    );
+    let m = build(&[home(), rel, wp(10.0, 0.0, -5.0)]).unwrap();
+    assert_eq!(
+        (m.takeoff, m.start),
+        (Some((1, 5.0)), Vector3::new(0.0, 0.0, -5.0))
+    );
+    // AMSL altitude with a take-off point of its own, 30 m north.
+    let amsl = (
+        frame::GLOBAL,
+        cmd::NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, NAN, h.lat + dlat, h.lon, h.alt + 3.0],
+    );
+    let m = build(&[home(), amsl, wp(10.0, 0.0, -5.0)]).unwrap();
+    assert_eq!(m.takeoff, Some((1, 3.0)));
+    assert!(
+        (m.start - Vector3::new(30.0, 0.0, -3.0)).norm() < 1e-6,
+        "{}",
+        m.start
+    );
+    // AMSL below home is refused naming z.
+    let low = (
+        frame::GLOBAL_INT,
+        cmd::NAV_TAKEOFF,
+        [0.0, 0.0, 0.0, NAN, 0.0, 0.0, h.alt - 1.0],
+    );
+    assert_eq!(refusal(&[home(), low, wp(10.0, 0.0, -5.0)]).1, 12);
 }
