@@ -83,6 +83,8 @@ pub enum MissionErrorKind {
     ZeroLengthLeg,
     /// First waypoint farther from home than allowed (PX4 `MIS_DIST_1WP`).
     FirstWaypointTooFar { distance: f64, max: f64 },
+    /// A point farther from home than any mission may go.
+    TooFarFromHome { distance: f64, max: f64 },
     /// A morphing item with no NAV_WAYPOINT after it to apply to.
     MorphingWithoutWaypoint { command: u16 },
     /// Two morphing items of the same kind for the same leg.
@@ -167,9 +169,10 @@ impl MissionError {
         match &self.kind {
             K::Io { .. } | K::Format { .. } => mav_result::ERROR,
             K::TooManyItems { .. } => mav_result::NO_SPACE,
-            K::NoWaypoints | K::ZeroLengthLeg | K::FirstWaypointTooFar { .. } => {
-                mav_result::INVALID
-            }
+            K::NoWaypoints
+            | K::ZeroLengthLeg
+            | K::FirstWaypointTooFar { .. }
+            | K::TooFarFromHome { .. } => mav_result::INVALID,
             K::Sequence { .. }
             | K::MorphingWithoutWaypoint { .. }
             | K::DuplicateMorphing { .. }
@@ -254,6 +257,9 @@ impl MissionError {
             K::ZeroLengthLeg => "zero-length leg".into(),
             K::FirstWaypointTooFar { distance, max } => {
                 format!("1st wp {} m from home > {} m", num(*distance), num(*max))
+            }
+            K::TooFarFromHome { distance, max } => {
+                format!("{} m from home > {} m", num(*distance), num(*max))
             }
             K::MorphingWithoutWaypoint { command } => {
                 format!("{} not followed by waypoint", command_name(*command))

@@ -11,6 +11,11 @@ use nalgebra::Vector3;
 /// constraints to the QP; 1000 per leg is far beyond any useful number).
 pub const MAX_CORRIDOR_SAMPLES: u32 = 1000;
 
+/// Farthest any point of a mission may be from home, m: beyond this the
+/// local projection's error against WGS-84 exceeds ~30 m and the numbers
+/// stop meaning a flight a quadrotor can make.
+pub const MAX_RANGE: f64 = 10_000.0;
+
 /// Two points closer than this are "the same place", m.
 const SAME_POINT: f64 = 1e-3;
 
@@ -162,6 +167,21 @@ fn optional_horizontal(
     Ok(Some(proj.project(lat, lon)))
 }
 
+/// A point of the plan, refused if absurdly far from home.
+fn in_range(seq: u16, p: Vector3<f64>) -> Result<Vector3<f64>, MissionError> {
+    let distance = p.norm();
+    if distance > MAX_RANGE {
+        return Err(MissionError::at(
+            seq,
+            K::TooFarFromHome {
+                distance,
+                max: MAX_RANGE,
+            },
+        ));
+    }
+    Ok(p)
+}
+
 /// Morphing constraints waiting for the next NAV_WAYPOINT.
 #[derive(Default)]
 struct Pending {
@@ -294,11 +314,11 @@ impl Mission {
                         return Err(MissionError::at(seq, K::TakeoffAltitude { altitude }));
                     }
                     takeoff = Some((seq, altitude));
-                    start = Vector3::new(n, e, -altitude);
+                    start = in_range(seq, Vector3::new(n, e, -altitude))?;
                     last = start;
                 }
                 cmd::NAV_WAYPOINT => {
-                    let to = position(it, &proj)?;
+                    let to = in_range(seq, position(it, &proj)?)?;
                     let hold = finite(it, 1)?;
                     if hold < 0.0 {
                         return Err(MissionError::at(seq, K::NegativeHold { value: hold }));
@@ -369,7 +389,7 @@ impl Mission {
                         ));
                     }
                     if let Some((n, e)) = optional_horizontal(it, &proj)? {
-                        let above = Vector3::new(n, e, last.z);
+                        let above = in_range(seq, Vector3::new(n, e, last.z))?;
                         // A landing point of its own: fly there first, at the
                         // last waypoint's altitude, then descend.
                         if (above - last).norm() >= SAME_POINT {

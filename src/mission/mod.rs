@@ -52,7 +52,7 @@ mod tests;
 
 pub use error::{MissionError, MissionErrorKind};
 pub use geo::LocalProjection;
-pub use interpret::{MissionLimits, MAX_CORRIDOR_SAMPLES};
+pub use interpret::{MissionLimits, MAX_CORRIDOR_SAMPLES, MAX_RANGE};
 pub use plan::{parse_plan, write_plan};
 pub use wire::{MissionItemFloat, MissionItemInt};
 pub use wpl::{parse_waypoints, write_waypoints};

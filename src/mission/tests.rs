@@ -420,6 +420,21 @@ fn first_waypoint_beyond_a_km_is_refused() {
         wp(900.0, 600.0, -2.0)
     ])
     .is_ok());
+    // ... within MAX_RANGE of home.
+    assert_eq!(
+        refusal(&[
+            home(),
+            takeoff(2.0),
+            wp(900.0, 0.0, -2.0),
+            wp(900.0, 1e6, -2.0)
+        ]),
+        (
+            Some(3),
+            5,
+            "item 3: 1000000.405 m from home > 10000 m".into()
+        )
+    );
+    assert_eq!(refusal(&[takeoff(2e4), wp(1.0, 0.0, -2.0)]).0, Some(0));
 }
 
 // -------------------------------------------------------- interpretation
