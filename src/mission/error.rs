@@ -252,7 +252,7 @@ impl MissionError {
                 format!("arm {} m > corridor {} m", num(*arm), num(*half_width))
             }
             K::TakeoffAltitude { altitude } => {
-                format!("takeoff alt {} m <= 0 (NED z down)", num(*altitude))
+                format!("takeoff alt {} m <= 0", num(*altitude))
             }
             K::ZeroLengthLeg => "zero-length leg".into(),
             K::FirstWaypointTooFar { distance, max } => {

@@ -309,7 +309,14 @@ impl Mission {
                         return Err(MissionError::at(seq, K::TakeoffOutOfOrder));
                     }
                     let (n, e) = optional_horizontal(it, &proj)?.unwrap_or((0.0, 0.0));
-                    let altitude = -down(it, &home)?;
+                    // INTERFACES.md §3: param7 is the take-off altitude. In
+                    // LOCAL_NED a positive z is read as that altitude (a
+                    // take-off cannot go below ground), a negative z as NED down.
+                    let altitude = if it.frame == frame::LOCAL_NED && it.z > 0.0 {
+                        it.z
+                    } else {
+                        -down(it, &home)?
+                    };
                     if altitude <= 0.0 {
                         return Err(MissionError::at(seq, K::TakeoffAltitude { altitude }));
                     }

@@ -668,12 +668,8 @@ fn number_refusals_name_the_parameter() {
         (Some(1), 7, "item 1: speed 0 m/s <= 0".into())
     );
     assert_eq!(
-        refusal(&[takeoff(-1.0), wp(5.0, 0.0, -1.0)]),
-        (
-            Some(0),
-            12,
-            "item 0: takeoff alt -1 m <= 0 (NED z down)".into()
-        )
+        refusal(&[takeoff(0.0), wp(5.0, 0.0, -1.0)]),
+        (Some(0), 12, "item 0: takeoff alt 0 m <= 0".into())
     );
 }
 
@@ -917,4 +913,33 @@ fn takeoff_in_global_frames_is_an_altitude() {
         [0.0, 0.0, 0.0, NAN, 0.0, 0.0, h.alt - 1.0],
     );
     assert_eq!(refusal(&[home(), low, wp(10.0, 0.0, -5.0)]).1, 12);
+}
+
+#[test]
+fn local_takeoff_altitude_reads_either_sign() {
+    // INTERFACES.md: param7 = altitude. In LOCAL_NED, +1 (altitude) and −1
+    // (NED down) both mean one metre up; zero is refused.
+    for z in [1.0, -1.0] {
+        let v = items(&[
+            (
+                frame::LOCAL_NED,
+                cmd::NAV_TAKEOFF,
+                [0.0, 0.0, 0.0, NAN, 0.0, 0.0, z],
+            ),
+            wp(5.0, 0.0, -1.0),
+        ]);
+        let m = Mission::from_items(&v, &MissionLimits::default()).unwrap();
+        assert_eq!(m.takeoff.map(|t| t.1), Some(1.0));
+        assert_eq!(m.start, Vector3::new(0.0, 0.0, -1.0));
+    }
+    let v = items(&[
+        (
+            frame::LOCAL_NED,
+            cmd::NAV_TAKEOFF,
+            [0.0, 0.0, 0.0, NAN, 0.0, 0.0, 0.0],
+        ),
+        wp(5.0, 0.0, -1.0),
+    ]);
+    let e = Mission::from_items(&v, &MissionLimits::default()).unwrap_err();
+    assert_eq!(e.mav_result(), 12);
 }
