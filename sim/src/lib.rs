@@ -1,1 +1,22 @@
+//! morphlink-sim: the simulated morphing quadrotor.
+//!
+//! - [`plant`]: nonlinear 6-DOF physics with quaternion attitude, motor lag,
+//!   the arm servo of seed eq. 8, ground contact and the optional effects of
+//!   [`config::PlantConfig`], integrated by RK4 at a fixed step. The vehicle's
+//!   physics (I(l), İ(l), B(l), servo) comes from `morphlink-vehicle`.
+//! - [`attitude`]: the flight controller's own (not morph-aware) attitude
+//!   controller.
+//!
+//! The binary `morphlink-sitl` puts a MAVLink flight-controller face on the
+//! plant (see `sim/README.md`).
 
+pub mod attitude;
+pub mod config;
+pub mod plant;
+
+pub use attitude::{AttitudeController, AttitudeGains};
+pub use config::{
+    DisturbanceConfig, DragConfig, MeasurementNoiseConfig, MotorFailure, MotorNoiseConfig,
+    PlantConfig, PlantConfigError, WindConfig,
+};
+pub use plant::{rotor_positions, ActuatorCommand, Plant, PlantError, PlantState};
