@@ -11,8 +11,12 @@
 //! plant (see `sim/README.md`).
 
 pub mod attitude;
+pub mod codec;
 pub mod config;
+pub mod fc;
+pub mod link;
 pub mod plant;
+pub mod sitl;
 
 pub use attitude::{AttitudeController, AttitudeGains};
 pub use config::{
