@@ -86,6 +86,9 @@ pub struct SitlOptions {
     pub lockstep_resend: Duration,
     pub system_id: u8,
     pub component_id: u8,
+    /// Start from this state instead of at rest on the ground (the FC still
+    /// starts disarmed).
+    pub initial_state: Option<PlantState>,
 }
 
 impl SitlOptions {
@@ -108,6 +111,7 @@ impl SitlOptions {
             lockstep_resend: Duration::from_millis(10),
             system_id: 1,
             component_id: 1,
+            initial_state: None,
         }
     }
 }
@@ -304,7 +308,10 @@ impl Sitl {
         if let Some(d) = opts.duration {
             check("duration", d, d.is_finite() && d > 0.0, "must be > 0")?;
         }
-        let plant = Plant::try_new(opts.vehicle.clone(), opts.plant.clone())?;
+        let plant = match opts.initial_state {
+            None => Plant::try_new(opts.vehicle.clone(), opts.plant.clone())?,
+            Some(s) => Plant::try_with_state(opts.vehicle.clone(), opts.plant.clone(), s)?,
+        };
         let link = Link::open(
             opts.fc,
             opts.system_id,

@@ -26,6 +26,20 @@ struct Junk {
     enabled: bool,
 }
 
+/// What the client flies.
+#[derive(Clone, Copy, PartialEq)]
+enum Policy {
+    /// Take-off, hover, roll step, arm change (attitude mode).
+    Mission,
+    /// Take-off, then only lockstep ticks from `FAILSAFE_TICKS_AT` on.
+    Failsafe,
+    /// Direct mode: all motors at `DIRECT_FACTOR` × hover speed.
+    Direct,
+}
+
+const FAILSAFE_TICKS_AT: f64 = 3.0;
+const DIRECT_FACTOR: f64 = 1.05;
+
 struct Run {
     truth: String,
     summary: serde_json::Value,
@@ -77,7 +91,7 @@ impl Drop for Guard {
     }
 }
 
-fn fly(name: &str, extra: &[&str], junk: Junk) -> Run {
+fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> Run {
     let v = Vehicle::paper();
     let scaling = ActuatorScaling::new(&v);
     let servo = ArmServo::new(&v);
@@ -174,7 +188,7 @@ fn fly(name: &str, extra: &[&str], junk: Junk) -> Run {
                             confirmation,
                         )));
                     }
-                    if t >= END_AT {
+                    if t >= end_at {
                         out.extend(frame(&command(
                             MavCmd::MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN,
                             2.0,
@@ -203,6 +217,21 @@ fn fly(name: &str, extra: &[&str], junk: Junk) -> Run {
                     let arm = if t >= ARM_AT { ARM_TARGET } else { 0.18 };
                     let mut controls = [0f32; 8];
                     controls[0] = scaling.servo_to_control(servo.static_angle(arm));
+                    if policy == Policy::Direct {
+                        let c = scaling.motor_to_control(DIRECT_FACTOR * v.hover_speed());
+                        out.extend(frame(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
+                            SET_ACTUATOR_CONTROL_TARGET_DATA {
+                                time_usec: t_ms as u64 * 1000,
+                                controls: [c, c, c, c, 0.0, 0.0, 0.0, 0.0],
+                                group_mlx: 0,
+                                target_system: 1,
+                                target_component: 1,
+                            },
+                        )));
+                        sock.send_to(&out, from).unwrap();
+                        continue;
+                    }
+                    let tick = policy == Policy::Failsafe && t >= FAILSAFE_TICKS_AT;
                     out.extend(frame(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
                         SET_ACTUATOR_CONTROL_TARGET_DATA {
                             time_usec: t_ms as u64 * 1000,
@@ -219,9 +248,11 @@ fn fly(name: &str, extra: &[&str], junk: Junk) -> Run {
                             thrust: scaling.thrust_to_normalized(thrust),
                             target_system: 1,
                             target_component: 1,
-                            type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                                | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE,
+                            type_mask: if tick {
+                                AttitudeTargetTypemask::from_bits_truncate(1 | 2 | 4 | 64 | 128)
+                            } else {
+                                AttitudeTargetTypemask::from_bits_truncate(1 | 2 | 4)
+                            },
                             ..Default::default()
                         },
                     )));
@@ -378,12 +409,12 @@ fn check_flight(run: &Run) {
 
 #[test]
 fn lockstep_hover_roll_step_and_arm_command_fly_as_stated_and_repeat_exactly() {
-    let a = fly("a", &[], Junk::default());
+    let a = fly("a", &[], Junk::default(), Policy::Mission, END_AT);
     check_flight(&a);
     assert_eq!(a.summary["bad_msgs"], 0);
     assert!(a.statustexts.iter().any(|s| s.contains("Armed")));
     // Lockstep with one seed: the same truth, byte for byte.
-    let b = fly("b", &[], Junk::default());
+    let b = fly("b", &[], Junk::default(), Policy::Mission, END_AT);
     assert_eq!(a.truth, b.truth, "two lockstep runs differ");
 }
 
@@ -393,6 +424,8 @@ fn lockstep_with_twenty_percent_loss_still_completes() {
         "loss",
         &["--loss", "0.2", "--lockstep-resend-ms", "5"],
         Junk::default(),
+        Policy::Mission,
+        END_AT,
     );
     check_flight(&run);
     let s = &run.summary;
@@ -403,7 +436,7 @@ fn lockstep_with_twenty_percent_loss_still_completes() {
 
 #[test]
 fn malformed_and_unexpected_datagrams_are_counted_and_ignored() {
-    let run = fly("junk", &[], Junk { enabled: true });
+    let run = fly("junk", &[], Junk { enabled: true }, Policy::Mission, END_AT);
     check_flight(&run);
     let s = &run.summary;
     assert!(s["garbage"].as_u64().unwrap() >= 1, "{s}");
@@ -417,4 +450,58 @@ fn malformed_and_unexpected_datagrams_are_counted_and_ignored() {
         MavCmd::MAV_CMD_NAV_TAKEOFF,
         MavResult::MAV_RESULT_UNSUPPORTED
     )));
+}
+
+#[test]
+fn offboard_loss_descends_level_and_disarms_on_touch_down() {
+    let run = fly("failsafe", &[], Junk::default(), Policy::Failsafe, 8.0);
+    let truth = Truth::parse(&run.truth);
+    assert!(
+        run.statustexts
+            .iter()
+            .any(|s| s.starts_with("Offboard lost")),
+        "{:?}",
+        run.statustexts
+    );
+    assert!(run
+        .statustexts
+        .iter()
+        .any(|s| s.contains("Landed (failsafe)")));
+    assert_eq!(run.summary["armed_at_end"], false);
+    // The last setpoint is held until the timeout, then a level descent at
+    // 0.5 m/s …
+    let descent = truth.between(FAILSAFE_TICKS_AT + 2.5, FAILSAFE_TICKS_AT + 3.2, "vz");
+    assert!(!descent.is_empty());
+    for (t, vz) in &descent {
+        assert!((vz - 0.5).abs() < 0.05, "t {t}: vz {vz}");
+    }
+    let roll = truth.between(FAILSAFE_TICKS_AT + 1.0, 8.0, "roll");
+    assert!(roll.iter().all(|(_, r)| r.abs() < 1e-3));
+    // … down to the ground, motors stopped.
+    let last = truth.rows.last().unwrap();
+    assert_eq!(last[truth.col("z")], 0.0);
+    assert!(last[truth.col("w1")] < 1.0);
+}
+
+#[test]
+fn direct_mode_motor_controls_reach_the_motors_by_the_shared_scaling() {
+    let run = fly("direct", &[], Junk::default(), Policy::Direct, 1.0);
+    let v = Vehicle::paper();
+    let s = ActuatorScaling::new(&v);
+    let want = s.control_to_motor(s.motor_to_control(DIRECT_FACTOR * v.hover_speed()));
+    let truth = Truth::parse(&run.truth);
+    assert!(run
+        .statustexts
+        .iter()
+        .any(|t| t.contains("Offboard (direct) active")));
+    let late = truth.between(0.8, 1.0, "w1");
+    for name in ["w1", "w2", "w3", "w4"] {
+        for (t, w) in truth.between(0.8, 1.0, name) {
+            assert!((w - want).abs() < 1e-3, "t {t}: {name} {w} vs {want}");
+        }
+    }
+    assert!(!late.is_empty());
+    // 5 % over hover speed is 10 % over the weight: it climbs.
+    let z = truth.between(0.99, 1.0, "z");
+    assert!(z[0].1 < -0.01, "z {}", z[0].1);
 }
