@@ -505,3 +505,147 @@ fn direct_mode_motor_controls_reach_the_motors_by_the_shared_scaling() {
     let z = truth.between(0.99, 1.0, "z");
     assert!(z[0].1 < -0.01, "z {}", z[0].1);
 }
+
+#[test]
+fn bad_options_are_refused_with_the_reason_and_exit_code_2() {
+    for (args, why) in [
+        (vec!["--fc", "tcp:1.2.3.4:5"], "udpout:HOST:PORT"),
+        (vec!["--loss", "1.5"], "loss"),
+        (vec!["--motor-failure", "7@1"], "motor_failure.motor"),
+        (vec!["--home", "91,0,0"], "--home"),
+        (vec!["--attitude-rate", "0"], "attitude rate"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_morphlink-sitl"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(why), "{args:?}: {err}");
+    }
+}
+
+/// Real-time pacing (sped up) on a `udpin:` endpoint: the SITL answers the
+/// peer it heard from, acks an arm command and stops at `--duration`.
+/// Event-driven: nothing here depends on how fast the machine is.
+#[test]
+fn real_time_mode_on_udpin_answers_its_peer_and_stops_at_the_duration() {
+    let port = {
+        let probe = UdpSocket::bind("127.0.0.1:0").unwrap();
+        probe.local_addr().unwrap().port()
+    };
+    let truth_path = tmp("realtime.csv");
+    let child = Command::new(env!("CARGO_BIN_EXE_morphlink-sitl"))
+        .args([
+            "--fc",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--speed",
+            "2",
+            "--duration",
+            "6",
+            "--truth-log",
+            &truth_path.display().to_string(),
+        ])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut guard = Guard(Some(child));
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let to: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+    let mut buf = vec![0u8; 65536];
+    let mut heartbeat = None;
+    let mut ack = None;
+    let started = Instant::now();
+    while ack.is_none() || heartbeat.is_none() {
+        assert!(started.elapsed() < Duration::from_secs(30), "no answer");
+        // udpin sends only after hearing from us: say hello (again) and ask
+        // to arm until both a heartbeat and the ack came back.
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..Default::default()
+        });
+        let mut out = frame(&hb);
+        out.extend(frame(&command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            1.0,
+            0,
+        )));
+        sock.send_to(&out, to).unwrap();
+        while let Ok((n, _)) = sock.recv_from(&mut buf) {
+            let mut r = MavlinkReader::new(&buf[..n]);
+            while let Ok((h, msg)) = r.read_any_message::<MavMessage>() {
+                match msg {
+                    MavMessage::HEARTBEAT(d) => heartbeat = Some((h, d)),
+                    MavMessage::COMMAND_ACK(a) => ack = Some(a),
+                    _ => {}
+                }
+            }
+            if ack.is_some() && heartbeat.is_some() {
+                break;
+            }
+        }
+    }
+    let (h, hb) = heartbeat.unwrap();
+    assert_eq!((h.system_id, h.component_id), (1, 1));
+    assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
+    assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+    let ack = ack.unwrap();
+    assert_eq!(ack.command, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM);
+    assert_eq!(ack.result, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!((ack.target_system, ack.target_component), (255, 190));
+    let mut child = guard.0.take().unwrap();
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(child.wait().unwrap().success(), "{err}");
+    let line = err
+        .lines()
+        .find_map(|l| l.strip_prefix("SUMMARY "))
+        .unwrap();
+    let s: serde_json::Value = serde_json::from_str(line).unwrap();
+    assert!((s["sim_time"].as_f64().unwrap() - 6.0).abs() < 1e-9, "{s}");
+    assert_eq!(s["armed_at_end"], true);
+    // Armed, no setpoint: idle motors, still on the ground.
+    let truth = Truth::parse(&std::fs::read_to_string(&truth_path).unwrap());
+    let last = truth.rows.last().unwrap();
+    let (w_min, _) = Vehicle::paper().speed_range();
+    assert!((last[truth.col("w1")] - w_min).abs() < 1e-6);
+    assert_eq!(last[truth.col("z")], 0.0);
+}
+
+#[test]
+fn latency_delays_what_the_fc_does_by_that_much_simulated_time() {
+    let run = fly(
+        "latency",
+        &["--latency", "20"],
+        Junk::default(),
+        Policy::Mission,
+        END_AT,
+    );
+    let truth = Truth::parse(&run.truth);
+    // The servo command sent at ARM_AT acts 20 ms later: no arm motion
+    // before, motion after.
+    let still = truth.between(ARM_AT, ARM_AT + 0.019, "arm");
+    assert!(
+        still.iter().all(|(_, l)| (l - 0.18).abs() < 1e-6),
+        "{:?}",
+        still.last()
+    );
+    let moving = truth.between(ARM_AT + 0.025, ARM_AT + 0.05, "arm");
+    assert!(
+        moving.iter().all(|(_, l)| *l < 0.18 - 1e-6),
+        "{:?}",
+        moving[0]
+    );
+    assert!(moving.last().unwrap().1 < 0.1795, "{:?}", moving.last());
+    // The loop still holds its altitude with the delay.
+    let z = truth.between(4.0, END_AT, "z");
+    assert!(z.iter().all(|(_, z)| (z - HOVER_Z).abs() < 0.02));
+}
