@@ -542,7 +542,7 @@ fn real_time_mode_on_udpin_answers_its_peer_and_stops_at_the_duration() {
             "--speed",
             "2",
             "--duration",
-            "6",
+            "10",
             "--truth-log",
             &truth_path.display().to_string(),
         ])
@@ -610,7 +610,7 @@ fn real_time_mode_on_udpin_answers_its_peer_and_stops_at_the_duration() {
         .find_map(|l| l.strip_prefix("SUMMARY "))
         .unwrap();
     let s: serde_json::Value = serde_json::from_str(line).unwrap();
-    assert!((s["sim_time"].as_f64().unwrap() - 6.0).abs() < 1e-9, "{s}");
+    assert!((s["sim_time"].as_f64().unwrap() - 10.0).abs() < 1e-9, "{s}");
     assert_eq!(s["armed_at_end"], true);
     // Armed, no setpoint: idle motors, still on the ground.
     let truth = Truth::parse(&std::fs::read_to_string(&truth_path).unwrap());
