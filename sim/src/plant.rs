@@ -485,13 +485,22 @@ impl Plant {
         }
 
         let q = Quaternion::new(x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);
-        let rot = UnitQuaternion::from_quaternion(q);
         let omega = x.fixed_rows::<3>(RATE).into_owned();
         let vel = x.fixed_rows::<3>(VEL).into_owned();
         let m = v.body.mass;
-        let mut force = m * v.body.gravity * frames::down() - rot * Vector3::new(0.0, 0.0, thrust);
+        // Body z in NED, R·e3, straight from the (not quite unit, mid-step)
+        // quaternion: cheaper than normalising and rotating.
+        let (qw, qi, qj, qk) = (q.w, q.i, q.j, q.k);
+        let n2 = qw * qw + qi * qi + qj * qj + qk * qk;
+        let z_body = Vector3::new(
+            2.0 * (qi * qk + qw * qj),
+            2.0 * (qj * qk - qw * qi),
+            qw * qw - qi * qi - qj * qj + qk * qk,
+        ) / n2;
+        let mut force = m * v.body.gravity * frames::down() - z_body * thrust;
 
         if self.cfg.drag.enabled {
+            let rot = UnitQuaternion::from_quaternion(q);
             let air_b = rot.inverse() * (vel - h.wind);
             let c = &self.cfg.drag.body;
             let mut f_b = -Vector3::new(c[0] * air_b.x, c[1] * air_b.y, c[2] * air_b.z);
