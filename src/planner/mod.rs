@@ -1,5 +1,566 @@
 //! The morph-aware minimum-snap planner (seed §3).
+//!
+//! σ(t) = [x, y, z, l] is one Bernstein polynomial per leg on normalized
+//! time. The cost μr∫‖r⁽⁴⁾‖² + μl∫l̈² has an exact Hessian (Bernstein Gram
+//! matrices); waypoints, the start state, continuity of derivatives 0..4 and
+//! a hover at the end are equalities; arm range and rate, per-axis velocity
+//! and acceleration and the corridor condition |e_a·d(t)| + l(t) ≤ δ are
+//! written on control points, which bounds them for every t (convex hull),
+//! not only at samples. Clarabel solves it ("solve, check, add": only the
+//! bound rows a solution breaks are added and the QP re-solved).
+//!
+//! Leg durations come from the mission or from [`timing`]: the shortest
+//! durations whose plan keeps tilt, thrust, motor speeds, velocity and
+//! acceleration on a 1 ms grid through the flatness map.
+//!
+//! Holds (`Leg::hold` > 0) are modelled: the vehicle comes to rest at that
+//! waypoint (derivatives 1..4 zero, arm too) and a stationary segment of the
+//! hold's length follows in the trajectory. Per-leg yaw is not planned: the
+//! trajectory flies ψ = 0 as the seed does.
 
+pub mod bernstein;
+pub mod error;
+mod qp;
+mod timing;
 pub mod trajectory;
+mod verify;
 
+pub use error::{Limit, PlanError, Violation};
 pub use trajectory::{Segment, Trajectory};
+
+use crate::mission::{Corridor, Leg};
+use crate::qp_json::QpJson;
+use morphlink_vehicle::Vehicle;
+use nalgebra::{Matrix3, Vector3};
+use qp::{LegGeom, Setup, SolveError};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// How corridor constraints are imposed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CorridorMode {
+    /// On the Bernstein control points of the offset and arm: holds for
+    /// every t of the leg (the default).
+    ControlPoints,
+    /// The paper's h sample points per corridor (a corridor's own nonzero h
+    /// overrides this one); then checked on the verification grid and
+    /// refined with a sample at each breach until none is left.
+    Samples(u32),
+}
+
+/// Planner settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerConfig {
+    /// Polynomial degree per segment, 6..=15. 11 by default: with
+    /// continuity up to snap a degree-7 piece has almost no freedom left,
+    /// and its smooth stops need ~2.3× the average speed, so automatic
+    /// timing is much slower; 7 reproduces the seed's shapes; the paper's 6
+    /// is selectable (its snap is then left free at rest points).
+    pub degree: usize,
+    /// Weight of ∫‖r⁽⁴⁾‖² (position snap).
+    pub mu_r: f64,
+    /// Weight of ∫ l̈² (arm acceleration).
+    pub mu_l: f64,
+    pub corridor: CorridorMode,
+    /// Report tilt, thrust, motor, velocity and acceleration breaches
+    /// without refusing the plan (and do not impose velocity/acceleration
+    /// rows): the paper's problem.
+    pub ignore_dynamics: bool,
+    /// Verification grid step, s.
+    pub verify_step: f64,
+    /// Keep the final QP (as JSON) in [`Plan::qp`].
+    pub export_qp: bool,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            degree: 11,
+            mu_r: 1.0,
+            mu_l: 1.0,
+            corridor: CorridorMode::ControlPoints,
+            ignore_dynamics: false,
+            verify_step: 1e-3,
+            export_qp: false,
+        }
+    }
+}
+
+/// Where the plan starts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StartState {
+    /// Position, NED, m.
+    pub pos: Vector3<f64>,
+    pub vel: Vector3<f64>,
+    pub acc: Vector3<f64>,
+    /// Arm length, m.
+    pub arm: f64,
+    /// Arm rate, m/s.
+    pub arm_rate: f64,
+}
+
+impl StartState {
+    /// At rest at `pos` with the arms at `arm`.
+    pub fn hover(pos: Vector3<f64>, arm: f64) -> Self {
+        Self {
+            pos,
+            vel: Vector3::zeros(),
+            acc: Vector3::zeros(),
+            arm,
+            arm_rate: 0.0,
+        }
+    }
+}
+
+/// One planned leg, in the trajectory's time base.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LegPlan {
+    pub item: u16,
+    pub from: Vector3<f64>,
+    pub to: Vector3<f64>,
+    /// Departure from `from`, s.
+    pub t_start: f64,
+    /// Arrival at `to`, s (a hold, if any, follows).
+    pub t_end: f64,
+    pub corridor: Option<Corridor>,
+}
+
+/// Clearance of one corridor leg on the verification grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CorridorReport {
+    /// Leg index (0-based).
+    pub leg: usize,
+    /// min over the leg of D − |offset_axis| − l, worst axis, m.
+    pub min_clearance: f64,
+    /// The same against δ, m (≥ 0 when the corridor holds).
+    pub min_margin: f64,
+    /// Grid points with |offset| + l > δ.
+    pub violations: usize,
+}
+
+/// Everything the plan reaches on the verification grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeasibilityReport {
+    /// Largest |v| per axis (N, E, D), m/s.
+    pub max_speed: [f64; 3],
+    /// Largest |a| per axis, m/s².
+    pub max_accel: [f64; 3],
+    /// Largest tilt from vertical, rad.
+    pub max_tilt: f64,
+    /// (min, max) total thrust, N.
+    pub thrust_range: (f64, f64),
+    /// (min, max) motor speed, rad/s.
+    pub motor_speed_range: (f64, f64),
+    /// (min, max) arm length, m.
+    pub arm_range: (f64, f64),
+    /// Largest |l̇|, m/s.
+    pub max_arm_rate: f64,
+    pub corridors: Vec<CorridorReport>,
+    /// Worst breach per leg and limit, sorted by leg.
+    pub violations: Vec<Violation>,
+}
+
+/// Size and cost of the planning work.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlanStats {
+    /// Wall time of the whole `plan` call, ms.
+    pub plan_time_ms: f64,
+    /// Time inside Clarabel, ms, all solves.
+    pub solve_time_ms: f64,
+    pub qp_solves: usize,
+    /// Of the final QP.
+    pub variables: usize,
+    pub equalities: usize,
+    pub inequalities: usize,
+}
+
+/// A planned mission.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    pub trajectory: Trajectory,
+    pub legs: Vec<LegPlan>,
+    pub report: FeasibilityReport,
+    pub stats: PlanStats,
+    /// The final QP, with `export_qp`.
+    pub qp: Option<QpJson>,
+}
+
+impl Plan {
+    /// min over corridors of D − |offset| − l, m; `None` without corridors.
+    pub fn min_clearance(&self) -> Option<f64> {
+        self.report
+            .corridors
+            .iter()
+            .map(|c| c.min_clearance)
+            .reduce(f64::min)
+    }
+
+    /// Total duration, s.
+    pub fn duration(&self) -> f64 {
+        self.trajectory.duration()
+    }
+}
+
+/// Plan `legs` from `start` for `vehicle`.
+pub fn plan(
+    vehicle: &Vehicle,
+    start: &StartState,
+    legs: &[Leg],
+    cfg: &PlannerConfig,
+) -> Result<Plan, PlanError> {
+    let t0 = Instant::now();
+    let setup = validate(vehicle, start, legs, cfg)?;
+    let mut out = if setup.legs.iter().all(|l| l.duration.is_some()) {
+        let durations: Vec<f64> = setup.legs.iter().filter_map(|l| l.duration).collect();
+        fixed_timing(&setup, &durations)?
+    } else {
+        timing::allocate(&setup)?
+    };
+    out.stats.plan_time_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok(out)
+}
+
+/// Plan with every duration given; refuse a timing that breaks a limit.
+fn fixed_timing(setup: &Setup, durations: &[f64]) -> Result<Plan, PlanError> {
+    let kinematic = !setup.cfg.ignore_dynamics;
+    let mut counts = Counts::default();
+    let refuse = |plan: Plan| {
+        let bad = refusals(setup, &plan.report);
+        if bad.is_empty() {
+            Ok(plan)
+        } else {
+            Err(PlanError::LimitsExceeded {
+                violations: bad,
+                weight: setup.vehicle.weight(),
+            })
+        }
+    };
+    match evaluate(setup, durations, kinematic, &mut counts) {
+        Ok((plan, _)) => refuse(plan),
+        Err(e @ SolveError::Infeasible { .. }) if kinematic => {
+            // No trajectory keeps the velocity/acceleration bounds (with the
+            // rest) in this time: say what the plan without them would
+            // need instead, or why even that has no solution.
+            let err = to_plan_error(setup, e);
+            match evaluate(setup, durations, false, &mut counts) {
+                Ok((plan, _)) => refuse(plan).and(Err(err)),
+                Err(e) => Err(to_plan_error(setup, e)),
+            }
+        }
+        Err(e) => Err(to_plan_error(setup, e)),
+    }
+}
+
+/// Solver calls made so far for one `plan` call (timing trials included).
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct Counts {
+    pub solves: usize,
+    pub solve_ms: f64,
+}
+
+/// Solve, build the trajectory and verify it; also returns, per leg, the
+/// factor by which it would have to be slowed to meet its tightest limit.
+pub(crate) fn evaluate(
+    setup: &Setup,
+    durations: &[f64],
+    kinematic: bool,
+    counts: &mut Counts,
+) -> Result<(Plan, Vec<f64>), SolveError> {
+    let sol = match qp::solve(setup, durations, kinematic) {
+        Ok(s) => s,
+        Err(e) => {
+            if let SolveError::Infeasible {
+                solves, solve_ms, ..
+            } = &e
+            {
+                counts.solves += solves;
+                counts.solve_ms += solve_ms;
+            }
+            return Err(e);
+        }
+    };
+    counts.solves += sol.solves;
+    counts.solve_ms += sol.solve_ms;
+    let (trajectory, legs, leg_of_segment) = build(setup, durations, &sol.control);
+    let ver = verify::verify(setup, &trajectory, &leg_of_segment, setup.cfg.verify_step);
+    let plan = Plan {
+        trajectory,
+        legs,
+        report: ver.report,
+        stats: PlanStats {
+            plan_time_ms: 0.0,
+            solve_time_ms: counts.solve_ms,
+            qp_solves: counts.solves,
+            variables: sol.variables,
+            equalities: sol.equalities,
+            inequalities: sol.inequalities,
+        },
+        qp: sol.qp,
+    };
+    Ok((plan, ver.leg_factor))
+}
+
+/// Breaches that refuse a plan under the configuration, binding one first.
+pub(crate) fn refusals(setup: &Setup, rep: &FeasibilityReport) -> Vec<Violation> {
+    let mut bad: Vec<Violation> = rep
+        .violations
+        .iter()
+        .filter(|v| !(setup.cfg.ignore_dynamics && v.limit.is_dynamic()))
+        .copied()
+        .collect();
+    bad.sort_by(|a, b| {
+        a.limit
+            .priority()
+            .cmp(&b.limit.priority())
+            .then(b.severity().total_cmp(&a.severity()))
+    });
+    bad
+}
+
+pub(crate) fn to_plan_error(setup: &Setup, e: SolveError) -> PlanError {
+    match e {
+        SolveError::Infeasible { leg, limit, .. } => PlanError::Infeasible {
+            leg,
+            item: leg.map(|l| setup.legs[l].item),
+            limit,
+        },
+        SolveError::Numerical(status) => PlanError::NumericalError { status },
+    }
+}
+
+/// Trajectory segments (legs, then a stationary segment per hold), the
+/// legs' times, and the leg each segment belongs to.
+fn build(
+    setup: &Setup,
+    durations: &[f64],
+    control: &[[Vec<f64>; 4]],
+) -> (Trajectory, Vec<LegPlan>, Vec<usize>) {
+    let mut segments = Vec::new();
+    let mut legs = Vec::new();
+    let mut owner = Vec::new();
+    let mut t = 0.0;
+    for (i, g) in setup.legs.iter().enumerate() {
+        segments.push(Segment {
+            t0: t,
+            duration: durations[i],
+            control: control[i].clone(),
+        });
+        owner.push(i);
+        legs.push(LegPlan {
+            item: g.item,
+            from: g.from,
+            to: g.to,
+            t_start: t,
+            t_end: t + durations[i],
+            corridor: g.corridor,
+        });
+        t += durations[i];
+        if g.hold > 0.0 {
+            let end: [Vec<f64>; 4] = std::array::from_fn(|d| {
+                let c = &control[i][d];
+                vec![c[c.len() - 1]; c.len()]
+            });
+            segments.push(Segment {
+                t0: t,
+                duration: g.hold,
+                control: end,
+            });
+            owner.push(i);
+            t += g.hold;
+        }
+    }
+    (Trajectory { segments, yaw: 0.0 }, legs, owner)
+}
+
+fn finite3(v: &Vector3<f64>) -> bool {
+    v.iter().all(|x| x.is_finite())
+}
+
+/// Check every input and precompute each leg's geometry.
+fn validate<'a>(
+    vehicle: &'a Vehicle,
+    start: &StartState,
+    legs: &[Leg],
+    cfg: &'a PlannerConfig,
+) -> Result<Setup<'a>, PlanError> {
+    if legs.is_empty() {
+        return Err(PlanError::NoLegs);
+    }
+    let bad_cfg = |s: &str| Err(PlanError::BadConfig(s.to_string()));
+    if !(6..=15).contains(&cfg.degree) {
+        return bad_cfg("degree must be between 6 and 15");
+    }
+    if !(cfg.mu_r.is_finite() && cfg.mu_r > 0.0 && cfg.mu_l.is_finite() && cfg.mu_l > 0.0) {
+        return bad_cfg("mu_r and mu_l must be finite and > 0");
+    }
+    if !(cfg.verify_step.is_finite() && cfg.verify_step > 0.0 && cfg.verify_step <= 1.0) {
+        return bad_cfg("verify_step must be in (0, 1] s");
+    }
+    let arm = &vehicle.arm;
+    if !(finite3(&start.pos) && finite3(&start.vel) && finite3(&start.acc)) {
+        return Err(PlanError::BadStart(
+            "position, velocity and acceleration must be finite".into(),
+        ));
+    }
+    if !(start.arm.is_finite() && start.arm >= arm.min && start.arm <= arm.max) {
+        return Err(PlanError::BadStart(format!(
+            "arm length {} m outside [{}, {}] m",
+            start.arm, arm.min, arm.max
+        )));
+    }
+    if !(start.arm_rate.is_finite() && start.arm_rate.abs() <= arm.rate_max) {
+        return Err(PlanError::BadStart(format!(
+            "arm rate {} m/s beyond ±{} m/s",
+            start.arm_rate, arm.rate_max
+        )));
+    }
+    let mut from = start.pos;
+    let mut out = Vec::with_capacity(legs.len());
+    for (i, l) in legs.iter().enumerate() {
+        let bad = |why: String| PlanError::BadLeg {
+            leg: i,
+            item: l.item,
+            why,
+        };
+        if !finite3(&l.to) {
+            return Err(bad("waypoint is not a finite position".into()));
+        }
+        let delta = l.to - from;
+        let len = delta.norm();
+        if len < 1e-6 {
+            return Err(bad(format!("zero-length leg ({len:.2e} m)")));
+        }
+        if !(l.hold.is_finite() && l.hold >= 0.0) {
+            return Err(bad(format!("hold {} s must be finite and ≥ 0", l.hold)));
+        }
+        if let Some(d) = l.duration {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(bad(format!("duration {d} s must be finite and > 0")));
+            }
+        }
+        if let Some(s) = l.speed {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(bad(format!("speed {s} m/s must be finite and > 0")));
+            }
+        }
+        if let Some(a) = l.arm_at_end {
+            if !(a.is_finite() && a >= arm.min && a <= arm.max) {
+                return Err(bad(format!(
+                    "arm length {a} m at the waypoint outside [{}, {}] m",
+                    arm.min, arm.max
+                )));
+            }
+        }
+        let corridor = match l.corridor {
+            None => None,
+            Some(c) => {
+                if !(c.half_width.is_finite() && c.half_width > 0.0) {
+                    return Err(bad(format!(
+                        "corridor half-width {} m must be finite and > 0",
+                        c.half_width
+                    )));
+                }
+                if c.half_width < arm.min {
+                    return Err(PlanError::CorridorTooNarrow {
+                        leg: i,
+                        item: l.item,
+                        half_width: c.half_width,
+                        arm_min: arm.min,
+                    });
+                }
+                let d = c.physical_half_width;
+                if !(d.is_finite() && d >= 0.0) {
+                    return Err(bad(format!(
+                        "corridor physical half-width {d} m is invalid"
+                    )));
+                }
+                let c = Corridor {
+                    physical_half_width: if d == 0.0 { c.half_width } else { d },
+                    ..c
+                };
+                if matches!(cfg.corridor, CorridorMode::Samples(0)) && c.samples == 0 {
+                    return bad_cfg("Samples(h) needs h ≥ 1 (or the corridor's own h)");
+                }
+                Some(c)
+            }
+        };
+        // A leg flown from rest to rest (after a hold, up to a hold or the
+        // end) has 2 + 2·rest endpoint conditions per axis.
+        let rest = 4.min(cfg.degree - 3);
+        let starts_at_rest = i > 0 && legs[i - 1].hold > 0.0;
+        let ends_at_rest = l.hold > 0.0 || i + 1 == legs.len();
+        if starts_at_rest && ends_at_rest && 2 + 2 * rest > cfg.degree + 1 {
+            return Err(bad(format!(
+                "flown from rest to rest (hold before and after) it needs degree ≥ {}, not {}",
+                2 * rest + 1,
+                cfg.degree
+            )));
+        }
+        let dir = delta / len;
+        out.push(LegGeom {
+            item: l.item,
+            from,
+            to: l.to,
+            dir,
+            lateral: Matrix3::identity() - dir * dir.transpose(),
+            corridor,
+            speed: l.speed,
+            arm_at_end: l.arm_at_end,
+            hold: l.hold,
+            duration: l.duration,
+        });
+        from = l.to;
+    }
+    Ok(Setup {
+        vehicle,
+        start: *start,
+        legs: out,
+        cfg,
+        degree: cfg.degree,
+    })
+}
+
+#[cfg(test)]
+mod regression {
+    use super::*;
+
+    /// Collinear legs along one world axis with a corridor: once a
+    /// degenerate (duplicated-row) QP that Clarabel could not solve.
+    #[test]
+    fn axis_aligned_corridor_leg_solves() {
+        let v = Vehicle::paper();
+        let s = StartState::hover(Vector3::new(0.0, 0.0, -3.0), 0.18);
+        let pts = [2.852910331057186, 0.0, -2.7641981379334806, 0.0];
+        let durations = [
+            1.8054988754849897,
+            2.553165129976887,
+            2.215665451956795,
+            3.394370922525219,
+        ];
+        let legs: Vec<Leg> = pts
+            .iter()
+            .zip(durations)
+            .enumerate()
+            .map(|(i, (&e, d))| Leg {
+                item: i as u16 + 1,
+                to: Vector3::new(0.0, e, -3.0),
+                hold: 0.0,
+                yaw: None,
+                corridor: (i == 2).then_some(Corridor {
+                    half_width: 0.25,
+                    physical_half_width: 0.3,
+                    samples: 0,
+                }),
+                duration: Some(d),
+                arm_at_end: None,
+                speed: None,
+            })
+            .collect();
+        let cfg = PlannerConfig {
+            ignore_dynamics: true,
+            ..PlannerConfig::default()
+        };
+        let p = plan(&v, &s, &legs, &cfg).unwrap();
+        assert_eq!(p.report.corridors[0].violations, 0);
+    }
+}

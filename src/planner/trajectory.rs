@@ -177,7 +177,7 @@ mod tests {
         assert!((seg.eval(t, 1)[1] - 3.0 * s * s / 2.0).abs() < 1e-14);
         assert!((seg.eval(t, 2)[2] - 6.0 * s / 4.0).abs() < 1e-14);
         assert!((seg.eval(t, 3)[3] - 6.0 / 8.0).abs() < 1e-14);
-        assert_eq!(seg.eval(t, 4)[0], 0.0);
+        assert!(seg.eval(t, 4)[0].abs() < 1e-12);
     }
 
     #[test]

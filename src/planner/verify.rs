@@ -1,0 +1,293 @@
+//! Verification of a planned trajectory on a fine time grid (1 ms by
+//! default): every limit the vehicle has, through the flatness map, and the
+//! corridor clearances.
+
+use super::bernstein::to_power;
+use super::error::{Limit, Violation};
+use super::qp::Setup;
+use super::{CorridorReport, FeasibilityReport};
+use crate::planner::Trajectory;
+use morphlink_vehicle::{FlatOutput, FlatState};
+use nalgebra::Vector3;
+
+/// A segment in the power basis of s, with derivative tables up to
+/// `max_order` already scaled to time derivatives: fast to evaluate on a
+/// dense grid (Horner) without allocating.
+pub(crate) struct PolySeg {
+    pub t0: f64,
+    pub duration: f64,
+    np1: usize,
+    orders: usize,
+    /// coef[((dim · (orders+1)) + order) · np1 + j]
+    coef: Vec<f64>,
+}
+
+impl PolySeg {
+    pub fn new(t0: f64, duration: f64, control: &[Vec<f64>; 4], max_order: usize) -> Self {
+        let np1 = control[0].len();
+        let orders = max_order + 1;
+        let mut coef = vec![0.0; 4 * orders * np1];
+        for (dim, c) in control.iter().enumerate() {
+            let mut a = to_power(c);
+            for k in 0..orders {
+                let scale = duration.powi(-(k as i32));
+                for (j, v) in a.iter().enumerate() {
+                    coef[(dim * orders + k) * np1 + j] = v * scale;
+                }
+                // d/ds of Σ a_j s^j.
+                a = (1..a.len()).map(|j| a[j] * j as f64).collect();
+                if a.is_empty() {
+                    break;
+                }
+            }
+        }
+        Self {
+            t0,
+            duration,
+            np1,
+            orders,
+            coef,
+        }
+    }
+
+    /// Time derivative `order` of `dim` at normalized time s.
+    pub fn value(&self, dim: usize, order: usize, s: f64) -> f64 {
+        if order >= self.orders {
+            return 0.0;
+        }
+        let c = &self.coef[(dim * self.orders + order) * self.np1..][..self.np1];
+        c.iter().rev().fold(0.0, |acc, &v| acc * s + v)
+    }
+}
+
+/// What the time allocation needs besides the report: per leg, how much
+/// slower it would have to be flown to meet its tightest limit (> 1: too
+/// fast; < 1: slack).
+pub(crate) struct Verification {
+    pub report: FeasibilityReport,
+    pub leg_factor: Vec<f64>,
+}
+
+/// Verify `traj`, whose segment `k` belongs to leg `leg_of_segment[k]`.
+pub(crate) fn verify(
+    setup: &Setup,
+    traj: &Trajectory,
+    leg_of_segment: &[usize],
+    step: f64,
+) -> Verification {
+    let v = setup.vehicle;
+    let nl = setup.legs.len();
+    let polys: Vec<PolySeg> = traj
+        .segments
+        .iter()
+        .map(|s| PolySeg::new(s.t0, s.duration, &s.control, 4))
+        .collect();
+    let (t_min, t_max) = v.thrust_range();
+    let (w_min, w_max) = v.speed_range();
+    let (w2_min, w2_max) = v.speed_sq_range();
+    let w2_hover = v.hover_speed().powi(2);
+    let mg = v.weight();
+    let tilt_max = v.limits.tilt_max;
+    let tan_tilt_max = tilt_max.tan();
+    let vmax = v.limits.velocity_max;
+    let amax = v.limits.acceleration_max;
+
+    let mut rep = FeasibilityReport {
+        max_speed: [0.0; 3],
+        max_accel: [0.0; 3],
+        max_tilt: 0.0,
+        thrust_range: (f64::INFINITY, f64::NEG_INFINITY),
+        motor_speed_range: (f64::INFINITY, f64::NEG_INFINITY),
+        arm_range: (f64::INFINITY, f64::NEG_INFINITY),
+        max_arm_rate: 0.0,
+        corridors: Vec::new(),
+        violations: Vec::new(),
+    };
+    let mut corridor_idx = vec![usize::MAX; nl];
+    for (i, g) in setup.legs.iter().enumerate() {
+        if g.corridor.is_some() {
+            corridor_idx[i] = rep.corridors.len();
+            rep.corridors.push(CorridorReport {
+                leg: i,
+                min_clearance: f64::INFINITY,
+                min_margin: f64::INFINITY,
+                violations: 0,
+            });
+        }
+    }
+    // Worst breach per (leg, limit), by excess over the bound relative to it.
+    let mut worst: Vec<[Option<(f64, Violation)>; 8]> = vec![Default::default(); nl];
+    let mut factor = vec![0.0f64; nl];
+    let mut note = |leg: usize, limit: Limit, value: f64, bound: f64, t: f64| {
+        let excess = if value.is_nan() {
+            f64::INFINITY
+        } else {
+            (value - bound).abs() / bound.abs().max(1e-12)
+        };
+        let slot = &mut worst[leg][limit as usize];
+        if slot.as_ref().is_none_or(|(e, _)| excess > *e) {
+            *slot = Some((
+                excess,
+                Violation {
+                    leg,
+                    item: setup.legs[leg].item,
+                    limit,
+                    value,
+                    bound,
+                    t,
+                },
+            ));
+        }
+    };
+
+    let total = traj.end_time();
+    let t_start = traj.start_time();
+    let count = ((total - t_start) / step + 1e-9).floor() as usize;
+    let mut times: Vec<f64> = (0..=count).map(|j| t_start + j as f64 * step).collect();
+    if times.last().is_some_and(|&t| t < total - 1e-12) {
+        times.push(total);
+    }
+    let mut seg = 0;
+    for &t in &times {
+        while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
+            seg += 1;
+        }
+        let p = &polys[seg];
+        let leg = leg_of_segment[seg];
+        let g = &setup.legs[leg];
+        let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
+        let d = |dim: usize, k: usize| p.value(dim, k, s);
+        let pos: [Vector3<f64>; 5] =
+            std::array::from_fn(|k| Vector3::new(d(0, k), d(1, k), d(2, k)));
+        let arm = [d(3, 0), d(3, 1), d(3, 2)];
+        let flat = FlatOutput {
+            pos,
+            yaw: [traj.yaw, 0.0, 0.0],
+            arm,
+        };
+        let mut f = 0.0f64;
+
+        // Kinematics per axis (and the leg's cruise speed).
+        for a in 0..3 {
+            let (vel, acc) = (pos[1][a].abs(), pos[2][a].abs());
+            rep.max_speed[a] = rep.max_speed[a].max(vel);
+            rep.max_accel[a] = rep.max_accel[a].max(acc);
+            let vb = g.speed.map_or(vmax[a], |sp| sp.min(vmax[a]));
+            if vel > vb * (1.0 + 1e-6) {
+                note(leg, Limit::Velocity, vel, vb, t);
+            }
+            if acc > amax[a] * (1.0 + 1e-6) {
+                note(leg, Limit::Acceleration, acc, amax[a], t);
+            }
+            f = f.max(vel / vb).max((acc / amax[a]).sqrt());
+        }
+        if let Some(sp) = g.speed {
+            let along = pos[1].dot(&g.dir).abs();
+            if along > sp * (1.0 + 1e-6) {
+                note(leg, Limit::Velocity, along, sp, t);
+            }
+            f = f.max(along / sp);
+        }
+
+        // Arm.
+        rep.arm_range.0 = rep.arm_range.0.min(arm[0]);
+        rep.arm_range.1 = rep.arm_range.1.max(arm[0]);
+        rep.max_arm_rate = rep.max_arm_rate.max(arm[1].abs());
+        if arm[0] > v.arm.max + 1e-9 {
+            note(leg, Limit::ArmRange, arm[0], v.arm.max, t);
+        }
+        if arm[0] < v.arm.min - 1e-9 {
+            note(leg, Limit::ArmRange, arm[0], v.arm.min, t);
+        }
+        if arm[1].abs() > v.arm.rate_max * (1.0 + 1e-6) {
+            note(leg, Limit::ArmRate, arm[1].abs(), v.arm.rate_max, t);
+        }
+        f = f.max(arm[1].abs() / v.arm.rate_max);
+
+        // Attitude, thrust and motors through the flatness map.
+        match FlatState::from_flat(v, &flat) {
+            Ok(st) => {
+                let tilt = st.tilt();
+                rep.max_tilt = rep.max_tilt.max(tilt);
+                if tilt > tilt_max + 1e-9 {
+                    note(leg, Limit::Tilt, tilt, tilt_max, t);
+                }
+                if tilt < std::f64::consts::FRAC_PI_2 {
+                    f = f.max((tilt.tan() / tan_tilt_max).sqrt());
+                } else {
+                    f = f.max(10.0);
+                }
+                let th = st.thrust;
+                rep.thrust_range.0 = rep.thrust_range.0.min(th);
+                rep.thrust_range.1 = rep.thrust_range.1.max(th);
+                if th > t_max {
+                    note(leg, Limit::Thrust, th, t_max, t);
+                } else if th < t_min {
+                    note(leg, Limit::Thrust, th, t_min, t);
+                }
+                f = f.max(if th >= mg {
+                    ((th - mg) / (t_max - mg)).sqrt()
+                } else {
+                    ((mg - th) / (mg - t_min)).sqrt()
+                });
+                for (w2, w) in st.motor_w2.iter().zip(st.motor_speed.iter()) {
+                    // Below zero there is no speed: report it as 0 rad/s.
+                    let w = if w.is_nan() { 0.0 } else { *w };
+                    rep.motor_speed_range.0 = rep.motor_speed_range.0.min(w);
+                    rep.motor_speed_range.1 = rep.motor_speed_range.1.max(w);
+                    if w > w_max {
+                        note(leg, Limit::MotorSpeed, w, w_max, t);
+                    } else if w < w_min {
+                        note(leg, Limit::MotorSpeed, w, w_min, t);
+                    }
+                    f = f.max(if *w2 >= w2_hover {
+                        ((w2 - w2_hover) / (w2_max - w2_hover)).sqrt()
+                    } else {
+                        ((w2_hover - w2) / (w2_hover - w2_min)).sqrt()
+                    });
+                }
+            }
+            Err(_) => {
+                // Free fall or sideways: no attitude; far past every bound.
+                note(leg, Limit::Tilt, std::f64::consts::FRAC_PI_2, tilt_max, t);
+                note(leg, Limit::Thrust, 0.0, t_min, t);
+                f = f.max(10.0);
+            }
+        }
+
+        // Corridor: |offset_a| + l against δ (margin) and D (clearance).
+        if let Some(c) = &g.corridor {
+            // Only while flying the leg itself, not its hold.
+            if !is_hold(leg_of_segment, seg) {
+                let off = g.lateral * (pos[0] - g.from);
+                let worst_off = off.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                let r = &mut rep.corridors[corridor_idx[leg]];
+                let margin = c.half_width - worst_off - arm[0];
+                r.min_margin = r.min_margin.min(margin);
+                r.min_clearance = r
+                    .min_clearance
+                    .min(c.physical_half_width - worst_off - arm[0]);
+                if margin < 0.0 {
+                    r.violations += 1;
+                    note(leg, Limit::Corridor, worst_off + arm[0], c.half_width, t);
+                }
+            }
+        }
+        factor[leg] = factor[leg].max(f);
+    }
+    let mut violations: Vec<Violation> = worst
+        .into_iter()
+        .flat_map(|w| w.into_iter().flatten().map(|(_, v)| v))
+        .collect();
+    violations.sort_by_key(|a| (a.leg, a.limit.priority()));
+    rep.violations = violations;
+    Verification {
+        report: rep,
+        leg_factor: factor,
+    }
+}
+
+/// A hold segment follows a segment of the same leg.
+fn is_hold(leg_of_segment: &[usize], seg: usize) -> bool {
+    seg > 0 && leg_of_segment[seg - 1] == leg_of_segment[seg]
+}
