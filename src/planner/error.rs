@@ -176,17 +176,21 @@ fn describe_violations(v: &[Violation], weight: f64) -> String {
             x.to_string()
         }
     };
-    match v {
-        [] => "limits exceeded".into(),
-        [first, rest @ ..] => {
-            let mut s = one(first);
-            for x in rest.iter().take(4) {
-                s.push_str("; also ");
-                s.push_str(&one(x));
-            }
-            s
+    // The first (binding) breach, then the worst of each other limit.
+    let Some(first) = v.first() else {
+        return "limits exceeded".into();
+    };
+    let mut s = one(first);
+    let mut named = vec![first.limit];
+    for x in v {
+        if named.contains(&x.limit) {
+            continue;
         }
+        named.push(x.limit);
+        s.push_str("; also ");
+        s.push_str(&one(x));
     }
+    s
 }
 
 fn describe_infeasible(leg: Option<usize>, item: Option<u16>, limit: Option<Limit>) -> String {

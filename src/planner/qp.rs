@@ -143,7 +143,16 @@ pub(crate) fn solve(
     let eqs = equalities(setup, durations);
     let mut cands = candidates(setup, durations);
     let mut sampled = std::collections::HashSet::new();
-    let mut active: Vec<bool> = cands.iter().map(|c| c.limit == Limit::Corridor).collect();
+    // Start with the corridor rows, and with a corridor anywhere also the
+    // arm's lower bounds (the arm shrinks towards them): saves a round.
+    let any_corridor = setup.legs.iter().any(|g| g.corridor.is_some());
+    let mut active: Vec<bool> = cands
+        .iter()
+        .map(|c| {
+            c.limit == Limit::Corridor
+                || (any_corridor && c.limit == Limit::ArmRange && c.row.entries[0].1 < 0.0)
+        })
+        .collect();
     let p = hessian(setup, durations);
     let q = vec![0.0; setup.n_vars()];
     let mut solves = 0;
@@ -282,25 +291,51 @@ fn solve_once(
     } else {
         vec![ZeroConeT(eqs.len()), NonnegativeConeT(ineqs.len())]
     };
-    let settings = DefaultSettings {
-        verbose: false,
-        ..DefaultSettings::default()
-    };
     let t = Instant::now();
-    let mut solver = match DefaultSolver::new(p, q, &a, &b, &cones, settings) {
-        Ok(s) => s,
-        Err(e) => {
-            tracing::warn!("clarabel refused the problem: {e}");
-            return SolveOutput {
-                status: SolverStatus::NumericalError,
-                x: vec![],
-                z: vec![],
-                solve_ms: 0.0,
-                problem: None,
-            };
+    // Default settings first; on a numerical failure retry with stronger
+    // regularization and more iterations, then without equilibration.
+    let mut solver = None;
+    for attempt in 0..3 {
+        let mut settings = DefaultSettings {
+            verbose: false,
+            ..DefaultSettings::default()
+        };
+        if attempt >= 1 {
+            settings.static_regularization_constant = 1e-7;
+            settings.max_iter = 400;
+            settings.reduced_tol_gap_abs = 1e-6;
+            settings.reduced_tol_gap_rel = 1e-6;
+            settings.reduced_tol_feas = 1e-6;
         }
-    };
-    solver.solve();
+        if attempt == 2 {
+            settings.equilibrate_enable = false;
+        }
+        let mut s = match DefaultSolver::new(p, q, &a, &b, &cones, settings) {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!("clarabel refused the problem: {e}");
+                return SolveOutput {
+                    status: SolverStatus::NumericalError,
+                    x: vec![],
+                    z: vec![],
+                    solve_ms: 0.0,
+                    problem: None,
+                };
+            }
+        };
+        s.solve();
+        let status = s.solution.status;
+        solver = Some(s);
+        if !matches!(
+            status,
+            SolverStatus::NumericalError
+                | SolverStatus::InsufficientProgress
+                | SolverStatus::MaxIterations
+        ) {
+            break;
+        }
+    }
+    let solver = solver.expect("at least one attempt");
     let solve_ms = t.elapsed().as_secs_f64() * 1e3;
     let sol = &solver.solution;
     let problem = setup.cfg.export_qp.then(|| {
