@@ -16,6 +16,7 @@
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
 //! is `morphlink-sim`.
 
+pub mod cmd;
 pub mod mission;
 pub mod planner;
 pub mod qp_json;

@@ -1,0 +1,3 @@
+//! One module per subcommand of the `morphlink` binary.
+
+pub mod plan;
