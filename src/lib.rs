@@ -7,6 +7,10 @@
 //!
 //! - [`mission`]: mission items, file readers (QGC `.plan`, `QGC WPL 110`),
 //!   validation and the interpreted [`mission::Mission`].
+//! - [`link`]: MAVLink endpoints and transport: link tasks with their own
+//!   peer tables, MAVLink 1/2 framing, counters, raw forwarding, `.tlog`.
+//! - [`gcs`]: the ground-station protocols as sans-IO state machines
+//!   (mission upload/download, parameters, command de-duplication).
 //! - [`planner`]: the morph-aware minimum-snap planner (Bernstein QP solved
 //!   with Clarabel), time allocation and the feasibility report.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
@@ -16,6 +20,8 @@
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
 //! is `morphlink-sim`.
 
+pub mod gcs;
+pub mod link;
 pub mod mission;
 pub mod planner;
 pub mod qp_json;

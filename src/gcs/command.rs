@@ -1,0 +1,174 @@
+//! COMMAND_LONG / COMMAND_INT retry de-duplication.
+//!
+//! Senders repeat a command until they see its COMMAND_ACK, raising
+//! COMMAND_LONG's `confirmation` on each retry. Acting twice on a retry
+//! (taking off twice, restarting a mission) is a bug, so the last executed
+//! command of each sender is remembered with its ACK: a retry gets the
+//! same ACK again without being acted on. COMMAND_INT has no
+//! `confirmation`; an identical COMMAND_INT from the same sender within
+//! the retry window counts as a retry.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use mavlink::dialects::common::{COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA};
+
+use super::Remote;
+
+/// What a command is, for comparing a retry with the original.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CommandKey {
+    pub command: u16,
+    /// Bit patterns of the parameters (so NaN compares equal to NaN), plus
+    /// the frame for COMMAND_INT.
+    params: [u32; 7],
+    frame: u8,
+    int: bool,
+}
+
+impl CommandKey {
+    pub fn of_long(c: &COMMAND_LONG_DATA) -> Self {
+        Self {
+            command: c.command as u16,
+            params: [
+                c.param1.to_bits(),
+                c.param2.to_bits(),
+                c.param3.to_bits(),
+                c.param4.to_bits(),
+                c.param5.to_bits(),
+                c.param6.to_bits(),
+                c.param7.to_bits(),
+            ],
+            frame: 0,
+            int: false,
+        }
+    }
+
+    pub fn of_int(c: &COMMAND_INT_DATA) -> Self {
+        Self {
+            command: c.command as u16,
+            params: [
+                c.param1.to_bits(),
+                c.param2.to_bits(),
+                c.param3.to_bits(),
+                c.param4.to_bits(),
+                c.x as u32,
+                c.y as u32,
+                c.z.to_bits(),
+            ],
+            frame: c.frame as u8,
+            int: true,
+        }
+    }
+}
+
+/// What to do with a command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandCheck {
+    /// New: act on it, then [`CommandDedup::record`] its ACK.
+    Execute,
+    /// A retry of the command already executed: send this ACK again.
+    Repeat(COMMAND_ACK_DATA),
+    /// A retry of a command still being executed (no ACK recorded yet):
+    /// do nothing now.
+    InProgress,
+}
+
+#[derive(Debug, Clone)]
+struct Last {
+    key: CommandKey,
+    confirmation: u8,
+    at: Duration,
+    ack: Option<COMMAND_ACK_DATA>,
+}
+
+/// The last command of each sender.
+#[derive(Debug, Clone)]
+pub struct CommandDedup {
+    window: Duration,
+    last: HashMap<Remote, Last>,
+}
+
+impl Default for CommandDedup {
+    /// MAVSDK and QGC retry within about a second, three to five times.
+    fn default() -> Self {
+        Self::new(Duration::from_secs(5))
+    }
+}
+
+impl CommandDedup {
+    /// `window`: how long after the original a repeat still counts as a
+    /// retry.
+    pub fn new(window: Duration) -> Self {
+        Self {
+            window,
+            last: HashMap::new(),
+        }
+    }
+
+    /// Classify a COMMAND_LONG. A retry has the same command and
+    /// parameters and a higher `confirmation` than the one executed;
+    /// `confirmation` 0 is always a fresh command.
+    pub fn check_long(
+        &mut self,
+        now: Duration,
+        from: Remote,
+        c: &COMMAND_LONG_DATA,
+    ) -> CommandCheck {
+        let key = CommandKey::of_long(c);
+        let retry = self.last.get(&from).is_some_and(|l| {
+            l.key == key
+                && c.confirmation > l.confirmation
+                && now.saturating_sub(l.at) <= self.window
+        });
+        self.classify(now, from, key, c.confirmation, retry)
+    }
+
+    /// Classify a COMMAND_INT (no `confirmation`: an identical command
+    /// within the window is a retry).
+    pub fn check_int(&mut self, now: Duration, from: Remote, c: &COMMAND_INT_DATA) -> CommandCheck {
+        let key = CommandKey::of_int(c);
+        let retry = self
+            .last
+            .get(&from)
+            .is_some_and(|l| l.key == key && now.saturating_sub(l.at) <= self.window);
+        self.classify(now, from, key, 0, retry)
+    }
+
+    fn classify(
+        &mut self,
+        now: Duration,
+        from: Remote,
+        key: CommandKey,
+        confirmation: u8,
+        retry: bool,
+    ) -> CommandCheck {
+        if retry {
+            let l = self.last.get_mut(&from).expect("checked above");
+            l.confirmation = l.confirmation.max(confirmation);
+            return match &l.ack {
+                Some(a) => CommandCheck::Repeat(a.clone()),
+                None => CommandCheck::InProgress,
+            };
+        }
+        self.last.insert(
+            from,
+            Last {
+                key,
+                confirmation,
+                at: now,
+                ack: None,
+            },
+        );
+        CommandCheck::Execute
+    }
+
+    /// Remember the ACK sent for the command `from` last had executed.
+    pub fn record(&mut self, from: Remote, ack: COMMAND_ACK_DATA) {
+        if let Some(l) = self.last.get_mut(&from) {
+            if l.key.command == ack.command as u16 {
+                l.ack = Some(ack);
+            }
+        }
+    }
+}
