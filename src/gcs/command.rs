@@ -172,3 +172,120 @@ impl CommandDedup {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::{LinkId, PeerId};
+    use mavlink::dialects::common::{MavCmd, MavFrame, MavResult};
+
+    fn gcs(n: u32) -> Remote {
+        Remote {
+            peer: PeerId {
+                link: LinkId(0),
+                index: n,
+            },
+            system_id: 255,
+            component_id: 190,
+        }
+    }
+
+    fn takeoff(confirmation: u8, alt: f32) -> COMMAND_LONG_DATA {
+        COMMAND_LONG_DATA {
+            param7: alt,
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            target_system: 1,
+            target_component: 1,
+            confirmation,
+            ..Default::default()
+        }
+    }
+
+    fn ack(result: MavResult) -> COMMAND_ACK_DATA {
+        COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            result,
+            target_system: 255,
+            target_component: 190,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn retries_with_rising_confirmation_are_answered_not_executed() {
+        let mut d = CommandDedup::default();
+        let g = gcs(0);
+        let t = Duration::from_millis;
+        assert_eq!(
+            d.check_long(t(0), g, &takeoff(0, 5.0)),
+            CommandCheck::Execute
+        );
+        // A retry before the ACK is recorded: in progress, not executed.
+        assert_eq!(
+            d.check_long(t(100), g, &takeoff(1, 5.0)),
+            CommandCheck::InProgress
+        );
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(t(200), g, &takeoff(2, 5.0)),
+            CommandCheck::Repeat(ack(MavResult::MAV_RESULT_ACCEPTED))
+        );
+        // Confirmation 0 is a fresh command by definition (the user asked
+        // again), even with the same parameters.
+        assert_eq!(
+            d.check_long(t(300), g, &takeoff(0, 5.0)),
+            CommandCheck::Execute
+        );
+        // Different parameters: a new command.
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(t(400), g, &takeoff(1, 8.0)),
+            CommandCheck::Execute
+        );
+        // Another sender with the same command is independent.
+        assert_eq!(
+            d.check_long(t(400), gcs(1), &takeoff(1, 8.0)),
+            CommandCheck::Execute
+        );
+    }
+
+    #[test]
+    fn retry_after_the_window_executes() {
+        let mut d = CommandDedup::new(Duration::from_secs(2));
+        let g = gcs(0);
+        d.check_long(Duration::ZERO, g, &takeoff(0, 5.0));
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(Duration::from_secs(3), g, &takeoff(1, 5.0)),
+            CommandCheck::Execute
+        );
+    }
+
+    #[test]
+    fn identical_command_int_within_the_window_is_a_retry() {
+        let mut d = CommandDedup::new(Duration::from_secs(2));
+        let g = gcs(0);
+        let c = COMMAND_INT_DATA {
+            x: 473_977_420,
+            y: 85_455_940,
+            z: 20.0,
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        };
+        assert_eq!(d.check_int(Duration::ZERO, g, &c), CommandCheck::Execute);
+        d.record(g, ack(MavResult::MAV_RESULT_DENIED));
+        assert_eq!(
+            d.check_int(Duration::from_secs(1), g, &c),
+            CommandCheck::Repeat(ack(MavResult::MAV_RESULT_DENIED))
+        );
+        let mut moved = c.clone();
+        moved.x += 1;
+        assert_eq!(
+            d.check_int(Duration::from_secs(1), g, &moved),
+            CommandCheck::Execute
+        );
+    }
+}

@@ -523,3 +523,254 @@ impl ParamProtocol {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::{LinkId, PeerId};
+    use mavlink::dialects::common::{
+        PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
+    };
+
+    fn gcs() -> Remote {
+        Remote {
+            peer: PeerId {
+                link: LinkId(0),
+                index: 0,
+            },
+            system_id: 255,
+            component_id: 190,
+        }
+    }
+
+    fn sample() -> ParamTable {
+        let mut t = ParamTable::new();
+        t.register(
+            ParamSpec::new("MPC_HORIZON", ParamKind::U16, 20.0)
+                .range(5.0, 100.0)
+                .describe("position MPC horizon, steps"),
+        )
+        .unwrap();
+        t.register(ParamSpec::new("PLAN_W_SNAP", ParamKind::F32, 1.0).range(0.0, 1e6))
+            .unwrap();
+        t.register(
+            ParamSpec::new("LINK_TIMEOUT", ParamKind::F32, 1.5)
+                .range(0.1, 30.0)
+                .validate_with(|v| {
+                    if v < 0.5 {
+                        Err("below the 0.5 s heartbeat period".into())
+                    } else {
+                        Ok(())
+                    }
+                }),
+        )
+        .unwrap();
+        t.register(ParamSpec::new("OUT_MODE", ParamKind::U8, 0.0).range(0.0, 1.0))
+            .unwrap();
+        t
+    }
+
+    fn set(name: &str, value: f32) -> MavMessage {
+        MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        })
+    }
+
+    fn values(out: &Output<ParamEvent>) -> Vec<(String, f32, u16, u16)> {
+        out.send
+            .iter()
+            .filter_map(|o| match &o.msg {
+                MavMessage::PARAM_VALUE(v) => Some((
+                    char_array_text(&v.param_id[..]),
+                    v.param_value,
+                    v.param_index,
+                    v.param_count,
+                )),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn tmp(name: &str) -> PathBuf {
+        let d =
+            std::env::temp_dir().join(format!("morphlink-params-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_file(&d);
+        d
+    }
+
+    #[test]
+    fn registration_refuses_bad_specs() {
+        let mut t = sample();
+        assert!(matches!(
+            t.register(ParamSpec::new("MPC_HORIZON", ParamKind::F32, 1.0)),
+            Err(ParamError::Duplicate(_))
+        ));
+        assert!(matches!(
+            t.register(ParamSpec::new("A_NAME_TOO_LONG_17", ParamKind::F32, 1.0)),
+            Err(ParamError::BadName(_))
+        ));
+        assert!(matches!(
+            t.register(ParamSpec::new("HAS SPACE", ParamKind::F32, 1.0)),
+            Err(ParamError::BadName(_))
+        ));
+        assert!(matches!(
+            t.register(ParamSpec::new("BAD_DEF", ParamKind::F32, 5.0).range(0.0, 1.0)),
+            Err(ParamError::BadDefault { .. })
+        ));
+        assert_eq!(t.len(), 4);
+        assert_eq!(t.index_of("LINK_TIMEOUT"), Some(2));
+    }
+
+    #[test]
+    fn request_list_streams_every_parameter_with_index_and_count() {
+        let mut p = ParamProtocol::new(sample(), 1, 1);
+        let out = p.handle(
+            gcs(),
+            &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 0,
+            }),
+        );
+        let v = values(&out);
+        assert_eq!(
+            v,
+            vec![
+                ("MPC_HORIZON".into(), 20.0, 0, 4),
+                ("PLAN_W_SNAP".into(), 1.0, 1, 4),
+                ("LINK_TIMEOUT".into(), 1.5, 2, 4),
+                ("OUT_MODE".into(), 0.0, 3, 4),
+            ]
+        );
+        match &out.send[0].msg {
+            MavMessage::PARAM_VALUE(pv) => {
+                assert_eq!(pv.param_type, MavParamType::MAV_PARAM_TYPE_UINT16)
+            }
+            m => panic!("{m:?}"),
+        }
+        // Another vehicle's request: nothing.
+        let out = p.handle(
+            gcs(),
+            &MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA {
+                target_system: 9,
+                target_component: 1,
+            }),
+        );
+        assert!(out.is_empty());
+    }
+
+    #[test]
+    fn request_read_by_name_and_by_index() {
+        let mut p = ParamProtocol::new(sample(), 1, 1);
+        let read = |name: &str, index: i16| {
+            MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: index,
+                target_system: 1,
+                target_component: 1,
+                param_id: name.into(),
+            })
+        };
+        assert_eq!(
+            values(&p.handle(gcs(), &read("LINK_TIMEOUT", -1))),
+            vec![("LINK_TIMEOUT".into(), 1.5, 2, 4)]
+        );
+        assert_eq!(
+            values(&p.handle(gcs(), &read("", 1))),
+            vec![("PLAN_W_SNAP".into(), 1.0, 1, 4)]
+        );
+        let out = p.handle(gcs(), &read("NOPE", -1));
+        assert!(matches!(
+            out.send[0].msg,
+            MavMessage::PARAM_ERROR(ref e) if e.error == MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST
+        ));
+        let out = p.handle(gcs(), &read("", 99));
+        assert!(matches!(out.send[0].msg, MavMessage::PARAM_ERROR(_)));
+    }
+
+    #[test]
+    fn set_accepts_valid_and_refuses_with_the_old_value() {
+        let mut p = ParamProtocol::new(sample(), 1, 1);
+        let out = p.handle(gcs(), &set("MPC_HORIZON", 40.0));
+        assert_eq!(values(&out), vec![("MPC_HORIZON".into(), 40.0, 0, 4)]);
+        assert_eq!(
+            out.events,
+            vec![ParamEvent::Changed {
+                name: "MPC_HORIZON".into(),
+                value: 40.0
+            }]
+        );
+        // Out of range, not whole, failing the validator, NaN: old value back.
+        for (name, bad, old) in [
+            ("MPC_HORIZON", 500.0, 40.0),
+            ("MPC_HORIZON", 12.5, 40.0),
+            ("LINK_TIMEOUT", 0.2, 1.5),
+            ("PLAN_W_SNAP", f32::NAN, 1.0),
+        ] {
+            let out = p.handle(gcs(), &set(name, bad));
+            let v = values(&out);
+            assert_eq!(v.len(), 1);
+            assert_eq!((v[0].0.as_str(), v[0].1), (name, old), "{name} = {bad}");
+            assert!(matches!(&out.events[..], [ParamEvent::Refused { .. }]));
+            assert!(out
+                .send
+                .iter()
+                .any(|o| matches!(o.msg, MavMessage::STATUSTEXT(_))));
+        }
+        let out = p.handle(gcs(), &set("LINK_TIMEOUT", 0.2));
+        let [ParamEvent::Refused { reason, .. }] = &out.events[..] else {
+            panic!()
+        };
+        assert!(reason.contains("heartbeat"), "{reason}");
+        assert_eq!(p.get("LINK_TIMEOUT"), Some(1.5));
+        // Unknown name: PARAM_ERROR, no PARAM_VALUE.
+        let out = p.handle(gcs(), &set("NOPE", 1.0));
+        assert!(values(&out).is_empty());
+        assert!(matches!(out.send[0].msg, MavMessage::PARAM_ERROR(_)));
+    }
+
+    #[test]
+    fn accepted_sets_persist_and_reload() {
+        let path = tmp("persist.toml");
+        let (mut p, report) = ParamProtocol::new(sample(), 1, 1)
+            .with_store(&path)
+            .unwrap();
+        assert_eq!(report, LoadReport::default());
+        p.handle(gcs(), &set("MPC_HORIZON", 33.0));
+        p.handle(gcs(), &set("PLAN_W_SNAP", 0.25));
+        p.handle(gcs(), &set("LINK_TIMEOUT", 0.2)); // refused: not saved
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("MPC_HORIZON = 33"), "{text}");
+        assert!(text.contains("PLAN_W_SNAP = 0.25"), "{text}");
+        let (p2, report) = ParamProtocol::new(sample(), 1, 1)
+            .with_store(&path)
+            .unwrap();
+        assert_eq!(p2.get("MPC_HORIZON"), Some(33.0));
+        assert_eq!(p2.get("PLAN_W_SNAP"), Some(0.25));
+        assert_eq!(p2.get("LINK_TIMEOUT"), Some(1.5));
+        assert_eq!(report.applied.len(), 4);
+        std::fs::remove_file(&path).unwrap();
+    }
+
+    #[test]
+    fn load_reports_unknown_and_refused_values() {
+        let mut t = sample();
+        let report = t
+            .apply_toml(
+                "MPC_HORIZON = 1000\nOLD_PARAM = 3\nOUT_MODE = 1\nPLAN_W_SNAP = \"x\"\n",
+                "test",
+            )
+            .unwrap();
+        assert_eq!(report.applied, vec!["OUT_MODE".to_string()]);
+        assert_eq!(report.unknown, vec!["OLD_PARAM".to_string()]);
+        assert_eq!(report.refused.len(), 2);
+        assert_eq!(t.get("MPC_HORIZON"), Some(20.0));
+        assert_eq!(t.get("OUT_MODE"), Some(1.0));
+        assert!(matches!(
+            t.apply_toml("not = = toml", "bad.toml"),
+            Err(ParamError::Format { .. })
+        ));
+    }
+}

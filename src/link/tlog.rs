@@ -136,16 +136,14 @@ pub fn read_tlog_file(path: &Path) -> Result<Vec<TlogRecord>, TlogError> {
 mod tests {
     use super::*;
     use crate::link::frame::encode_v2;
-    use mavlink::dialects::common::{MavMessage, PING_DATA};
+    use mavlink::dialects::common::{MavMessage, SYSTEM_TIME_DATA};
     use mavlink::MavHeader;
 
     #[test]
     fn records_are_big_endian_timestamp_then_frame() {
-        let msg = MavMessage::PING(PING_DATA {
-            time_usec: 1,
-            seq: 2,
-            target_system: 0,
-            target_component: 0,
+        let msg = MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+            time_unix_usec: 1,
+            time_boot_ms: 2,
         });
         let f1 = encode_v2(MavHeader::default(), &msg);
         let f2 = encode_v2(
