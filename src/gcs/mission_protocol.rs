@@ -273,15 +273,17 @@ impl MissionProtocol {
             MavMessage::MISSION_COUNT(d) if self.for_us(d.target_system, d.target_component) => {
                 self.on_count(now, from, d.count, d.mission_type, &mut out)
             }
-            MavMessage::MISSION_ITEM_INT(d) if self.for_us(d.target_system, d.target_component) => {
-                if is_mission(d.mission_type) {
-                    self.on_item(now, from, item_from_int(d), false, &mut out)
-                }
+            MavMessage::MISSION_ITEM_INT(d)
+                if self.for_us(d.target_system, d.target_component)
+                    && is_mission(d.mission_type) =>
+            {
+                self.on_item(now, from, item_from_int(d), false, &mut out)
             }
-            MavMessage::MISSION_ITEM(d) if self.for_us(d.target_system, d.target_component) => {
-                if is_mission(d.mission_type) {
-                    self.on_item(now, from, item_from_legacy(d), true, &mut out)
-                }
+            MavMessage::MISSION_ITEM(d)
+                if self.for_us(d.target_system, d.target_component)
+                    && is_mission(d.mission_type) =>
+            {
+                self.on_item(now, from, item_from_legacy(d), true, &mut out)
             }
             MavMessage::MISSION_REQUEST_LIST(d)
                 if self.for_us(d.target_system, d.target_component) =>

@@ -30,7 +30,9 @@ pub enum EndpointError {
     Kind { input: String, kind: String },
     #[error("endpoint {input:?}: empty host")]
     EmptyHost { input: String },
-    #[error("endpoint {input:?}: port {port:?} is not a number in 1..=65535")]
+    #[error(
+        "endpoint {input:?}: port {port:?} is not a number in 1..=65535 (0 = any, for udpin/tcpin)"
+    )]
     Port { input: String, port: String },
     #[error("endpoint {input:?}: baud rate {baud:?} is not a positive number")]
     Baud { input: String, baud: String },
@@ -94,14 +96,17 @@ impl FromStr for Endpoint {
                 input: input.to_string(),
             });
         }
-        let port: u16 =
-            tail.parse()
-                .ok()
-                .filter(|p| *p > 0)
-                .ok_or_else(|| EndpointError::Port {
-                    input: input.to_string(),
-                    port: tail.to_string(),
-                })?;
+        // Port 0 lets a listening link take any free port (tests, tools
+        // that read the port back); a link that connects needs a real one.
+        let listens = kind_lc == "udpin" || kind_lc == "tcpin";
+        let port: u16 = tail
+            .parse()
+            .ok()
+            .filter(|p| *p > 0 || listens)
+            .ok_or_else(|| EndpointError::Port {
+                input: input.to_string(),
+                port: tail.to_string(),
+            })?;
         let host = host.to_string();
         match kind_lc.as_str() {
             "udpin" => Ok(Endpoint::UdpIn { host, port }),
@@ -224,6 +229,8 @@ mod tests {
             "tcpout:1.2.3.4:0".parse::<Endpoint>(),
             Err(EndpointError::Port { .. })
         ));
+        // Listening on port 0 means "any free port".
+        assert!("udpin:127.0.0.1:0".parse::<Endpoint>().is_ok());
         assert!(matches!(
             "serial:/dev/ttyUSB0:fast".parse::<Endpoint>(),
             Err(EndpointError::Baud { baud, .. }) if baud == "fast"

@@ -73,6 +73,9 @@ pub struct Frame {
 }
 
 /// What the parser found next.
+// Values are consumed one at a time as they are found; boxing the frame
+// would only add an allocation per frame.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Parsed {
     Frame(Frame),
@@ -95,6 +98,7 @@ pub struct FrameParser {
 }
 
 /// Outcome of looking at the frame that starts at `buf[0]`.
+#[allow(clippy::large_enum_variant)]
 enum Probe {
     NeedMore,
     /// Not a frame here: skip one byte and resync.

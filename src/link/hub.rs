@@ -624,12 +624,15 @@ async fn read_stream<R: AsyncReadExt + Unpin>(
     }
 }
 
+/// A TCP client's outgoing queue and its reader task.
+type TcpClient = (mpsc::Sender<Arc<Vec<u8>>>, JoinHandle<()>);
+
 async fn run_tcp_in(
     listener: TcpListener,
     shared: Arc<LinkShared>,
     mut cmds: mpsc::Receiver<Outgoing>,
 ) {
-    let mut clients: HashMap<u32, (mpsc::Sender<Arc<Vec<u8>>>, JoinHandle<()>)> = HashMap::new();
+    let mut clients: HashMap<u32, TcpClient> = HashMap::new();
     let (gone_tx, mut gone_rx) = mpsc::unbounded_channel::<u32>();
     loop {
         tokio::select! {

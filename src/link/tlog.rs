@@ -66,6 +66,17 @@ impl<W: Write> TlogWriter<W> {
         Ok(())
     }
 
+    /// Box the sink, the form [`LinkHub::set_tlog`](super::LinkHub::set_tlog) takes.
+    pub fn boxed(self) -> TlogWriter<Box<dyn Write + Send>>
+    where
+        W: Send + 'static,
+    {
+        TlogWriter {
+            out: Box::new(self.out),
+            records: self.records,
+        }
+    }
+
     /// Records written so far.
     pub fn records(&self) -> u64 {
         self.records
