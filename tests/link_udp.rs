@@ -341,3 +341,55 @@ async fn serial_and_busy_ports_are_clear_errors() {
     assert!(err.to_string().contains("cannot bind"), "{err}");
     assert!(hub.is_empty());
 }
+
+#[tokio::test]
+async fn tcpout_connects_exchanges_and_reconnects() {
+    let server = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = server.local_addr().unwrap();
+    let (hub, mut rx) = LinkHub::new(16);
+    let link = hub
+        .open(&format!("tcpout:{addr}").parse().unwrap())
+        .await
+        .unwrap();
+    let (mut conn, _) = tokio::time::timeout(WAIT, server.accept())
+        .await
+        .unwrap()
+        .unwrap();
+    conn.write_all(&encode_v2(
+        gcs_header(1, 9),
+        &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+    ))
+    .await
+    .unwrap();
+    let ev = next_event(&mut rx).await;
+    assert_eq!(ev.link, link);
+    hub.send(
+        Target::Peer(ev.peer),
+        VEHICLE,
+        &heartbeat(MavType::MAV_TYPE_ONBOARD_CONTROLLER),
+    )
+    .unwrap();
+    let mut buf = [0u8; 64];
+    let n = tokio::time::timeout(WAIT, conn.read(&mut buf))
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(matches!(&parse_datagram(&buf[..n])[..], [Parsed::Frame(_)]));
+    // The server drops the connection: the link connects again by itself.
+    drop(conn);
+    let (mut again, _) = tokio::time::timeout(WAIT, server.accept())
+        .await
+        .unwrap()
+        .unwrap();
+    again
+        .write_all(&encode_v2(
+            gcs_header(1, 10),
+            &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+        ))
+        .await
+        .unwrap();
+    let ev2 = next_event(&mut rx).await;
+    assert_eq!(ev2.header.sequence, 10);
+    assert_ne!(ev2.peer, ev.peer, "a new connection is a new peer");
+    hub.close();
+}

@@ -12,8 +12,55 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use mavlink::dialects::common::{COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA};
+use mavlink::MavHeader;
 
 use super::Remote;
+use crate::link::frame::{crc_extra, encode_v2_raw};
+use crate::link::RawFrame;
+
+const COMMAND_INT_ID: u32 = 75;
+const COMMAND_LONG_ID: u32 = 76;
+const COMMAND_ACK_ID: u32 = 77;
+/// MAV_RESULT_UNSUPPORTED.
+pub const RESULT_UNSUPPORTED: u8 = 3;
+
+/// A COMMAND_LONG / COMMAND_INT the dialect could not parse (an unknown
+/// MAV_CMD): enough of it to answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RawCommand {
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+}
+
+impl RawCommand {
+    /// Read the command id and target from an unparsed COMMAND_LONG or
+    /// COMMAND_INT (both keep them at the same payload offsets).
+    pub fn of(raw: &RawFrame) -> Option<RawCommand> {
+        if raw.msg_id != COMMAND_LONG_ID && raw.msg_id != COMMAND_INT_ID {
+            return None;
+        }
+        let p = raw.padded_payload(35);
+        Some(RawCommand {
+            command: u16::from_le_bytes([p[28], p[29]]),
+            target_system: p[30],
+            target_component: p[31],
+        })
+    }
+}
+
+/// A COMMAND_ACK frame for a command id the dialect cannot name (so
+/// `MavMessage::COMMAND_ACK` cannot carry it): every command gets an ACK,
+/// unknown ones MAV_RESULT_UNSUPPORTED. `header` is ours, with the link's
+/// sequence number.
+pub fn raw_command_ack(header: MavHeader, command: u16, result: u8, to: Remote) -> Vec<u8> {
+    let mut payload = [0u8; 10];
+    payload[0..2].copy_from_slice(&command.to_le_bytes());
+    payload[2] = result;
+    payload[8] = to.system_id;
+    payload[9] = to.component_id;
+    encode_v2_raw(header, COMMAND_ACK_ID, crc_extra(COMMAND_ACK_ID), &payload)
+}
 
 /// What a command is, for comparing a retry with the original.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -247,6 +294,54 @@ mod tests {
             d.check_long(t(400), gcs(1), &takeoff(1, 8.0)),
             CommandCheck::Execute
         );
+    }
+
+    #[test]
+    fn unknown_commands_get_an_unsupported_ack() {
+        use crate::link::frame::{parse_datagram, Parsed};
+        use mavlink::MavlinkVersion;
+        // COMMAND_LONG for MAV_CMD 60001, unknown to the dialect.
+        let mut payload = vec![0u8; 33];
+        payload[28..30].copy_from_slice(&60001u16.to_le_bytes());
+        payload[30] = 1;
+        payload[31] = 0;
+        let frame = encode_v2_raw(
+            MavHeader::default(),
+            COMMAND_LONG_ID,
+            crc_extra(COMMAND_LONG_ID),
+            &payload,
+        );
+        let Parsed::Frame(f) = parse_datagram(&frame).remove(0) else {
+            panic!()
+        };
+        let raw = f.msg.unwrap_err();
+        let cmd = RawCommand::of(&raw).unwrap();
+        assert_eq!(
+            cmd,
+            RawCommand {
+                command: 60001,
+                target_system: 1,
+                target_component: 0
+            }
+        );
+        let ack = raw_command_ack(
+            MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: 4,
+            },
+            cmd.command,
+            RESULT_UNSUPPORTED,
+            gcs(0),
+        );
+        let Parsed::Frame(a) = parse_datagram(&ack).remove(0) else {
+            panic!("ACK frame must pass its own CRC")
+        };
+        assert_eq!(a.msg_id, COMMAND_ACK_ID);
+        assert_eq!(a.version, MavlinkVersion::V2);
+        let p = a.msg.unwrap_err().padded_payload(10);
+        assert_eq!(u16::from_le_bytes([p[0], p[1]]), 60001);
+        assert_eq!((p[2], p[8], p[9]), (RESULT_UNSUPPORTED, 255, 190));
     }
 
     #[test]
