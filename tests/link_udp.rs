@@ -393,3 +393,55 @@ async fn tcpout_connects_exchanges_and_reconnects() {
     assert_ne!(ev2.peer, ev.peer, "a new connection is a new peer");
     hub.close();
 }
+
+#[tokio::test]
+async fn signing_rejects_unsigned_and_signs_what_it_sends() {
+    use mavlink::{SigningConfig, SigningData};
+    use morphlink::link::signing::{encode_signed, key_from_bytes};
+    use morphlink::link::Signing;
+
+    let key = key_from_bytes(b"correct horse battery staple").unwrap();
+    let (hub, mut rx, addr) = udpin_hub().await;
+    let link = morphlink::link::LinkId(0);
+    hub.set_signing(Some(Signing::strict(key)));
+    let s = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    s.connect(addr).await.unwrap();
+    // The ground station's own signing state, same key.
+    let gcs = SigningData::from_config(SigningConfig::new(key, 3, true, false));
+    let wrong = SigningData::from_config(SigningConfig::new([7u8; 32], 3, true, false));
+
+    let hb = heartbeat(MavType::MAV_TYPE_GCS);
+    s.send(&encode_v2(gcs_header(190, 1), &hb)).await.unwrap();
+    s.send(&encode_v1(gcs_header(190, 2), &hb)).await.unwrap();
+    s.send(&encode_signed(&wrong, gcs_header(190, 3), &hb))
+        .await
+        .unwrap();
+    s.send(&encode_signed(&gcs, gcs_header(190, 4), &hb))
+        .await
+        .unwrap();
+    let ev = next_event(&mut rx).await;
+    assert_eq!(
+        ev.header.sequence, 4,
+        "only the correctly signed frame passes"
+    );
+    let st = hub.stats(link).unwrap();
+    assert_eq!(st.signature_rejects, 3);
+    assert_eq!(st.frames_in, 1);
+
+    hub.send(
+        Target::Peer(ev.peer),
+        VEHICLE,
+        &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+    )
+    .unwrap();
+    let f = recv_frame(&s).await;
+    assert!(f.signed);
+    let mut raw = mavlink::MAVLinkV2MessageRaw::new();
+    raw.as_mut_slice()[..f.raw.len()].copy_from_slice(&f.raw);
+    let check = SigningData::from_config(SigningConfig::new(key, 0, false, false));
+    assert!(
+        check.verify_signature(&raw),
+        "our signature verifies with the key"
+    );
+    hub.close();
+}

@@ -13,7 +13,7 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkVersion};
+use mavlink::{MavHeader, MavlinkVersion, SigningData};
 use thiserror::Error;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
@@ -22,6 +22,7 @@ use tokio::task::JoinHandle;
 
 use super::endpoint::Endpoint;
 use super::frame::{encode_v2, parse_datagram, FrameParser, Parsed, RawFrame, Unparsed};
+use super::signing::{encode_signed, verify, Signing};
 use super::tlog::{now_us, TlogWriter};
 
 /// Index of a link in its hub, in the order the links were opened.
@@ -100,6 +101,7 @@ struct Counters {
     invalid_enums: AtomicU64,
     dropped_out: AtomicU64,
     io_errors: AtomicU64,
+    signature_rejects: AtomicU64,
 }
 
 /// A snapshot of a link's counters.
@@ -124,11 +126,15 @@ pub struct LinkStats {
     pub dropped_out: u64,
     /// Socket errors seen (the task keeps running).
     pub io_errors: u64,
+    /// Frames dropped by signing: unsigned (when not allowed), bad or
+    /// replayed signature.
+    pub signature_rejects: u64,
     /// Peers known now.
     pub peers: u64,
 }
 
 type SharedTlog = Arc<Mutex<Option<TlogWriter<Box<dyn Write + Send>>>>>;
+type SharedSigning = Arc<RwLock<Option<(Signing, Arc<SigningData>)>>>;
 
 /// What a link task shares with the hub.
 struct LinkShared {
@@ -138,6 +144,7 @@ struct LinkShared {
     next_peer: AtomicU32,
     events: mpsc::Sender<LinkEvent>,
     tlog: SharedTlog,
+    signing: SharedSigning,
 }
 
 impl LinkShared {
@@ -175,6 +182,18 @@ impl LinkShared {
                 true
             }
             Parsed::Frame(f) => {
+                let sd = self
+                    .signing
+                    .read()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .as_ref()
+                    .map(|(_, d)| d.clone());
+                if let Some(sd) = sd {
+                    if !verify(&sd, &f.raw) {
+                        c.signature_rejects.fetch_add(1, Ordering::Relaxed);
+                        return true;
+                    }
+                }
                 c.frames_in.fetch_add(1, Ordering::Relaxed);
                 c.bytes_in.fetch_add(f.raw.len() as u64, Ordering::Relaxed);
                 if let Err(raw) = &f.msg {
@@ -271,6 +290,7 @@ pub struct LinkHub {
     links: Arc<RwLock<Vec<Arc<LinkHandle>>>>,
     events: mpsc::Sender<LinkEvent>,
     tlog: SharedTlog,
+    signing: SharedSigning,
 }
 
 impl LinkHub {
@@ -283,6 +303,7 @@ impl LinkHub {
                 links: Arc::new(RwLock::new(Vec::new())),
                 events: tx,
                 tlog: Arc::new(Mutex::new(None)),
+                signing: Arc::new(RwLock::new(None)),
             },
             rx,
         )
@@ -291,6 +312,13 @@ impl LinkHub {
     /// Log every frame in and out (of every link) to `writer` from now on.
     pub fn set_tlog(&self, writer: TlogWriter<Box<dyn Write + Send>>) {
         *self.tlog.lock().unwrap_or_else(|e| e.into_inner()) = Some(writer);
+    }
+
+    /// Sign outgoing frames and check incoming ones on every link (or
+    /// stop, with `None`).
+    pub fn set_signing(&self, signing: Option<Signing>) {
+        *self.signing.write().unwrap_or_else(|e| e.into_inner()) =
+            signing.map(|s| (s, Arc::new(s.data())));
     }
 
     /// Stop logging; returns the writer (to read its record count).
@@ -310,6 +338,7 @@ impl LinkHub {
             next_peer: AtomicU32::new(0),
             events: self.events.clone(),
             tlog: self.tlog.clone(),
+            signing: self.signing.clone(),
         });
         let (tx, rx) = mpsc::channel(QUEUE);
         let name = endpoint.to_string();
@@ -434,15 +463,23 @@ impl LinkHub {
     /// Send `msg` as MAVLink 2 from `header`'s system/component; the
     /// sequence number is the link's own (one counter per link).
     pub fn send(&self, to: Target, header: MavHeader, msg: &MavMessage) -> Result<(), LinkError> {
+        let signer = self
+            .signing
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            .filter(|(s, _)| s.sign_outgoing)
+            .map(|(_, d)| d.clone());
         for (link, dest) in self.route(to)? {
             let seq = link.seq.fetch_add(1, Ordering::Relaxed);
-            let bytes = encode_v2(
-                MavHeader {
-                    sequence: seq,
-                    ..header
-                },
-                msg,
-            );
+            let h = MavHeader {
+                sequence: seq,
+                ..header
+            };
+            let bytes = match &signer {
+                Some(d) => encode_signed(d, h, msg),
+                None => encode_v2(h, msg),
+            };
             log_frame(&self.tlog, &bytes);
             enqueue(&link, dest, Arc::new(bytes));
         }
@@ -488,6 +525,7 @@ impl LinkHub {
             invalid_enums: get(&c.invalid_enums),
             dropped_out: get(&c.dropped_out),
             io_errors: get(&c.io_errors),
+            signature_rejects: get(&c.signature_rejects),
             peers,
         })
     }
