@@ -300,7 +300,9 @@ impl ParamTable {
             let v = if e.spec.kind.is_integer() {
                 toml::Value::Integer(e.value as i64)
             } else {
-                toml::Value::Float(e.value as f64)
+                // Through f32's shortest decimal form, so 0.1 is written as
+                // 0.1 and still reads back as the same f32.
+                toml::Value::Float(e.value.to_string().parse().unwrap_or(e.value as f64))
             };
             map.insert(e.spec.name.clone(), v);
         }
@@ -739,16 +741,16 @@ mod tests {
             .unwrap();
         assert_eq!(report, LoadReport::default());
         p.handle(gcs(), &set("MPC_HORIZON", 33.0));
-        p.handle(gcs(), &set("PLAN_W_SNAP", 0.25));
+        p.handle(gcs(), &set("PLAN_W_SNAP", 0.1));
         p.handle(gcs(), &set("LINK_TIMEOUT", 0.2)); // refused: not saved
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.contains("MPC_HORIZON = 33"), "{text}");
-        assert!(text.contains("PLAN_W_SNAP = 0.25"), "{text}");
+        assert!(text.contains("PLAN_W_SNAP = 0.1\n"), "{text}");
         let (p2, report) = ParamProtocol::new(sample(), 1, 1)
             .with_store(&path)
             .unwrap();
         assert_eq!(p2.get("MPC_HORIZON"), Some(33.0));
-        assert_eq!(p2.get("PLAN_W_SNAP"), Some(0.25));
+        assert_eq!(p2.get("PLAN_W_SNAP"), Some(0.1));
         assert_eq!(p2.get("LINK_TIMEOUT"), Some(1.5));
         assert_eq!(report.applied.len(), 4);
         std::fs::remove_file(&path).unwrap();
