@@ -1566,6 +1566,56 @@ mod tests {
     }
 
     #[test]
+    fn same_sender_may_restart_and_downloads_keep_their_snapshot() {
+        let mut p = proto();
+        let (a, b) = (gcs(1), gcs(2));
+        upload(&mut p, a, 3);
+        // b starts a download of the 3-item mission...
+        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        });
+        p.handle(Duration::ZERO, b, &list);
+        // ...a restarts an upload midway (its COUNT is repeated) and
+        // replaces the mission with 2 items.
+        p.handle(Duration::ZERO, a, &mission_count(2));
+        p.handle(Duration::ZERO, a, &item_msg(0));
+        let out = p.handle(Duration::ZERO, a, &mission_count(2));
+        assert_eq!(requested(&out), vec![0], "a repeated COUNT starts over");
+        upload(&mut p, a, 2);
+        assert_eq!(p.mission().len(), 2);
+        // b still gets item 2 of the mission it started downloading.
+        let out = p.handle(
+            Duration::ZERO,
+            b,
+            &MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq: 2,
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            }),
+        );
+        assert!(matches!(out.send[0].msg, MavMessage::MISSION_ITEM_INT(ref d) if d.seq == 2));
+        // Once b's download is forgotten (idle), requests see the new mission.
+        p.poll(Duration::from_secs(60));
+        let out = p.handle(
+            Duration::from_secs(60),
+            b,
+            &MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq: 2,
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            }),
+        );
+        assert_eq!(
+            acks(&out)[0].0,
+            MavMissionResult::MAV_MISSION_INVALID_SEQUENCE
+        );
+    }
+
+    #[test]
     fn set_mission_refuses_unrepresentable_items() {
         let mut p = proto();
         let mut bad = item(1);
