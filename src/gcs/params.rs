@@ -482,7 +482,7 @@ impl ParamProtocol {
                     out.push(from, self.not_found(from, &name, -1));
                     return out;
                 };
-                match self.table.set(&name, d.param_value) {
+                let refusal = match self.table.set(&name, d.param_value) {
                     Ok(old) => {
                         if old != d.param_value {
                             if let Some(path) = &self.store {
@@ -497,27 +497,26 @@ impl ParamProtocol {
                             name,
                             value: d.param_value,
                         });
+                        None
                     }
-                    Err(e) => {
-                        let reason = e.to_string();
-                        self.text_id = self.text_id.wrapping_add(1).max(1);
-                        for m in
-                            status_text(MavSeverity::MAV_SEVERITY_WARNING, &reason, self.text_id)
-                        {
-                            out.push(from, m);
-                        }
-                        out.events.push(ParamEvent::Refused {
-                            from,
-                            name,
-                            value: d.param_value,
-                            reason,
-                        });
-                    }
-                }
+                    Err(e) => Some((name, e.to_string())),
+                };
                 // Always answer with the value now in force (the old one
                 // after a refusal): that is how a GCS learns the outcome.
                 if let Some(m) = self.param_value(index) {
                     out.push(from, m);
+                }
+                if let Some((name, reason)) = refusal {
+                    self.text_id = self.text_id.wrapping_add(1).max(1);
+                    for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, &reason, self.text_id) {
+                        out.push(from, m);
+                    }
+                    out.events.push(ParamEvent::Refused {
+                        from,
+                        name,
+                        value: d.param_value,
+                        reason,
+                    });
                 }
             }
             _ => {}
@@ -714,6 +713,10 @@ mod tests {
             let out = p.handle(gcs(), &set(name, bad));
             let v = values(&out);
             assert_eq!(v.len(), 1);
+            assert!(
+                matches!(out.send[0].msg, MavMessage::PARAM_VALUE(_)),
+                "the answer comes first"
+            );
             assert_eq!((v[0].0.as_str(), v[0].1), (name, old), "{name} = {bad}");
             assert!(matches!(&out.events[..], [ParamEvent::Refused { .. }]));
             assert!(out
