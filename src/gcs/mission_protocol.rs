@@ -311,6 +311,34 @@ impl MissionProtocol {
             {
                 self.on_set_current(from, d.seq, &mut out)
             }
+            // Partial transfers are not supported: say so rather than let
+            // the sender time out.
+            MavMessage::MISSION_WRITE_PARTIAL_LIST(d)
+                if self.for_us(d.target_system, d.target_component) =>
+            {
+                out.push(
+                    from,
+                    ack(
+                        from,
+                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                        d.mission_type,
+                        0,
+                    ),
+                )
+            }
+            MavMessage::MISSION_REQUEST_PARTIAL_LIST(d)
+                if self.for_us(d.target_system, d.target_component) =>
+            {
+                out.push(
+                    from,
+                    ack(
+                        from,
+                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+                        d.mission_type,
+                        0,
+                    ),
+                )
+            }
             _ => {}
         }
         out
@@ -1504,6 +1532,20 @@ mod tests {
             );
         }
         assert!(!p.upload_in_progress());
+        let out = p.handle(
+            Duration::ZERO,
+            g,
+            &MavMessage::MISSION_WRITE_PARTIAL_LIST(
+                mavlink::dialects::common::MISSION_WRITE_PARTIAL_LIST_DATA {
+                    start_index: 1,
+                    end_index: 2,
+                    target_system: 1,
+                    target_component: 1,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                },
+            ),
+        );
+        assert_eq!(acks(&out)[0].0, MavMissionResult::MAV_MISSION_UNSUPPORTED);
     }
 
     #[test]
