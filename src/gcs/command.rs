@@ -1,0 +1,386 @@
+//! COMMAND_LONG / COMMAND_INT retry de-duplication.
+//!
+//! Senders repeat a command until they see its COMMAND_ACK, raising
+//! COMMAND_LONG's `confirmation` on each retry. Acting twice on a retry
+//! (taking off twice, restarting a mission) is a bug, so the last executed
+//! command of each sender is remembered with its ACK: a retry gets the
+//! same ACK again without being acted on. COMMAND_INT has no
+//! `confirmation`; an identical COMMAND_INT from the same sender within
+//! the retry window counts as a retry.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use mavlink::dialects::common::{COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA};
+use mavlink::MavHeader;
+
+use super::Remote;
+use crate::link::frame::{crc_extra, encode_v2_raw};
+use crate::link::RawFrame;
+
+const COMMAND_INT_ID: u32 = 75;
+const COMMAND_LONG_ID: u32 = 76;
+const COMMAND_ACK_ID: u32 = 77;
+/// MAV_RESULT_UNSUPPORTED.
+pub const RESULT_UNSUPPORTED: u8 = 3;
+
+/// A COMMAND_LONG / COMMAND_INT the dialect could not parse (an unknown
+/// MAV_CMD): enough of it to answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RawCommand {
+    pub command: u16,
+    pub target_system: u8,
+    pub target_component: u8,
+}
+
+impl RawCommand {
+    /// Read the command id and target from an unparsed COMMAND_LONG or
+    /// COMMAND_INT (both keep them at the same payload offsets).
+    pub fn of(raw: &RawFrame) -> Option<RawCommand> {
+        if raw.msg_id != COMMAND_LONG_ID && raw.msg_id != COMMAND_INT_ID {
+            return None;
+        }
+        let p = raw.padded_payload(35);
+        Some(RawCommand {
+            command: u16::from_le_bytes([p[28], p[29]]),
+            target_system: p[30],
+            target_component: p[31],
+        })
+    }
+}
+
+/// A COMMAND_ACK frame for a command id the dialect cannot name (so
+/// `MavMessage::COMMAND_ACK` cannot carry it): every command gets an ACK,
+/// unknown ones MAV_RESULT_UNSUPPORTED. `header` is ours, with the link's
+/// sequence number.
+pub fn raw_command_ack(header: MavHeader, command: u16, result: u8, to: Remote) -> Vec<u8> {
+    let mut payload = [0u8; 10];
+    payload[0..2].copy_from_slice(&command.to_le_bytes());
+    payload[2] = result;
+    payload[8] = to.system_id;
+    payload[9] = to.component_id;
+    encode_v2_raw(header, COMMAND_ACK_ID, crc_extra(COMMAND_ACK_ID), &payload)
+}
+
+/// What a command is, for comparing a retry with the original.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CommandKey {
+    pub command: u16,
+    /// Bit patterns of the parameters (so NaN compares equal to NaN), plus
+    /// the frame for COMMAND_INT.
+    params: [u32; 7],
+    frame: u8,
+    int: bool,
+}
+
+impl CommandKey {
+    pub fn of_long(c: &COMMAND_LONG_DATA) -> Self {
+        Self {
+            command: c.command as u16,
+            params: [
+                c.param1.to_bits(),
+                c.param2.to_bits(),
+                c.param3.to_bits(),
+                c.param4.to_bits(),
+                c.param5.to_bits(),
+                c.param6.to_bits(),
+                c.param7.to_bits(),
+            ],
+            frame: 0,
+            int: false,
+        }
+    }
+
+    pub fn of_int(c: &COMMAND_INT_DATA) -> Self {
+        Self {
+            command: c.command as u16,
+            params: [
+                c.param1.to_bits(),
+                c.param2.to_bits(),
+                c.param3.to_bits(),
+                c.param4.to_bits(),
+                c.x as u32,
+                c.y as u32,
+                c.z.to_bits(),
+            ],
+            frame: c.frame as u8,
+            int: true,
+        }
+    }
+}
+
+/// What to do with a command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandCheck {
+    /// New: act on it, then [`CommandDedup::record`] its ACK.
+    Execute,
+    /// A retry of the command already executed: send this ACK again.
+    Repeat(COMMAND_ACK_DATA),
+    /// A retry of a command still being executed (no ACK recorded yet):
+    /// do nothing now.
+    InProgress,
+}
+
+#[derive(Debug, Clone)]
+struct Last {
+    key: CommandKey,
+    confirmation: u8,
+    at: Duration,
+    ack: Option<COMMAND_ACK_DATA>,
+}
+
+/// The last command of each sender.
+#[derive(Debug, Clone)]
+pub struct CommandDedup {
+    window: Duration,
+    last: HashMap<Remote, Last>,
+}
+
+impl Default for CommandDedup {
+    /// MAVSDK and QGC retry within about a second, three to five times.
+    fn default() -> Self {
+        Self::new(Duration::from_secs(5))
+    }
+}
+
+impl CommandDedup {
+    /// `window`: how long after the original a repeat still counts as a
+    /// retry.
+    pub fn new(window: Duration) -> Self {
+        Self {
+            window,
+            last: HashMap::new(),
+        }
+    }
+
+    /// Classify a COMMAND_LONG. A retry has the same command and
+    /// parameters and a higher `confirmation` than the one executed;
+    /// `confirmation` 0 is always a fresh command.
+    pub fn check_long(
+        &mut self,
+        now: Duration,
+        from: Remote,
+        c: &COMMAND_LONG_DATA,
+    ) -> CommandCheck {
+        let key = CommandKey::of_long(c);
+        let retry = self.last.get(&from).is_some_and(|l| {
+            l.key == key
+                && c.confirmation > l.confirmation
+                && now.saturating_sub(l.at) <= self.window
+        });
+        self.classify(now, from, key, c.confirmation, retry)
+    }
+
+    /// Classify a COMMAND_INT (no `confirmation`: an identical command
+    /// within the window is a retry).
+    pub fn check_int(&mut self, now: Duration, from: Remote, c: &COMMAND_INT_DATA) -> CommandCheck {
+        let key = CommandKey::of_int(c);
+        let retry = self
+            .last
+            .get(&from)
+            .is_some_and(|l| l.key == key && now.saturating_sub(l.at) <= self.window);
+        self.classify(now, from, key, 0, retry)
+    }
+
+    fn classify(
+        &mut self,
+        now: Duration,
+        from: Remote,
+        key: CommandKey,
+        confirmation: u8,
+        retry: bool,
+    ) -> CommandCheck {
+        if retry {
+            let l = self.last.get_mut(&from).expect("checked above");
+            l.confirmation = l.confirmation.max(confirmation);
+            return match &l.ack {
+                Some(a) => CommandCheck::Repeat(a.clone()),
+                None => CommandCheck::InProgress,
+            };
+        }
+        self.last.insert(
+            from,
+            Last {
+                key,
+                confirmation,
+                at: now,
+                ack: None,
+            },
+        );
+        CommandCheck::Execute
+    }
+
+    /// Remember the ACK sent for the command `from` last had executed.
+    pub fn record(&mut self, from: Remote, ack: COMMAND_ACK_DATA) {
+        if let Some(l) = self.last.get_mut(&from) {
+            if l.key.command == ack.command as u16 {
+                l.ack = Some(ack);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::{LinkId, PeerId};
+    use mavlink::dialects::common::{MavCmd, MavFrame, MavResult};
+
+    fn gcs(n: u32) -> Remote {
+        Remote {
+            peer: PeerId {
+                link: LinkId(0),
+                index: n,
+            },
+            system_id: 255,
+            component_id: 190,
+        }
+    }
+
+    fn takeoff(confirmation: u8, alt: f32) -> COMMAND_LONG_DATA {
+        COMMAND_LONG_DATA {
+            param7: alt,
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            target_system: 1,
+            target_component: 1,
+            confirmation,
+            ..Default::default()
+        }
+    }
+
+    fn ack(result: MavResult) -> COMMAND_ACK_DATA {
+        COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            result,
+            target_system: 255,
+            target_component: 190,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn retries_with_rising_confirmation_are_answered_not_executed() {
+        let mut d = CommandDedup::default();
+        let g = gcs(0);
+        let t = Duration::from_millis;
+        assert_eq!(
+            d.check_long(t(0), g, &takeoff(0, 5.0)),
+            CommandCheck::Execute
+        );
+        // A retry before the ACK is recorded: in progress, not executed.
+        assert_eq!(
+            d.check_long(t(100), g, &takeoff(1, 5.0)),
+            CommandCheck::InProgress
+        );
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(t(200), g, &takeoff(2, 5.0)),
+            CommandCheck::Repeat(ack(MavResult::MAV_RESULT_ACCEPTED))
+        );
+        // Confirmation 0 is a fresh command by definition (the user asked
+        // again), even with the same parameters.
+        assert_eq!(
+            d.check_long(t(300), g, &takeoff(0, 5.0)),
+            CommandCheck::Execute
+        );
+        // Different parameters: a new command.
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(t(400), g, &takeoff(1, 8.0)),
+            CommandCheck::Execute
+        );
+        // Another sender with the same command is independent.
+        assert_eq!(
+            d.check_long(t(400), gcs(1), &takeoff(1, 8.0)),
+            CommandCheck::Execute
+        );
+    }
+
+    #[test]
+    fn unknown_commands_get_an_unsupported_ack() {
+        use crate::link::frame::{parse_datagram, Parsed};
+        use mavlink::MavlinkVersion;
+        // COMMAND_LONG for MAV_CMD 60001, unknown to the dialect.
+        let mut payload = vec![0u8; 33];
+        payload[28..30].copy_from_slice(&60001u16.to_le_bytes());
+        payload[30] = 1;
+        payload[31] = 0;
+        let frame = encode_v2_raw(
+            MavHeader::default(),
+            COMMAND_LONG_ID,
+            crc_extra(COMMAND_LONG_ID),
+            &payload,
+        );
+        let Parsed::Frame(f) = parse_datagram(&frame).remove(0) else {
+            panic!()
+        };
+        let raw = f.msg.unwrap_err();
+        let cmd = RawCommand::of(&raw).unwrap();
+        assert_eq!(
+            cmd,
+            RawCommand {
+                command: 60001,
+                target_system: 1,
+                target_component: 0
+            }
+        );
+        let ack = raw_command_ack(
+            MavHeader {
+                system_id: 1,
+                component_id: 1,
+                sequence: 4,
+            },
+            cmd.command,
+            RESULT_UNSUPPORTED,
+            gcs(0),
+        );
+        let Parsed::Frame(a) = parse_datagram(&ack).remove(0) else {
+            panic!("ACK frame must pass its own CRC")
+        };
+        assert_eq!(a.msg_id, COMMAND_ACK_ID);
+        assert_eq!(a.version, MavlinkVersion::V2);
+        let p = a.msg.unwrap_err().padded_payload(10);
+        assert_eq!(u16::from_le_bytes([p[0], p[1]]), 60001);
+        assert_eq!((p[2], p[8], p[9]), (RESULT_UNSUPPORTED, 255, 190));
+    }
+
+    #[test]
+    fn retry_after_the_window_executes() {
+        let mut d = CommandDedup::new(Duration::from_secs(2));
+        let g = gcs(0);
+        d.check_long(Duration::ZERO, g, &takeoff(0, 5.0));
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            d.check_long(Duration::from_secs(3), g, &takeoff(1, 5.0)),
+            CommandCheck::Execute
+        );
+    }
+
+    #[test]
+    fn identical_command_int_within_the_window_is_a_retry() {
+        let mut d = CommandDedup::new(Duration::from_secs(2));
+        let g = gcs(0);
+        let c = COMMAND_INT_DATA {
+            x: 473_977_420,
+            y: 85_455_940,
+            z: 20.0,
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        };
+        assert_eq!(d.check_int(Duration::ZERO, g, &c), CommandCheck::Execute);
+        d.record(g, ack(MavResult::MAV_RESULT_DENIED));
+        assert_eq!(
+            d.check_int(Duration::from_secs(1), g, &c),
+            CommandCheck::Repeat(ack(MavResult::MAV_RESULT_DENIED))
+        );
+        let mut moved = c.clone();
+        moved.x += 1;
+        assert_eq!(
+            d.check_int(Duration::from_secs(1), g, &moved),
+            CommandCheck::Execute
+        );
+    }
+}
