@@ -597,7 +597,6 @@ mod regression {
             ..PlannerConfig::default()
         };
         let p = plan(&v, &s, &legs, &cfg).unwrap();
-        eprintln!("STATS {:?}", p.stats);
         assert!(p.report.corridors.iter().all(|c| c.violations == 0));
     }
 }

@@ -641,6 +641,11 @@ fn candidates(setup: &Setup, durations: &[f64]) -> Vec<Ineq> {
             }
         }
     }
+    if arm_is_constant(setup) {
+        // The arm's solution is known and inside its bounds (see `solve`):
+        // its rows would only add rounds for solver-tolerance noise.
+        out.retain(|c| !matches!(c.limit, Limit::ArmRange | Limit::ArmRate));
+    }
     out
 }
 

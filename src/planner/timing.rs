@@ -11,7 +11,7 @@
 
 use super::error::PlanError;
 use super::qp::Setup;
-use super::{evaluate, refusals, to_plan_error, Counts, Plan};
+use super::{evaluate, refusals, to_plan_error, Counts, Plan, PlannerConfig};
 
 /// Rest-to-rest time over `d` with speed `v` and acceleration `a` (trapezoid).
 fn trapezoid(d: f64, v: f64, a: f64) -> f64 {
@@ -50,7 +50,22 @@ fn initial(setup: &Setup) -> Vec<f64> {
         .collect()
 }
 
-pub(crate) fn allocate(setup: &Setup) -> Result<Plan, PlanError> {
+pub(crate) fn allocate(fine: &Setup) -> Result<Plan, PlanError> {
+    // Search on a coarser grid (cheaper verification, fewer sampled rows),
+    // then confirm the result on the configured one.
+    let coarse_cfg = PlannerConfig {
+        verify_step: fine.cfg.verify_step.max(SEARCH_STEP),
+        export_qp: false,
+        ..fine.cfg.clone()
+    };
+    let coarse = Setup {
+        vehicle: fine.vehicle,
+        start: fine.start,
+        legs: fine.legs.clone(),
+        cfg: &coarse_cfg,
+        degree: fine.degree,
+    };
+    let setup = &coarse;
     let free: Vec<bool> = setup.legs.iter().map(|g| g.duration.is_none()).collect();
     let base = initial(setup);
     let mut search = Search {
@@ -79,8 +94,8 @@ pub(crate) fn allocate(setup: &Setup) -> Result<Plan, PlanError> {
         }
         hi *= 1.2;
     };
-    let Some((mut best_plan, mut best_factor)) = best.take() else {
-        return search.fail(hi);
+    let Some((_, mut best_factor)) = best.take() else {
+        return search.fail(fine, hi);
     };
     let mut best_t = scaled(hi);
     let mut lo = if search.evaluations == 1 {
@@ -91,9 +106,8 @@ pub(crate) fn allocate(setup: &Setup) -> Result<Plan, PlanError> {
     for _ in 0..BISECTIONS {
         let mid = 0.5 * (lo + hi);
         match search.feasible(&scaled(mid)) {
-            Some((p, f)) => {
+            Some((_, f)) => {
                 hi = mid;
-                best_plan = p;
                 best_factor = f;
                 best_t = scaled(mid);
             }
@@ -114,8 +128,7 @@ pub(crate) fn allocate(setup: &Setup) -> Result<Plan, PlanError> {
                 let mut t = best_t.clone();
                 t[i] *= step;
                 match search.feasible(&t) {
-                    Some((p, f)) => {
-                        best_plan = p;
+                    Some((_, f)) => {
                         best_factor = f;
                         best_t = t;
                     }
@@ -124,11 +137,51 @@ pub(crate) fn allocate(setup: &Setup) -> Result<Plan, PlanError> {
             }
         }
     }
-    best_plan.stats.qp_solves = search.counts.solves;
-    best_plan.stats.solve_time_ms = search.counts.solve_ms;
-    Ok(best_plan)
+    confirm(fine, &free, best_t, &mut search.counts)
 }
 
+/// The coarse search's durations on the configured grid; a leg that now
+/// breaks a limit between the coarse points is stretched a little.
+fn confirm(
+    fine: &Setup,
+    free: &[bool],
+    mut t: Vec<f64>,
+    counts: &mut Counts,
+) -> Result<Plan, PlanError> {
+    let mut reason = String::new();
+    for _ in 0..8 {
+        match evaluate(fine, &t, true, counts) {
+            Ok((mut p, _)) if p.report.violations.is_empty() => {
+                p.stats.qp_solves = counts.solves;
+                p.stats.solve_time_ms = counts.solve_ms;
+                return Ok(p);
+            }
+            Ok((p, _)) => {
+                reason = p.report.violations[0].to_string();
+                for v in &p.report.violations {
+                    if free[v.leg] {
+                        t[v.leg] *= 1.01;
+                    }
+                }
+            }
+            Err(e) => {
+                reason = to_plan_error(fine, e).to_string();
+                t.iter_mut()
+                    .zip(free)
+                    .filter(|(_, f)| **f)
+                    .for_each(|(x, _)| *x *= 1.01);
+            }
+        }
+    }
+    Err(PlanError::TimingNotFound {
+        iterations: counts.solves,
+        last: reason,
+    })
+}
+
+/// Verification grid of the search, s (the result is confirmed on the
+/// configured grid).
+const SEARCH_STEP: f64 = 5e-3;
 /// Evaluations in the growth part of phase 1 before giving up.
 const PHASE1_GROWTH: usize = 12;
 /// Bisection steps on the common factor.
@@ -166,12 +219,18 @@ impl Search<'_, '_> {
         }
     }
 
-    fn fail(self, lambda: f64) -> Result<Plan, PlanError> {
-        let setup = self.setup;
-        match self.last {
+    fn fail(mut self, fine: &Setup, lambda: f64) -> Result<Plan, PlanError> {
+        let last = self.last.take().and_then(|p| {
+            // Report on the configured grid.
+            let t: Vec<f64> = p.legs.iter().map(|l| l.t_end - l.t_start).collect();
+            evaluate(fine, &t, true, &mut self.counts)
+                .ok()
+                .map(|(p, _)| p)
+        });
+        match last {
             // With ignore_dynamics a plan that only breaks dynamic limits is
             // still returned, its breaches reported.
-            Some(mut p) if refusals(setup, &p.report).is_empty() => {
+            Some(mut p) if refusals(fine, &p.report).is_empty() => {
                 p.stats.qp_solves = self.counts.solves;
                 p.stats.solve_time_ms = self.counts.solve_ms;
                 Ok(p)

@@ -20,6 +20,8 @@ pub(crate) struct PolySeg {
     orders: usize,
     /// coef[((dim · (orders+1)) + order) · np1 + j]
     coef: Vec<f64>,
+    /// The same, transposed: coef_t[j · 4(orders+1) + (dim · (orders+1) + order)].
+    coef_t: Vec<f64>,
 }
 
 impl PolySeg {
@@ -41,12 +43,34 @@ impl PolySeg {
                 }
             }
         }
+        let p = 4 * orders;
+        let mut coef_t = vec![0.0; p * np1];
+        for q in 0..p {
+            for j in 0..np1 {
+                coef_t[j * p + q] = coef[q * np1 + j];
+            }
+        }
         Self {
             t0,
             duration,
             np1,
             orders,
             coef,
+            coef_t,
+        }
+    }
+
+    /// Every (dim, order) value at s at once, `out[dim · (max_order+1) +
+    /// order]`: one Horner pass over all tables, so the multiply-add chains
+    /// run side by side instead of one after another.
+    pub fn values_into(&self, s: f64, out: &mut [f64]) {
+        let p = 4 * self.orders;
+        out[..p].iter_mut().for_each(|o| *o = 0.0);
+        for j in (0..self.np1).rev() {
+            let c = &self.coef_t[j * p..][..p];
+            for (o, &cj) in out[..p].iter_mut().zip(c) {
+                *o = *o * s + cj;
+            }
         }
     }
 
@@ -148,6 +172,7 @@ pub(crate) fn verify(
         times.push(total);
     }
     let mut seg = 0;
+    let mut buf = [0.0; 20];
     for &t in &times {
         while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
             seg += 1;
@@ -156,7 +181,8 @@ pub(crate) fn verify(
         let leg = leg_of_segment[seg];
         let g = &setup.legs[leg];
         let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
-        let d = |dim: usize, k: usize| p.value(dim, k, s);
+        p.values_into(s, &mut buf);
+        let d = |dim: usize, k: usize| buf[dim * 5 + k];
         let pos: [Vector3<f64>; 5] =
             std::array::from_fn(|k| Vector3::new(d(0, k), d(1, k), d(2, k)));
         let arm = [d(3, 0), d(3, 1), d(3, 2)];
