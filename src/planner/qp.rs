@@ -143,14 +143,18 @@ pub(crate) fn solve(
     let eqs = equalities(setup, durations);
     let mut cands = candidates(setup, durations);
     let mut sampled = std::collections::HashSet::new();
-    // Start with the corridor rows, and with a corridor anywhere also the
-    // arm's lower bounds (the arm shrinks towards them): saves a round.
-    let any_corridor = setup.legs.iter().any(|g| g.corridor.is_some());
+    // Start with the corridor rows, and on corridor legs and their
+    // neighbours also the arm's lower bounds (the arm shrinks towards them
+    // there): saves a round without bloating long missions.
+    let near_corridor = |leg: usize| {
+        (leg.saturating_sub(1)..=(leg + 1).min(setup.legs.len() - 1))
+            .any(|i| setup.legs[i].corridor.is_some())
+    };
     let mut active: Vec<bool> = cands
         .iter()
         .map(|c| {
             c.limit == Limit::Corridor
-                || (any_corridor && c.limit == Limit::ArmRange && c.row.entries[0].1 < 0.0)
+                || (c.limit == Limit::ArmRange && c.row.entries[0].1 < 0.0 && near_corridor(c.leg))
         })
         .collect();
     let p = hessian(setup, durations);
