@@ -9,12 +9,16 @@
 //!   validation and the interpreted [`mission::Mission`].
 //! - [`planner`]: the morph-aware minimum-snap planner (Bernstein QP solved
 //!   with Clarabel), time allocation and the feasibility report.
+//! - [`control`]: the dual-loop augmented MPC (position LTI, attitude LPV in
+//!   the arm length) with flatness feed-forward, its dense QP solver, the
+//!   allocation through B(l) and the arm servo command.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
 //! is `morphlink-sim`.
 
+pub mod control;
 pub mod mission;
 pub mod planner;
 pub mod qp_json;

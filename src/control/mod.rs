@@ -1,0 +1,830 @@
+//! The dual-loop augmented MPC of seed §2.3 with flatness feed-forward.
+//!
+//! # Structure
+//! - **Feed-forward.** At every instant the plan's flat output
+//!   (`Trajectory::flat_output`) gives, through `FlatState::from_flat`, the
+//!   attitude, body rates, thrust and torques that fly the plan exactly. The
+//!   MPCs only correct deviations around that feed-forward.
+//! - **Position loop** (LTI, seed eq. 19), every `attitude_rate / position_rate`
+//!   calls. State: the position and velocity error rotated into the heading
+//!   frame (forward, right, down of the planned yaw); inputs: corrections
+//!   `δφ, δθ, δT` to the feed-forward roll, pitch and thrust. Linearized about
+//!   hover, as the seed does: `ë_fwd = −g·δθ`, `ë_right = g·δφ`,
+//!   `ë_down = −δT/m`. About the reference instead of hover these gains carry
+//!   cos-of-tilt factors (within 5 % below 18° of tilt); keeping the hover
+//!   Jacobian keeps the loop LTI, so its prediction matrices and Hessian
+//!   factor are computed once, and the embedded integrator absorbs the rest.
+//! - **Attitude loop** (LPV, seed eq. 20), every call. State: the rotation
+//!   error to the attitude target `log(R_tᵀR)` in body axes and the body-rate
+//!   error to the feed-forward rates; inputs: torque corrections `δτ` to the
+//!   feed-forward torques (which already hold `ω×Iω` and `İ(l)ω`). The input
+//!   matrix `diag(1/I(l))` is rebuilt from the measured arm length at every
+//!   step (H, M and its factor follow), and so are the torque bounds
+//!   `Effectiveness::torque_limits(T)` of `B(l)` (seed Fig. 7b).
+//! - **Constraints hold on the totals** (feed-forward + correction): the
+//!   bounds handed to the QP are the physical ones minus the feed-forward at
+//!   each step of the control horizon, and the move bounds minus the
+//!   feed-forward's own change. Position loop: `|φ|, |θ| ≤ tilt_max`,
+//!   `T ∈ vehicle.thrust_range()` (the motors' real range, not the seed's
+//!   unreachable [0, 2mg]), `|Δφ|, |Δθ| ≤ 0.6·tilt_max`, `|ΔT| ≤ 0.6·mg` per
+//!   position step. Attitude loop: `|τᵢ| ≤ torque_limits(T)ᵢ` at the current
+//!   arm length and `|Δτᵢ| ≤ torque_step_fraction·torque_limits(T)ᵢ` per
+//!   attitude step (the seed moves both with `l`, Fig. 7b, 7c).
+//! - **QP.** Each step solves the condensed ΔU problem (9 variables, 36
+//!   rows for nu = 3) with the dense dual active-set solver in [`qp`]; an
+//!   infeasible or failed QP applies the saturated unconstrained move and is
+//!   counted ([`Controller::fallback_count`]), never a panic.
+//! - **Allocation.** Thrust and torques go to squared motor speeds through
+//!   `B(l)⁻¹` with `Effectiveness::allocate`: thrust is kept first, then roll
+//!   and pitch (each on its own motor pair), and yaw gets what margin is
+//!   left; then the speed limits.
+//! - **Arm.** The servo angle comes from the plan's `l, l̇, l̈` through the
+//!   inverse of seed eq. 8 (`ArmServo::command`), then the servo's slew limit.
+//!
+//! # Rates
+//! Defaults 50 Hz (position) and 250 Hz (attitude). The attitude loop must
+//! be several times faster than the position loop it serves and slower than
+//! what the motors follow: a 15 ms motor lag allows ~20 rad/s of attitude
+//! bandwidth, which at 250 Hz is 12 samples per closed-loop time constant and
+//! keeps ny = 20 covering 80 ms, the motor-plus-attitude settling time. At
+//! 50 Hz the position horizon ny = 20 spans 0.4 s, a little over one
+//! closed-loop time constant of the ~3 rad/s position loop. The position loop
+//! has to run at an integer fraction of the attitude rate.
+
+pub mod median;
+pub mod mpc;
+pub mod qp;
+
+use crate::planner::trajectory::Trajectory;
+use median::MedianFilter;
+use morphlink_vehicle::{frames, ArmServo, FlatState, Vehicle};
+use mpc::{AugmentedMpc, MoveBounds, MpcError};
+use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
+use qp::QpStatus;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// What leaves the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputMode {
+    /// Both loops run here: motor speeds and the servo go out every
+    /// attitude step.
+    #[default]
+    Direct,
+    /// Only the position loop runs here: attitude target and thrust go out,
+    /// the flight controller's own attitude controller flies.
+    Attitude,
+}
+
+/// MPC weights of one loop (per axis).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopWeights {
+    /// Weights of the outputs in `(Rs − Y)ᵀQ̄(Rs − Y)`, per predicted step.
+    /// Position loop: forward, right, down error (1/m²). Attitude loop:
+    /// roll, pitch, yaw error (1/rad²).
+    pub output: [f64; 3],
+    /// Weights of the moves in `ΔUᵀW̄ΔU`, per move. Position loop: Δφ, Δθ
+    /// (1/rad²), ΔT (1/N²). Attitude loop: Δτ1..3 (1/(N·m)²).
+    pub moves: [f64; 3],
+}
+
+/// Controller settings. `Default` is the tuned configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    pub position_rate_hz: f64,
+    pub attitude_rate_hz: f64,
+    /// Prediction horizon (steps), both loops.
+    pub ny: usize,
+    /// Control horizon (moves), both loops.
+    pub nu: usize,
+    pub position_weights: LoopWeights,
+    pub attitude_weights: LoopWeights,
+    /// Odd median window applied to each loop's inputs (seed Fig. 6); `None`
+    /// = off. Costs `(w − 1)/2` samples of delay per loop.
+    pub median_filter: Option<usize>,
+    pub mode: OutputMode,
+    /// |Δτᵢ| per attitude step as a fraction of that step's torque bound.
+    pub torque_step_fraction: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            position_rate_hz: 50.0,
+            attitude_rate_hz: 250.0,
+            ny: 20,
+            nu: 3,
+            position_weights: LoopWeights {
+                output: [40.0, 40.0, 40.0],
+                moves: [1.0, 1.0, 0.02],
+            },
+            attitude_weights: LoopWeights {
+                output: [400.0, 400.0, 100.0],
+                moves: [50.0, 50.0, 200.0],
+            },
+            median_filter: None,
+            mode: OutputMode::Direct,
+            torque_step_fraction: 0.6,
+        }
+    }
+}
+
+/// Why a controller could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("{name} must be finite and > 0 (got {value})")]
+    Rate { name: &'static str, value: f64 },
+    #[error("attitude rate {attitude} Hz must be an integer multiple of the position rate {position} Hz")]
+    RateRatio { attitude: f64, position: f64 },
+    #[error("median window must be odd and in 1..=63 (got {0})")]
+    MedianWindow(usize),
+    #[error("torque_step_fraction must be in (0, 1] (got {0})")]
+    TorqueStep(f64),
+    #[error(transparent)]
+    Mpc(#[from] MpcError),
+}
+
+impl ControlConfig {
+    /// Check the settings; returns the number of attitude steps per
+    /// position step.
+    pub fn validate(&self) -> Result<usize, ControlError> {
+        for (name, value) in [
+            ("position_rate_hz", self.position_rate_hz),
+            ("attitude_rate_hz", self.attitude_rate_hz),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ControlError::Rate { name, value });
+            }
+        }
+        let ratio = self.attitude_rate_hz / self.position_rate_hz;
+        let k = ratio.round();
+        if k < 1.0 || (ratio - k).abs() > 1e-9 * ratio {
+            return Err(ControlError::RateRatio {
+                attitude: self.attitude_rate_hz,
+                position: self.position_rate_hz,
+            });
+        }
+        if let Some(w) = self.median_filter {
+            if w % 2 == 0 || w == 0 || w > 63 {
+                return Err(ControlError::MedianWindow(w));
+            }
+        }
+        if !(self.torque_step_fraction > 0.0 && self.torque_step_fraction <= 1.0) {
+            return Err(ControlError::TorqueStep(self.torque_step_fraction));
+        }
+        if self.nu == 0 || self.nu > self.ny {
+            return Err(MpcError::Horizon {
+                ny: self.ny,
+                nu: self.nu,
+            }
+            .into());
+        }
+        Ok(k as usize)
+    }
+}
+
+/// The state estimate the controller acts on (world NED, body FRD).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    pub t: f64,
+    pub pos: Vector3<f64>,
+    pub vel: Vector3<f64>,
+    /// Body → world (MAVLink's NED → body quaternion).
+    pub attitude: UnitQuaternion<f64>,
+    pub body_rate: Vector3<f64>,
+    pub arm: f64,
+    pub arm_rate: f64,
+}
+
+impl Estimate {
+    pub fn is_finite(&self) -> bool {
+        self.pos
+            .iter()
+            .chain(self.vel.iter())
+            .chain(self.body_rate.iter())
+            .all(|v| v.is_finite())
+            && self.attitude.coords.iter().all(|v| v.is_finite())
+            && self.arm.is_finite()
+            && self.arm_rate.is_finite()
+            && self.t.is_finite()
+    }
+}
+
+/// One loop's last solve: totals, moves, bounds on the totals, QP outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopDiagnostics {
+    /// Total input applied (position: φ, θ, T; attitude: τ1..3).
+    pub u: [f64; 3],
+    /// Its change from the previous step of the loop.
+    pub du: [f64; 3],
+    pub u_min: [f64; 3],
+    pub u_max: [f64; 3],
+    pub du_min: [f64; 3],
+    pub du_max: [f64; 3],
+    pub status: QpStatus,
+    pub iterations: usize,
+    pub solve_time_s: f64,
+    pub fallback: bool,
+}
+
+impl LoopDiagnostics {
+    fn empty() -> Self {
+        Self {
+            u: [0.0; 3],
+            du: [0.0; 3],
+            u_min: [0.0; 3],
+            u_max: [0.0; 3],
+            du_min: [0.0; 3],
+            du_max: [0.0; 3],
+            status: QpStatus::Solved,
+            iterations: 0,
+            solve_time_s: 0.0,
+            fallback: false,
+        }
+    }
+
+    /// Worst violation of the bounds by `u` and `du` (0 inside).
+    pub fn violation(&self) -> (f64, f64) {
+        let mut vu: f64 = 0.0;
+        let mut vd: f64 = 0.0;
+        for i in 0..3 {
+            vu = vu
+                .max(self.u[i] - self.u_max[i])
+                .max(self.u_min[i] - self.u[i]);
+            vd = vd
+                .max(self.du[i] - self.du_max[i])
+                .max(self.du_min[i] - self.du[i]);
+        }
+        (vu, vd)
+    }
+}
+
+/// What happened in one controller step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepDiagnostics {
+    /// The position loop ran in this call.
+    pub position_updated: bool,
+    /// The position loop's last solve (held between its updates).
+    pub position: LoopDiagnostics,
+    /// The attitude loop's solve (`None` in `Attitude` mode).
+    pub attitude: Option<LoopDiagnostics>,
+    /// The plan's flat output mapped to a state (false: hover feed-forward
+    /// used because the flatness map was singular at this instant).
+    pub feedforward_ok: bool,
+    /// Feed-forward (plan) roll, pitch, yaw, rad.
+    pub reference_rpy: [f64; 3],
+    /// The attitude target (feed-forward + position correction), rad.
+    pub target_rpy: [f64; 3],
+    /// Rotation angle between the estimate and the attitude target, rad.
+    pub attitude_error: f64,
+    /// The allocation had to clip thrust or torques.
+    pub allocation_clipped: bool,
+    /// The estimate was not finite: the last outputs were held.
+    pub bad_estimate: bool,
+}
+
+/// The controller's commands for one attitude step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// Body → world attitude to fly (feed-forward + position correction).
+    pub attitude_target: UnitQuaternion<f64>,
+    /// Total thrust, N.
+    pub thrust: f64,
+    /// Body torques, N·m: the attitude MPC's in `Direct` mode, the
+    /// feed-forward's in `Attitude` mode (informational there).
+    pub torque: Vector3<f64>,
+    /// Motor speeds, rad/s, from the saturating allocation of `thrust` and
+    /// `torque` (in `Attitude` mode what the feed-forward implies; the FC
+    /// allocates itself).
+    pub motor_speed: [f64; 4],
+    /// Servo angle, rad.
+    pub servo_angle: f64,
+    pub diagnostics: StepDiagnostics,
+}
+
+/// Which loop's QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Loop {
+    Position,
+    Attitude,
+}
+
+/// Feed-forward at one instant.
+#[derive(Debug, Clone, Copy)]
+struct Feedforward {
+    pos: Vector3<f64>,
+    vel: Vector3<f64>,
+    roll: f64,
+    pitch: f64,
+    yaw: f64,
+    thrust: f64,
+    torque: Vector3<f64>,
+    body_rate: Vector3<f64>,
+    ok: bool,
+}
+
+/// The dual-loop controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    vehicle: Vehicle,
+    cfg: ControlConfig,
+    servo: ArmServo,
+    steps_per_position: usize,
+    dt_att: f64,
+    dt_pos: f64,
+    pos_mpc: AugmentedMpc,
+    att_mpc: AugmentedMpc,
+    calls: u64,
+    // Position loop memory.
+    pos_x_prev: Option<[f64; 6]>,
+    pos_correction: [f64; 3],
+    pos_applied: [f64; 3],
+    pos_diag: LoopDiagnostics,
+    pos_solve_time: f64,
+    // Attitude loop memory.
+    att_x_prev: Option<[f64; 6]>,
+    att_correction: [f64; 3],
+    att_applied: [f64; 3],
+    att_solve_time: f64,
+    servo_prev: Option<f64>,
+    pos_filter: Option<MedianFilter<3>>,
+    att_filter: Option<MedianFilter<3>>,
+    fallbacks: [u64; 2],
+    last_output: Option<ControlOutput>,
+}
+
+/// x = [e; ė] ⇒ x_a = [Δx; e] with Δe by the trapezoid of the rate errors.
+///
+/// For a double integrator under a zero-order hold the trapezoid
+/// `Δe = dt·(ė(k) + ė(k−1))/2` is exact, and it avoids differencing noisy
+/// position (or attitude) measurements, which would amplify their noise by
+/// 1/dt in the predicted velocity.
+fn augmented_state(x: &[f64; 6], prev: &[f64; 6], dt: f64) -> [f64; 9] {
+    let mut xa = [0.0; 9];
+    for i in 0..3 {
+        xa[i] = 0.5 * dt * (x[3 + i] + prev[3 + i]);
+        xa[3 + i] = x[3 + i] - prev[3 + i];
+        xa[6 + i] = x[i];
+    }
+    xa
+}
+
+fn double_integrator_model(gains: [f64; 3]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let mut a = DMatrix::zeros(6, 6);
+    let mut b = DMatrix::zeros(6, 3);
+    let mut c = DMatrix::zeros(3, 6);
+    for i in 0..3 {
+        a[(i, 3 + i)] = 1.0;
+        b[(3 + i, i)] = gains[i];
+        c[(i, i)] = 1.0;
+    }
+    (a, b, c)
+}
+
+/// Position loop input matrix columns (φ, θ, T) → (fwd, right, down) accelerations.
+fn position_input_matrix(v: &Vehicle) -> DMatrix<f64> {
+    let g = v.body.gravity;
+    let mut b = DMatrix::zeros(6, 3);
+    b[(4, 0)] = g; // roll right → accelerate right
+    b[(3, 1)] = -g; // pitch nose up → accelerate backward
+    b[(5, 2)] = -1.0 / v.body.mass; // more thrust → accelerate up (−down)
+    b
+}
+
+/// The attitude loop's input matrix at arm length `l`: [0; diag(1/I(l))].
+pub fn attitude_input_matrix(v: &Vehicle, l: f64) -> DMatrix<f64> {
+    let i = v.inertia_diag(l);
+    let mut b = DMatrix::zeros(6, 3);
+    for k in 0..3 {
+        b[(3 + k, k)] = 1.0 / i[k];
+    }
+    b
+}
+
+fn vee_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    Rotation3::from_matrix_unchecked(*r).scaled_axis()
+}
+
+impl Controller {
+    /// Build both loops for `vehicle`.
+    pub fn new(vehicle: &Vehicle, cfg: ControlConfig) -> Result<Self, ControlError> {
+        let k = cfg.validate()?;
+        let dt_att = 1.0 / cfg.attitude_rate_hz;
+        let dt_pos = k as f64 * dt_att;
+        let (a, _, c) = double_integrator_model([1.0; 3]);
+        let pos_mpc = AugmentedMpc::new(
+            a.clone(),
+            &position_input_matrix(vehicle),
+            c.clone(),
+            dt_pos,
+            cfg.ny,
+            cfg.nu,
+            &cfg.position_weights.output,
+            &cfg.position_weights.moves,
+        )?;
+        let att_mpc = AugmentedMpc::new(
+            a,
+            &attitude_input_matrix(vehicle, vehicle.arm.nominal),
+            c,
+            dt_att,
+            cfg.ny,
+            cfg.nu,
+            &cfg.attitude_weights.output,
+            &cfg.attitude_weights.moves,
+        )?;
+        let filt = cfg.median_filter.map(MedianFilter::<3>::new);
+        Ok(Self {
+            vehicle: vehicle.clone(),
+            servo: ArmServo::new(vehicle),
+            steps_per_position: k,
+            dt_att,
+            dt_pos,
+            pos_mpc,
+            att_mpc,
+            calls: 0,
+            pos_x_prev: None,
+            pos_correction: [0.0; 3],
+            pos_applied: [0.0; 3],
+            pos_diag: LoopDiagnostics::empty(),
+            pos_solve_time: 0.0,
+            att_x_prev: None,
+            att_correction: [0.0; 3],
+            att_applied: [0.0; 3],
+            att_solve_time: 0.0,
+            servo_prev: None,
+            pos_filter: filt.clone(),
+            att_filter: filt,
+            fallbacks: [0; 2],
+            last_output: None,
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &ControlConfig {
+        &self.cfg
+    }
+
+    /// Seconds between attitude steps (the rate `step` must be called at).
+    pub fn attitude_period(&self) -> f64 {
+        self.dt_att
+    }
+
+    /// Seconds between position steps.
+    pub fn position_period(&self) -> f64 {
+        self.dt_pos
+    }
+
+    /// QPs that failed and fell back to the saturated unconstrained move,
+    /// `(position, attitude)`.
+    pub fn fallback_count(&self) -> (u64, u64) {
+        (self.fallbacks[0], self.fallbacks[1])
+    }
+
+    /// The loop's MPC (prediction matrices, last problem).
+    pub fn mpc(&self, which: Loop) -> &AugmentedMpc {
+        match which {
+            Loop::Position => &self.pos_mpc,
+            Loop::Attitude => &self.att_mpc,
+        }
+    }
+
+    /// The last QP of a loop in the INTERFACES.md format (`--export-mpc-qp`);
+    /// `None` before that loop has run.
+    pub fn export_qp(&self, which: Loop) -> Option<crate::qp_json::QpJson> {
+        match which {
+            Loop::Position if self.pos_x_prev.is_some() => {
+                Some(self.pos_mpc.last_qp_json(self.pos_solve_time))
+            }
+            Loop::Attitude if self.att_x_prev.is_some() => {
+                Some(self.att_mpc.last_qp_json(self.att_solve_time))
+            }
+            _ => None,
+        }
+    }
+
+    fn feedforward(&self, reference: &Trajectory, t: f64) -> Feedforward {
+        let flat = reference.flat_output(t);
+        match FlatState::from_flat(&self.vehicle, &flat) {
+            Ok(s) => Feedforward {
+                pos: flat.pos[0],
+                vel: flat.pos[1],
+                roll: s.roll,
+                pitch: s.pitch,
+                yaw: s.yaw,
+                thrust: s.thrust,
+                torque: s.torque,
+                body_rate: s.body_rate,
+                ok: true,
+            },
+            Err(_) => Feedforward {
+                pos: flat.pos[0],
+                vel: flat.pos[1],
+                roll: 0.0,
+                pitch: 0.0,
+                yaw: reference.yaw,
+                thrust: self.vehicle.hover_thrust(),
+                torque: Vector3::zeros(),
+                body_rate: Vector3::zeros(),
+                ok: false,
+            },
+        }
+    }
+
+    fn position_limits(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
+        let l = &self.vehicle.limits;
+        let (tmin, tmax) = self.vehicle.thrust_range();
+        let dtilt = l.tilt_step_fraction * l.tilt_max;
+        let dthrust = l.thrust_step_fraction_mg * self.vehicle.weight();
+        (
+            [-l.tilt_max, -l.tilt_max, tmin],
+            [l.tilt_max, l.tilt_max, tmax],
+            [dtilt, dtilt, dthrust],
+        )
+    }
+
+    /// Run the position loop at time `t`.
+    fn position_step(&mut self, est: &Estimate, reference: &Trajectory, t: f64, ff0: &Feedforward) {
+        let nu = self.cfg.nu;
+        let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), ff0.yaw);
+        let e = rz.inverse() * (est.pos - ff0.pos);
+        let ed = rz.inverse() * (est.vel - ff0.vel);
+        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z];
+        let first = self.pos_x_prev.is_none();
+        let ffu = |f: &Feedforward| [f.roll, f.pitch, f.thrust];
+        if first {
+            // Start as if the feed-forward had been flying: no correction yet.
+            self.pos_applied = ffu(ff0);
+            self.pos_correction = [0.0; 3];
+        }
+        let prev = self.pos_x_prev.unwrap_or(x);
+        let xa = augmented_state(&x, &prev, self.dt_pos);
+        let (lo, hi, dmax) = self.position_limits();
+        let mut bounds = MoveBounds {
+            u_min: DMatrix::zeros(nu, 3),
+            u_max: DMatrix::zeros(nu, 3),
+            du_min: DMatrix::zeros(nu, 3),
+            du_max: DMatrix::zeros(nu, 3),
+        };
+        // The feed-forward the correction is added to, one per move; its own
+        // change eats into the move bounds.
+        let mut prev_ff: [f64; 3] =
+            std::array::from_fn(|r| self.pos_applied[r] - self.pos_correction[r]);
+        for i in 0..nu {
+            let f = if i == 0 {
+                *ff0
+            } else {
+                self.feedforward(reference, t + i as f64 * self.dt_pos)
+            };
+            let u = ffu(&f);
+            for r in 0..3 {
+                bounds.u_min[(i, r)] = lo[r] - u[r];
+                bounds.u_max[(i, r)] = hi[r] - u[r];
+                let dff = u[r] - prev_ff[r];
+                bounds.du_min[(i, r)] = -dmax[r] - dff;
+                bounds.du_max[(i, r)] = dmax[r] - dff;
+            }
+            prev_ff = u;
+        }
+        let start = Instant::now();
+        let step = self.pos_mpc.solve(&xa, None, &self.pos_correction, &bounds);
+        let solve_time = start.elapsed().as_secs_f64();
+        if step.fallback {
+            self.fallbacks[0] += 1;
+        }
+        let u_ff = ffu(ff0);
+        let mut u: [f64; 3] =
+            std::array::from_fn(|r| u_ff[r] + self.pos_correction[r] + step.du[r]);
+        if let Some(f) = self.pos_filter.as_mut() {
+            u = f.apply(u);
+        }
+        // What is applied respects the bounds on the totals, whatever the
+        // filter or a fallback produced (the physical bound wins).
+        for r in 0..3 {
+            let d = (u[r] - self.pos_applied[r]).clamp(-dmax[r], dmax[r]);
+            u[r] = (self.pos_applied[r] + d).clamp(lo[r], hi[r]);
+        }
+        let du: [f64; 3] = std::array::from_fn(|r| u[r] - self.pos_applied[r]);
+        self.pos_diag = LoopDiagnostics {
+            u,
+            du: if first { [0.0; 3] } else { du },
+            u_min: lo,
+            u_max: hi,
+            du_min: dmax.map(|v| -v),
+            du_max: dmax,
+            status: step.status,
+            iterations: step.iterations,
+            solve_time_s: solve_time,
+            fallback: step.fallback,
+        };
+        self.pos_solve_time = solve_time;
+        self.pos_applied = u;
+        self.pos_correction = std::array::from_fn(|r| u[r] - u_ff[r]);
+        self.pos_x_prev = Some(x);
+    }
+
+    /// Attitude target at this instant: feed-forward plus the held correction,
+    /// tilt clamped to the bound.
+    fn target(&self, ff: &Feedforward) -> (f64, f64, f64, f64) {
+        let tilt = self.vehicle.limits.tilt_max;
+        let (tmin, tmax) = self.vehicle.thrust_range();
+        let c = self.pos_correction;
+        (
+            (ff.roll + c[0]).clamp(-tilt, tilt),
+            (ff.pitch + c[1]).clamp(-tilt, tilt),
+            ff.yaw,
+            (ff.thrust + c[2]).clamp(tmin, tmax),
+        )
+    }
+
+    /// Run the attitude loop; returns the total torque.
+    fn attitude_step(
+        &mut self,
+        est: &Estimate,
+        reference: &Trajectory,
+        t: f64,
+        ff0: &Feedforward,
+        r_target: &Matrix3<f64>,
+        thrust: f64,
+    ) -> (Vector3<f64>, LoopDiagnostics) {
+        let nu = self.cfg.nu;
+        let l = est.arm.clamp(self.vehicle.arm.min, self.vehicle.arm.max);
+        // LPV rebuild: B(l) = [0; diag(1/I(l))], then H, M and its factor.
+        let b = attitude_input_matrix(&self.vehicle, l);
+        let rebuild_ok = self.att_mpc.set_input_matrix(&b).is_ok();
+        let r = est.attitude.to_rotation_matrix().into_inner();
+        let e = vee_log(&(r_target.transpose() * r));
+        let ed = est.body_rate - ff0.body_rate;
+        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z];
+        let first = self.att_x_prev.is_none();
+        if first {
+            self.att_applied = ff0.torque.into();
+            self.att_correction = [0.0; 3];
+        }
+        let prev = self.att_x_prev.unwrap_or(x);
+        let xa = augmented_state(&x, &prev, self.dt_att);
+        let lim = self.vehicle.effectiveness(l).torque_limits(thrust);
+        let frac = self.cfg.torque_step_fraction;
+        let lo = [-lim.x, -lim.y, -lim.z];
+        let hi = [lim.x, lim.y, lim.z];
+        let dmax = [frac * lim.x, frac * lim.y, frac * lim.z];
+        let mut bounds = MoveBounds {
+            u_min: DMatrix::zeros(nu, 3),
+            u_max: DMatrix::zeros(nu, 3),
+            du_min: DMatrix::zeros(nu, 3),
+            du_max: DMatrix::zeros(nu, 3),
+        };
+        let mut prev_ff: [f64; 3] =
+            std::array::from_fn(|k| self.att_applied[k] - self.att_correction[k]);
+        for i in 0..nu {
+            let tau = if i == 0 {
+                ff0.torque
+            } else {
+                self.feedforward(reference, t + i as f64 * self.dt_att)
+                    .torque
+            };
+            for k in 0..3 {
+                bounds.u_min[(i, k)] = lo[k] - tau[k];
+                bounds.u_max[(i, k)] = hi[k] - tau[k];
+                let dff = tau[k] - prev_ff[k];
+                bounds.du_min[(i, k)] = -dmax[k] - dff;
+                bounds.du_max[(i, k)] = dmax[k] - dff;
+            }
+            prev_ff = tau.into();
+        }
+        let start = Instant::now();
+        let mut step = self.att_mpc.solve(&xa, None, &self.att_correction, &bounds);
+        if !rebuild_ok {
+            step.fallback = true;
+            step.status = QpStatus::NumericalError;
+        }
+        let solve_time = start.elapsed().as_secs_f64();
+        if step.fallback {
+            self.fallbacks[1] += 1;
+        }
+        let tau_ff: [f64; 3] = ff0.torque.into();
+        let mut u: [f64; 3] =
+            std::array::from_fn(|k| tau_ff[k] + self.att_correction[k] + step.du[k]);
+        if let Some(f) = self.att_filter.as_mut() {
+            u = f.apply(u);
+        }
+        for k in 0..3 {
+            let d = (u[k] - self.att_applied[k]).clamp(-dmax[k], dmax[k]);
+            u[k] = (self.att_applied[k] + d).clamp(lo[k], hi[k]);
+        }
+        let du: [f64; 3] = std::array::from_fn(|k| u[k] - self.att_applied[k]);
+        let diag = LoopDiagnostics {
+            u,
+            du: if first { [0.0; 3] } else { du },
+            u_min: lo,
+            u_max: hi,
+            du_min: dmax.map(|v| -v),
+            du_max: dmax,
+            status: step.status,
+            iterations: step.iterations,
+            solve_time_s: solve_time,
+            fallback: step.fallback,
+        };
+        self.att_solve_time = solve_time;
+        self.att_applied = u;
+        self.att_correction = std::array::from_fn(|k| u[k] - tau_ff[k]);
+        self.att_x_prev = Some(x);
+        (Vector3::from(u), diag)
+    }
+
+    /// One controller step at time `t` (plan time base). Call at the attitude
+    /// rate; the position loop runs on every `attitude_rate/position_rate`-th
+    /// call, starting with the first.
+    pub fn step(&mut self, est: &Estimate, reference: &Trajectory, t: f64) -> ControlOutput {
+        if !est.is_finite() || !t.is_finite() {
+            // Hold what was commanded last (or hover at the nominal arm).
+            let mut out = self.last_output.unwrap_or_else(|| self.hover_output());
+            out.diagnostics.bad_estimate = true;
+            out.diagnostics.position_updated = false;
+            self.fallbacks[0] += 1;
+            self.last_output = Some(out);
+            return out;
+        }
+        let ff = self.feedforward(reference, t);
+        let position_updated = self.calls % self.steps_per_position as u64 == 0;
+        if position_updated {
+            self.position_step(est, reference, t, &ff);
+        }
+        self.calls += 1;
+        let (roll, pitch, yaw, thrust) = self.target(&ff);
+        let r_target = frames::rotation_from_euler(roll, pitch, yaw);
+        let r_est = est.attitude.to_rotation_matrix().into_inner();
+        let attitude_error = vee_log(&(r_target.transpose() * r_est)).norm();
+        let l = est.arm.clamp(self.vehicle.arm.min, self.vehicle.arm.max);
+        let (torque, att_diag) = match self.cfg.mode {
+            OutputMode::Direct => {
+                let (tau, d) = self.attitude_step(est, reference, t, &ff, &r_target, thrust);
+                (tau, Some(d))
+            }
+            OutputMode::Attitude => (ff.torque, None),
+        };
+        let alloc = self
+            .vehicle
+            .effectiveness(l)
+            .allocate(&Vector4::new(thrust, torque.x, torque.y, torque.z));
+        let (wmin, wmax) = self.vehicle.speed_range();
+        let motor_speed: [f64; 4] = std::array::from_fn(|i| alloc.w2[i].sqrt().clamp(wmin, wmax));
+        // Arm: the servo inverse of the plan's l, l̇, l̈, then the slew limit.
+        let flat_arm = reference.flat_output(t).arm;
+        let cmd = self
+            .servo
+            .command(flat_arm[0], flat_arm[1], flat_arm[2])
+            .angle;
+        let prev = self
+            .servo_prev
+            .unwrap_or_else(|| self.servo.static_angle(l));
+        let servo_angle = self.servo.slew(prev, cmd, self.dt_att);
+        self.servo_prev = Some(servo_angle);
+        let out = ControlOutput {
+            attitude_target: frames::quaternion_from_rotation(&r_target),
+            thrust,
+            torque,
+            motor_speed,
+            servo_angle,
+            diagnostics: StepDiagnostics {
+                position_updated,
+                position: self.pos_diag,
+                attitude: att_diag,
+                feedforward_ok: ff.ok,
+                reference_rpy: [ff.roll, ff.pitch, ff.yaw],
+                target_rpy: [roll, pitch, yaw],
+                attitude_error,
+                allocation_clipped: alloc.thrust_clipped || alloc.tilt_clipped || alloc.yaw_clipped,
+                bad_estimate: false,
+            },
+        };
+        self.last_output = Some(out);
+        out
+    }
+
+    fn hover_output(&self) -> ControlOutput {
+        let w = self.vehicle.hover_speed();
+        ControlOutput {
+            attitude_target: UnitQuaternion::identity(),
+            thrust: self.vehicle.hover_thrust(),
+            torque: Vector3::zeros(),
+            motor_speed: [w; 4],
+            servo_angle: self.servo.static_angle(self.vehicle.arm.nominal),
+            diagnostics: StepDiagnostics {
+                position_updated: false,
+                position: self.pos_diag,
+                attitude: None,
+                feedforward_ok: false,
+                reference_rpy: [0.0; 3],
+                target_rpy: [0.0; 3],
+                attitude_error: 0.0,
+                allocation_clipped: false,
+                bad_estimate: true,
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

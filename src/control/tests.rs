@@ -1,0 +1,306 @@
+use super::*;
+use crate::planner::trajectory::Segment;
+
+/// A straight, rest-to-rest move of `d` (NED) over `dur` seconds from `p0`,
+/// arm from `l0` to `l1` (degree-7 Bernstein: zero velocity, acceleration
+/// and jerk at both ends).
+fn move_traj(p0: Vector3<f64>, d: Vector3<f64>, l0: f64, l1: f64, dur: f64) -> Trajectory {
+    let ramp = |a: f64, b: f64| -> Vec<f64> { (0..8).map(|i| if i < 4 { a } else { b }).collect() };
+    Trajectory {
+        segments: vec![Segment {
+            t0: 0.0,
+            duration: dur,
+            control: [
+                ramp(p0.x, p0.x + d.x),
+                ramp(p0.y, p0.y + d.y),
+                ramp(p0.z, p0.z + d.z),
+                ramp(l0, l1),
+            ],
+        }],
+        yaw: 0.0,
+    }
+}
+
+fn hover_traj(l: f64) -> Trajectory {
+    move_traj(Vector3::new(0.0, 0.0, -1.0), Vector3::zeros(), l, l, 5.0)
+}
+
+fn estimate_at(p: Vector3<f64>, arm: f64) -> Estimate {
+    Estimate {
+        t: 0.0,
+        pos: p,
+        vel: Vector3::zeros(),
+        attitude: UnitQuaternion::identity(),
+        body_rate: Vector3::zeros(),
+        arm,
+        arm_rate: 0.0,
+    }
+}
+
+/// Euler's equation with the ZYX kinematics, the nonlinear attitude model
+/// the LPV loop linearizes: state (roll, pitch, yaw, p, q, r).
+fn attitude_dynamics(v: &Vehicle, l: f64, x: &[f64; 6], tau: &Vector3<f64>) -> [f64; 6] {
+    let (ph, th) = (x[0], x[1]);
+    let w = Vector3::new(x[3], x[4], x[5]);
+    let i = v.inertia_diag(l);
+    let wd = (tau - w.cross(&i.component_mul(&w))).component_div(&i);
+    let (sp, cp) = ph.sin_cos();
+    let (tt, ct) = (th.tan(), th.cos());
+    [
+        w.x + (sp * w.y + cp * w.z) * tt,
+        cp * w.y - sp * w.z,
+        (sp * w.y + cp * w.z) / ct,
+        wd.x,
+        wd.y,
+        wd.z,
+    ]
+}
+
+#[test]
+fn lpv_rebuild_matches_a_direct_linearization_at_several_arm_lengths() {
+    let v = Vehicle::paper();
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let dt = c.attitude_period();
+    for l in [0.11, 0.13, 0.155, 0.18] {
+        // Numerical Jacobians of the nonlinear model about hover at l.
+        let h = 1e-6;
+        let x0 = [0.0; 6];
+        let mut a_num = DMatrix::zeros(6, 6);
+        let mut b_num = DMatrix::zeros(6, 3);
+        for j in 0..6 {
+            let (mut xp, mut xm) = (x0, x0);
+            xp[j] += h;
+            xm[j] -= h;
+            let (fp, fm) = (
+                attitude_dynamics(&v, l, &xp, &Vector3::zeros()),
+                attitude_dynamics(&v, l, &xm, &Vector3::zeros()),
+            );
+            for i in 0..6 {
+                a_num[(i, j)] = (fp[i] - fm[i]) / (2.0 * h);
+            }
+        }
+        for j in 0..3 {
+            let mut tp = Vector3::zeros();
+            tp[j] = h;
+            let (fp, fm) = (
+                attitude_dynamics(&v, l, &x0, &tp),
+                attitude_dynamics(&v, l, &x0, &(-tp)),
+            );
+            for i in 0..6 {
+                b_num[(i, j)] = (fp[i] - fm[i]) / (2.0 * h);
+            }
+        }
+        // The controller's model at l: rebuilt from the nominal-arm build.
+        c.att_mpc
+            .set_input_matrix(&attitude_input_matrix(&v, l))
+            .unwrap();
+        let (ad_num, gamma) = mpc::discretize(&a_num, dt);
+        let bd_num = gamma * &b_num;
+        let m = c.mpc(Loop::Attitude);
+        assert!((m.a_d() - &ad_num).amax() < 1e-9, "A_d at l = {l}");
+        let rel = (m.b_d() - &bd_num).amax() / bd_num.amax();
+        assert!(rel < 1e-6, "B_d at l = {l}: relative error {rel}");
+        // And H equals a from-scratch build at that l.
+        let (a, _, cm) = double_integrator_model([1.0; 3]);
+        let fresh = AugmentedMpc::new(
+            a,
+            &attitude_input_matrix(&v, l),
+            cm,
+            dt,
+            20,
+            3,
+            &c.cfg.attitude_weights.output,
+            &c.cfg.attitude_weights.moves,
+        )
+        .unwrap();
+        assert!((m.h() - fresh.h()).amax() < 1e-15 * fresh.h().amax().max(1.0) + 1e-18);
+        let hm: f64 = m
+            .hessian()
+            .iter()
+            .zip(fresh.hessian())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(hm < 1e-9);
+    }
+}
+
+#[test]
+fn hover_on_the_reference_gives_the_feedforward_and_no_correction() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.18);
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let est = estimate_at(Vector3::new(0.0, 0.0, -1.0), 0.18);
+    for k in 0..10 {
+        let out = c.step(&est, &tr, k as f64 * c.attitude_period());
+        assert!((out.thrust - v.weight()).abs() < 1e-9);
+        assert!(out.torque.norm() < 1e-12);
+        for w in out.motor_speed {
+            assert!((w - v.hover_speed()).abs() < 1e-6);
+        }
+        assert!(out.attitude_target.angle() < 1e-12);
+        let d = out.diagnostics;
+        assert_eq!(d.position_updated, k % 5 == 0);
+        assert!(d.feedforward_ok && !d.position.fallback);
+        assert_eq!(d.position.status, QpStatus::Solved);
+        assert!((out.servo_angle - ArmServo::new(&v).static_angle(0.18)).abs() < 1e-12);
+    }
+    assert_eq!(c.fallback_count(), (0, 0));
+}
+
+#[test]
+fn position_errors_command_the_right_tilt_and_thrust() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.18);
+    // Vehicle 0.2 m south of, 0.2 m west of and 0.2 m below the reference.
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let est = estimate_at(Vector3::new(-0.2, -0.2, -0.8), 0.18);
+    let out = c.step(&est, &tr, 0.0);
+    let [roll, pitch, _] = out.diagnostics.target_rpy;
+    assert!(pitch < 0.0, "must pitch nose down to go north, got {pitch}");
+    assert!(roll > 0.0, "must roll right to go east, got {roll}");
+    assert!(out.thrust > v.weight(), "must climb");
+    // A 10 m error saturates the tilt at its bound and the moves at theirs.
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let est = estimate_at(Vector3::new(-10.0, 0.0, -1.0), 0.18);
+    let mut last = 0.0;
+    for k in 0..50 {
+        let out = c.step(&est, &tr, k as f64 * c.attitude_period());
+        let d = out.diagnostics.position;
+        let (vu, vd) = d.violation();
+        assert!(vu <= 1e-12 && vd <= 1e-12, "violation {vu} {vd}");
+        assert!(!d.fallback);
+        last = d.u[1];
+    }
+    assert!((last + v.limits.tilt_max).abs() < 1e-9, "pitch {last}");
+}
+
+#[test]
+fn torque_bounds_move_with_the_arm_length() {
+    let v = Vehicle::paper();
+    let mut bounds = Vec::new();
+    for l in [0.18, 0.11] {
+        let tr = hover_traj(l);
+        let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+        let out = c.step(&estimate_at(Vector3::new(0.0, 0.0, -1.0), l), &tr, 0.0);
+        bounds.push(out.diagnostics.attitude.unwrap().u_max);
+    }
+    assert!((bounds[1][0] / bounds[0][0] - 0.11 / 0.18).abs() < 1e-12);
+    assert!((bounds[1][1] / bounds[0][1] - 0.11 / 0.18).abs() < 1e-12);
+    assert!(
+        (bounds[1][2] - bounds[0][2]).abs() < 1e-15,
+        "yaw bound does not depend on l"
+    );
+}
+
+#[test]
+fn attitude_errors_command_restoring_torques_within_bounds() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.14);
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let mut est = estimate_at(Vector3::new(0.0, 0.0, -1.0), 0.14);
+    // Rolled 0.3 rad right and yawed 0.2 rad: torques must push back.
+    est.attitude = UnitQuaternion::from_euler_angles(0.3, 0.0, 0.2);
+    for k in 0..20 {
+        let out = c.step(&est, &tr, k as f64 * c.attitude_period());
+        let d = out.diagnostics.attitude.unwrap();
+        let (vu, vd) = d.violation();
+        assert!(vu <= 1e-12 && vd <= 1e-12);
+        if k > 0 {
+            assert!(out.torque.x < 0.0 && out.torque.z < 0.0, "{}", out.torque);
+        }
+    }
+}
+
+#[test]
+fn qp_export_is_the_problem_solved() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.18);
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    assert!(c.export_qp(Loop::Position).is_none());
+    let est = estimate_at(Vector3::new(-3.0, 1.0, -1.0), 0.18);
+    c.step(&est, &tr, 0.0);
+    let q = c.export_qp(Loop::Position).unwrap();
+    assert_eq!((q.n, q.m, q.cones.zero, q.cones.nonneg), (9, 36, 0, 36));
+    assert!(q.max_violation(&q.x) < 1e-9);
+    // The solution minimizes the exported objective among nearby feasible
+    // points (it is the optimum of a convex problem).
+    let f0 = q.objective(&q.x);
+    for k in 0..9 {
+        for s in [-1e-4, 1e-4] {
+            let mut x = q.x.clone();
+            x[k] += s;
+            if q.max_violation(&x) <= 0.0 {
+                assert!(q.objective(&x) >= f0 - 1e-12);
+            }
+        }
+    }
+    let text = serde_json::to_string(&q).unwrap();
+    assert!(text.contains("\"P\"") && text.contains("\"cones\""));
+}
+
+#[test]
+fn bad_estimates_and_configs_never_panic() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.18);
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let mut est = estimate_at(Vector3::new(0.0, 0.0, -1.0), 0.18);
+    est.pos.x = f64::NAN;
+    let out = c.step(&est, &tr, 0.0);
+    assert!(out.diagnostics.bad_estimate);
+    assert!(out.motor_speed.iter().all(|w| w.is_finite()));
+    assert_eq!(c.fallback_count().0, 1);
+
+    let bad = |f: &dyn Fn(&mut ControlConfig)| {
+        let mut cfg = ControlConfig::default();
+        f(&mut cfg);
+        Controller::new(&v, cfg)
+            .expect_err("config should be refused")
+            .to_string()
+    };
+    assert!(bad(&|c| c.position_rate_hz = 0.0).contains("position_rate_hz"));
+    assert!(bad(&|c| c.position_rate_hz = 70.0).contains("integer multiple"));
+    assert!(bad(&|c| c.median_filter = Some(4)).contains("odd"));
+    assert!(bad(&|c| c.nu = 30).contains("nu"));
+    assert!(bad(&|c| c.attitude_weights.moves = [0.0; 3]).contains("move weights"));
+}
+
+#[test]
+fn servo_follows_the_plans_arm_through_the_inverse_model() {
+    let v = Vehicle::paper();
+    let tr = move_traj(
+        Vector3::new(0.0, 0.0, -1.0),
+        Vector3::zeros(),
+        0.18,
+        0.11,
+        3.0,
+    );
+    let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
+    let s = ArmServo::new(&v);
+    let est = estimate_at(Vector3::new(0.0, 0.0, -1.0), 0.18);
+    for k in 0..750 {
+        let t = k as f64 * c.attitude_period();
+        let out = c.step(&est, &tr, t);
+        let f = tr.flat_output(t);
+        let want = s.command(f.arm[0], f.arm[1], f.arm[2]).angle;
+        // The slow 3 s plan never needs the servo's slew limit.
+        assert!((out.servo_angle - want).abs() < 1e-9, "t = {t}");
+    }
+}
+
+#[test]
+fn median_filter_option_keeps_inputs_inside_bounds() {
+    let v = Vehicle::paper();
+    let tr = hover_traj(0.18);
+    let cfg = ControlConfig {
+        median_filter: Some(5),
+        ..ControlConfig::default()
+    };
+    let mut c = Controller::new(&v, cfg).unwrap();
+    let est = estimate_at(Vector3::new(-2.0, 1.0, -1.5), 0.18);
+    for k in 0..100 {
+        let out = c.step(&est, &tr, k as f64 * c.attitude_period());
+        let (a, b) = out.diagnostics.position.violation();
+        let (c2, d) = out.diagnostics.attitude.unwrap().violation();
+        assert!(a.max(b).max(c2).max(d) <= 1e-12);
+    }
+}
