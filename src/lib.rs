@@ -12,6 +12,8 @@
 //! - [`control`]: the dual-loop augmented MPC (position LTI, attitude LPV in
 //!   the arm length) with flatness feed-forward, its dense QP solver, the
 //!   allocation through B(l) and the arm servo command.
+//! - [`flight`]: the closed loop in one process: the controller flying the
+//!   SITL plant (`morphlink-sim`) along a trajectory, with its log and summary.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
@@ -19,6 +21,7 @@
 //! is `morphlink-sim`.
 
 pub mod control;
+pub mod flight;
 pub mod mission;
 pub mod planner;
 pub mod qp_json;

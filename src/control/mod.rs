@@ -7,26 +7,35 @@
 //!   MPCs only correct deviations around that feed-forward.
 //! - **Position loop** (LTI, seed eq. 19), every `attitude_rate / position_rate`
 //!   calls. State: the position and velocity error rotated into the heading
-//!   frame (forward, right, down of the planned yaw); inputs: corrections
-//!   `δφ, δθ, δT` to the feed-forward roll, pitch and thrust. Linearized about
-//!   hover, as the seed does: `ë_fwd = −g·δθ`, `ë_right = g·δφ`,
-//!   `ë_down = −δT/m`. About the reference instead of hover these gains carry
-//!   cos-of-tilt factors (within 5 % below 18° of tilt); keeping the hover
-//!   Jacobian keeps the loop LTI, so its prediction matrices and Hessian
-//!   factor are computed once, and the embedded integrator absorbs the rest.
+//!   frame (forward, right, down of the planned yaw) and the achieved
+//!   corrections; inputs: corrections `δφ, δθ, δT` to the feed-forward roll,
+//!   pitch and thrust. Linearized about hover, as the seed does:
+//!   `ë_fwd = −g·s_θ`, `ë_right = g·s_φ`, `ë_down = −s_T/m`. Unlike the seed,
+//!   the attitude and thrust follow the commands through a first-order lag
+//!   (`ṡ = (δu − s)/τ`, `attitude_lag_s`): without it the velocity-form MPC
+//!   believes a move acts at once, keeps adding moves while the inner loop
+//!   catches up, and oscillates on the plant. The lag state comes from an
+//!   internal model of the applied corrections (no noisy differencing).
+//!   About the reference instead of hover the gains carry cos-of-tilt
+//!   factors (within 5 % below 18° of tilt); keeping the hover Jacobian keeps
+//!   the loop LTI, so its prediction matrices and Hessian factor are computed
+//!   once, and the embedded integrator absorbs the rest.
 //! - **Attitude loop** (LPV, seed eq. 20), every call. State: the rotation
-//!   error to the attitude target `log(R_tᵀR)` in body axes and the body-rate
-//!   error to the feed-forward rates; inputs: torque corrections `δτ` to the
-//!   feed-forward torques (which already hold `ω×Iω` and `İ(l)ω`). The input
-//!   matrix `diag(1/I(l))` is rebuilt from the measured arm length at every
-//!   step (H, M and its factor follow), and so are the torque bounds
-//!   `Effectiveness::torque_limits(T)` of `B(l)` (seed Fig. 7b).
+//!   error to the attitude target `log(R_tᵀR)` in body axes, the body-rate
+//!   error to the feed-forward rates, and the achieved angular acceleration;
+//!   inputs: torque corrections `δτ` to the feed-forward torques (which
+//!   already hold `ω×Iω` and `İ(l)ω`). Model `ë = s`,
+//!   `ṡ = (δτ/I(l) − s)/τ_m` (seed eq. 7 plus the motors' lag τ_m). The
+//!   input matrix `diag(1/(I(l)·τ_m))` is rebuilt from the measured arm
+//!   length at every step (H, M and its factor follow), and so are the
+//!   torque bounds `Effectiveness::torque_limits(T)` of `B(l)` (seed Fig. 7b).
 //! - **Constraints hold on the totals** (feed-forward + correction): the
 //!   bounds handed to the QP are the physical ones minus the feed-forward at
 //!   each step of the control horizon, and the move bounds minus the
 //!   feed-forward's own change. Position loop: `|φ|, |θ| ≤ tilt_max`,
 //!   `T ∈ vehicle.thrust_range()` (the motors' real range, not the seed's
-//!   unreachable [0, 2mg]), `|Δφ|, |Δθ| ≤ 0.6·tilt_max`, `|ΔT| ≤ 0.6·mg` per
+//!   unreachable [0, 2mg]) less a headroom at both ends that keeps torque
+//!   authority (`thrust_headroom`, 15 % of the range by default), `|Δφ|, |Δθ| ≤ 0.6·tilt_max`, `|ΔT| ≤ 0.6·mg` per
 //!   position step. Attitude loop: `|τᵢ| ≤ torque_limits(T)ᵢ` at the current
 //!   arm length and `|Δτᵢ| ≤ torque_step_fraction·torque_limits(T)ᵢ` per
 //!   attitude step (the seed moves both with `l`, Fig. 7b, 7c).
@@ -107,6 +116,17 @@ pub struct ControlConfig {
     pub mode: OutputMode,
     /// |Δτᵢ| per attitude step as a fraction of that step's torque bound.
     pub torque_step_fraction: f64,
+    /// Fraction of the motors' thrust range kept free at each end for the
+    /// torques: at either end of the range `torque_limits(T)` is zero and the
+    /// attitude loop has no authority, so the position loop's thrust bound is
+    /// `[T_min + h·(T_max − T_min), T_max − h·(T_max − T_min)]`.
+    pub thrust_headroom: f64,
+    /// Time constants (s) of the first-order lag with which the attitude and
+    /// thrust follow the position loop's commands (roll/pitch, thrust); part
+    /// of the position model (see the module doc). `None`: 0.04 s / 0.02 s
+    /// in `Direct` mode (this crate's attitude loop), 0.17 s / 0.02 s in
+    /// `Attitude` mode (the FC's default attitude controller).
+    pub attitude_lag_s: Option<[f64; 2]>,
 }
 
 impl Default for ControlConfig {
@@ -116,17 +136,24 @@ impl Default for ControlConfig {
             attitude_rate_hz: 250.0,
             ny: 20,
             nu: 3,
+            // Tuned on the SITL plant with the seed's noise: lighter move
+            // weights react faster but pass the measurement noise (it reaches
+            // the inputs through the proportional path) and saturate the
+            // torques; heavier ones leave the 0.4 s horizon too short to see
+            // the response and the loop turns integral-only and oscillates.
             position_weights: LoopWeights {
-                output: [40.0, 40.0, 40.0],
-                moves: [1.0, 1.0, 0.02],
+                output: [1.0, 1.0, 1.0],
+                moves: [10.0, 10.0, 0.003],
             },
             attitude_weights: LoopWeights {
                 output: [400.0, 400.0, 100.0],
-                moves: [50.0, 50.0, 200.0],
+                moves: [100.0, 100.0, 100.0],
             },
             median_filter: None,
             mode: OutputMode::Direct,
             torque_step_fraction: 0.6,
+            thrust_headroom: 0.15,
+            attitude_lag_s: None,
         }
     }
 }
@@ -142,6 +169,10 @@ pub enum ControlError {
     MedianWindow(usize),
     #[error("torque_step_fraction must be in (0, 1] (got {0})")]
     TorqueStep(f64),
+    #[error("attitude_lag_s must be finite and > 0 (got {0:?})")]
+    Lag([f64; 2]),
+    #[error("thrust_headroom must be in [0, 0.5) (got {0})")]
+    ThrustHeadroom(f64),
     #[error(transparent)]
     Mpc(#[from] MpcError),
 }
@@ -173,6 +204,14 @@ impl ControlConfig {
         }
         if !(self.torque_step_fraction > 0.0 && self.torque_step_fraction <= 1.0) {
             return Err(ControlError::TorqueStep(self.torque_step_fraction));
+        }
+        if !(self.thrust_headroom >= 0.0 && self.thrust_headroom < 0.5) {
+            return Err(ControlError::ThrustHeadroom(self.thrust_headroom));
+        }
+        if let Some(l) = self.attitude_lag_s {
+            if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(ControlError::Lag(l));
+            }
         }
         if self.nu == 0 || self.nu > self.ny {
             return Err(MpcError::Horizon {
@@ -338,13 +377,19 @@ pub struct Controller {
     att_mpc: AugmentedMpc,
     calls: u64,
     // Position loop memory.
-    pos_x_prev: Option<[f64; 6]>,
+    pos_x_prev: Option<[f64; 9]>,
+    /// The lag state s of the position model, advanced with the corrections
+    /// applied (an open-loop actuator model, no noisy differencing).
+    pos_lag_state: [f64; 3],
+    pos_lag_decay: [f64; 3],
     pos_correction: [f64; 3],
     pos_applied: [f64; 3],
     pos_diag: LoopDiagnostics,
     pos_solve_time: f64,
     // Attitude loop memory.
-    att_x_prev: Option<[f64; 6]>,
+    att_x_prev: Option<[f64; 9]>,
+    /// Achieved angular acceleration of the attitude model's lag state.
+    att_lag_state: [f64; 3],
     att_correction: [f64; 3],
     att_applied: [f64; 3],
     att_solve_time: f64,
@@ -355,56 +400,88 @@ pub struct Controller {
     last_output: Option<ControlOutput>,
 }
 
-/// x = [e; ė] ⇒ x_a = [Δx; e] with Δe by the trapezoid of the rate errors.
+/// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
 ///
-/// For a double integrator under a zero-order hold the trapezoid
-/// `Δe = dt·(ė(k) + ė(k−1))/2` is exact, and it avoids differencing noisy
-/// position (or attitude) measurements, which would amplify their noise by
-/// 1/dt in the predicted velocity.
-fn augmented_state(x: &[f64; 6], prev: &[f64; 6], dt: f64) -> [f64; 9] {
-    let mut xa = [0.0; 9];
-    for i in 0..3 {
-        xa[i] = 0.5 * dt * (x[3 + i] + prev[3 + i]);
-        xa[3 + i] = x[3 + i] - prev[3 + i];
-        xa[6 + i] = x[i];
+/// The differences are taken on the measurements as they are. Summed over
+/// the steps, the velocity form's law `Δu = −K_Δx·Δx − K_y·y` is the state
+/// feedback `u = −K_Δx·x − K_y·Σy`, so measurement noise reaches `u` only
+/// through the proportional gain (it is amplified in Δu, not in u). A
+/// smoothed Δe (e.g. from the rates) would instead hide position jumps from
+/// the proportional path and leave only the integral to recover them.
+fn augmented_state<const N: usize, const NA: usize>(x: &[f64; N], prev: &[f64; N]) -> [f64; NA] {
+    let mut xa = [0.0; NA];
+    for i in 0..N {
+        xa[i] = x[i] - prev[i];
     }
+    xa[N..N + 3].copy_from_slice(&x[..3]);
     xa
 }
 
-fn double_integrator_model(gains: [f64; 3]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
-    let mut a = DMatrix::zeros(6, 6);
-    let mut b = DMatrix::zeros(6, 3);
-    let mut c = DMatrix::zeros(3, 6);
+/// The position loop's model: per axis a double integrator driven through a
+/// first-order lag of the commanded correction. State: error (fwd, right,
+/// down), its rate, and the achieved corrections s = (δφ, δθ, δT); inputs:
+/// the commanded corrections. `ë_fwd = −g·s_θ`, `ë_right = g·s_φ`,
+/// `ë_down = −s_T/m`, `ṡ = (δu − s)/τ`.
+fn position_model(v: &Vehicle, lag: [f64; 2]) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let g = v.body.gravity;
+    let mut a = DMatrix::zeros(9, 9);
+    let mut b = DMatrix::zeros(9, 3);
+    let mut c = DMatrix::zeros(3, 9);
     for i in 0..3 {
         a[(i, 3 + i)] = 1.0;
-        b[(3 + i, i)] = gains[i];
         c[(i, i)] = 1.0;
+    }
+    a[(4, 6)] = g; // roll right → accelerate right
+    a[(3, 7)] = -g; // pitch nose up → accelerate backward
+    a[(5, 8)] = -1.0 / v.body.mass; // more thrust → accelerate up (−down)
+    let tau = [lag[0], lag[0], lag[1]];
+    for j in 0..3 {
+        a[(6 + j, 6 + j)] = -1.0 / tau[j];
+        b[(6 + j, j)] = 1.0 / tau[j];
     }
     (a, b, c)
 }
 
-/// Position loop input matrix columns (φ, θ, T) → (fwd, right, down) accelerations.
-fn position_input_matrix(v: &Vehicle) -> DMatrix<f64> {
-    let g = v.body.gravity;
-    let mut b = DMatrix::zeros(6, 3);
-    b[(4, 0)] = g; // roll right → accelerate right
-    b[(3, 1)] = -g; // pitch nose up → accelerate backward
-    b[(5, 2)] = -1.0 / v.body.mass; // more thrust → accelerate up (−down)
-    b
+/// The attitude loop's model: per body axis the rotation error is a double
+/// integrator of the achieved angular acceleration s, which follows the
+/// commanded torque correction through the motors' first-order lag:
+/// `ë = s`, `ṡ = (δτ/I(l) − s)/τ_m`. State (e, ė, s), input δτ; only B
+/// depends on the arm length (the LPV part).
+fn attitude_model(tau_m: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+    let mut a = DMatrix::zeros(9, 9);
+    let mut c = DMatrix::zeros(3, 9);
+    for i in 0..3 {
+        a[(i, 3 + i)] = 1.0;
+        a[(3 + i, 6 + i)] = 1.0;
+        a[(6 + i, 6 + i)] = -1.0 / tau_m;
+        c[(i, i)] = 1.0;
+    }
+    (a, c)
 }
 
-/// The attitude loop's input matrix at arm length `l`: [0; diag(1/I(l))].
+/// The attitude loop's input matrix at arm length `l`: diag(1/(I(l)·τ_m))
+/// on the lag rows.
 pub fn attitude_input_matrix(v: &Vehicle, l: f64) -> DMatrix<f64> {
     let i = v.inertia_diag(l);
-    let mut b = DMatrix::zeros(6, 3);
+    let tau_m = v.motor.time_constant;
+    let mut b = DMatrix::zeros(9, 3);
     for k in 0..3 {
-        b[(3 + k, k)] = 1.0 / i[k];
+        b[(6 + k, k)] = 1.0 / (i[k] * tau_m);
     }
     b
 }
 
+/// log(R) as a rotation vector. Through the quaternion: the matrix route
+/// takes acos of a trace that round-off can push past 1 (NaN) for the small
+/// errors a tracking loop lives on.
 fn vee_log(r: &Matrix3<f64>) -> Vector3<f64> {
-    Rotation3::from_matrix_unchecked(*r).scaled_axis()
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r));
+    let v = q.scaled_axis();
+    if v.iter().all(|x| x.is_finite()) {
+        v
+    } else {
+        Vector3::zeros()
+    }
 }
 
 impl Controller {
@@ -413,11 +490,16 @@ impl Controller {
         let k = cfg.validate()?;
         let dt_att = 1.0 / cfg.attitude_rate_hz;
         let dt_pos = k as f64 * dt_att;
-        let (a, _, c) = double_integrator_model([1.0; 3]);
+        let lag = cfg.attitude_lag_s.unwrap_or(match cfg.mode {
+            OutputMode::Direct => [0.04, 0.02],
+            OutputMode::Attitude => [0.17, 0.02],
+        });
+        let (pa, pb, pc) = position_model(vehicle, lag);
+        let (a, c) = attitude_model(vehicle.motor.time_constant);
         let pos_mpc = AugmentedMpc::new(
-            a.clone(),
-            &position_input_matrix(vehicle),
-            c.clone(),
+            pa,
+            &pb,
+            pc,
             dt_pos,
             cfg.ny,
             cfg.nu,
@@ -445,11 +527,18 @@ impl Controller {
             att_mpc,
             calls: 0,
             pos_x_prev: None,
+            pos_lag_state: [0.0; 3],
+            pos_lag_decay: [
+                (-dt_pos / lag[0]).exp(),
+                (-dt_pos / lag[0]).exp(),
+                (-dt_pos / lag[1]).exp(),
+            ],
             pos_correction: [0.0; 3],
             pos_applied: [0.0; 3],
             pos_diag: LoopDiagnostics::empty(),
             pos_solve_time: 0.0,
             att_x_prev: None,
+            att_lag_state: [0.0; 3],
             att_correction: [0.0; 3],
             att_applied: [0.0; 3],
             att_solve_time: 0.0,
@@ -532,9 +621,16 @@ impl Controller {
         }
     }
 
+    /// The thrust range the position loop may use (motor range less headroom).
+    pub fn thrust_bounds(&self) -> (f64, f64) {
+        let (lo, hi) = self.vehicle.thrust_range();
+        let h = self.cfg.thrust_headroom * (hi - lo);
+        (lo + h, hi - h)
+    }
+
     fn position_limits(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
         let l = &self.vehicle.limits;
-        let (tmin, tmax) = self.vehicle.thrust_range();
+        let (tmin, tmax) = self.thrust_bounds();
         let dtilt = l.tilt_step_fraction * l.tilt_max;
         let dthrust = l.thrust_step_fraction_mg * self.vehicle.weight();
         (
@@ -550,16 +646,25 @@ impl Controller {
         let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), ff0.yaw);
         let e = rz.inverse() * (est.pos - ff0.pos);
         let ed = rz.inverse() * (est.vel - ff0.vel);
-        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z];
         let first = self.pos_x_prev.is_none();
         let ffu = |f: &Feedforward| [f.roll, f.pitch, f.thrust];
         if first {
             // Start as if the feed-forward had been flying: no correction yet.
             self.pos_applied = ffu(ff0);
             self.pos_correction = [0.0; 3];
+            self.pos_lag_state = [0.0; 3];
+        } else {
+            // s(k) from s(k−1) and the correction held since (exact ZOH).
+            for j in 0..3 {
+                let a = self.pos_lag_decay[j];
+                self.pos_lag_state[j] =
+                    a * self.pos_lag_state[j] + (1.0 - a) * self.pos_correction[j];
+            }
         }
+        let sl = self.pos_lag_state;
+        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
         let prev = self.pos_x_prev.unwrap_or(x);
-        let xa = augmented_state(&x, &prev, self.dt_pos);
+        let xa: [f64; 12] = augmented_state(&x, &prev);
         let (lo, hi, dmax) = self.position_limits();
         let mut bounds = MoveBounds {
             u_min: DMatrix::zeros(nu, 3),
@@ -628,7 +733,7 @@ impl Controller {
     /// tilt clamped to the bound.
     fn target(&self, ff: &Feedforward) -> (f64, f64, f64, f64) {
         let tilt = self.vehicle.limits.tilt_max;
-        let (tmin, tmax) = self.vehicle.thrust_range();
+        let (tmin, tmax) = self.thrust_bounds();
         let c = self.pos_correction;
         (
             (ff.roll + c[0]).clamp(-tilt, tilt),
@@ -656,14 +761,23 @@ impl Controller {
         let r = est.attitude.to_rotation_matrix().into_inner();
         let e = vee_log(&(r_target.transpose() * r));
         let ed = est.body_rate - ff0.body_rate;
-        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z];
         let first = self.att_x_prev.is_none();
+        let inertia = self.vehicle.inertia_diag(l);
         if first {
             self.att_applied = ff0.torque.into();
             self.att_correction = [0.0; 3];
+            self.att_lag_state = [0.0; 3];
+        } else {
+            let a = (-self.dt_att / self.vehicle.motor.time_constant).exp();
+            for k in 0..3 {
+                self.att_lag_state[k] =
+                    a * self.att_lag_state[k] + (1.0 - a) * self.att_correction[k] / inertia[k];
+            }
         }
+        let sl = self.att_lag_state;
+        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
         let prev = self.att_x_prev.unwrap_or(x);
-        let xa = augmented_state(&x, &prev, self.dt_att);
+        let xa: [f64; 12] = augmented_state(&x, &prev);
         let lim = self.vehicle.effectiveness(l).torque_limits(thrust);
         let frac = self.cfg.torque_step_fraction;
         let lo = [-lim.x, -lim.y, -lim.z];

@@ -684,3 +684,49 @@ mod tests {
         ));
     }
 }
+
+#[cfg(test)]
+mod closed_loop_tests {
+    use super::*;
+
+    /// The velocity-form MPC on its own (discrete) model with a constant
+    /// unknown input disturbance: the embedded integrator drives the output
+    /// error to zero.
+    #[test]
+    fn linear_closed_loop_rejects_a_constant_disturbance() {
+        let mut a = DMatrix::zeros(6, 6);
+        let mut b = DMatrix::zeros(6, 3);
+        let mut c = DMatrix::zeros(3, 6);
+        let k = [9.81, -9.81, -0.625];
+        for i in 0..3 {
+            a[(i, 3 + i)] = 1.0;
+            b[(3 + i, i)] = k[i];
+            c[(i, i)] = 1.0;
+        }
+        let dt = 0.02;
+        let mut m = AugmentedMpc::new(a, &b, c, dt, 20, 3, &[1.0; 3], &[0.01, 0.01, 1e-4]).unwrap();
+        let (ad, bd) = (m.a_d().clone(), m.b_d().clone());
+        let d = DVector::from_vec(vec![0.02, -0.01, 0.3]);
+        let mut x = DVector::from_vec(vec![0.1, -0.2, 0.05, 0.0, 0.0, 0.0]);
+        let mut x_prev = x.clone();
+        let mut u = DVector::zeros(3);
+        let bounds = MoveBounds::uniform(3, &[-1e6; 3], &[1e6; 3], &[-1e6; 3], &[1e6; 3]);
+        for _ in 0..400 {
+            let mut xa = vec![0.0; 9];
+            for i in 0..6 {
+                xa[i] = x[i] - x_prev[i];
+            }
+            for i in 0..3 {
+                xa[6 + i] = x[i];
+            }
+            let step = m.solve(&xa, None, u.as_slice(), &bounds);
+            assert!(!step.fallback);
+            u += &step.du;
+            x_prev = x.clone();
+            x = &ad * &x + &bd * (&u + &d);
+        }
+        for i in 0..3 {
+            assert!(x[i].abs() < 1e-6, "axis {i}: {}", x[i]);
+        }
+    }
+}

@@ -90,22 +90,44 @@ fn lpv_rebuild_matches_a_direct_linearization_at_several_arm_lengths() {
                 b_num[(i, j)] = (fp[i] - fm[i]) / (2.0 * h);
             }
         }
-        // The controller's model at l: rebuilt from the nominal-arm build.
+        // The controller's model at l, rebuilt from the nominal-arm build:
+        // ë = s, ṡ = (δτ/I(l) − s)/τ_m. Its torque path must be the direct
+        // linearization's ∂ω̇/∂τ through the motor lag, and its kinematics
+        // the linearization's ∂γ̇/∂ω at hover.
         c.att_mpc
             .set_input_matrix(&attitude_input_matrix(&v, l))
             .unwrap();
-        let (ad_num, gamma) = mpc::discretize(&a_num, dt);
-        let bd_num = gamma * &b_num;
+        let tau_m = v.motor.time_constant;
+        let (a_model, _) = attitude_model(tau_m);
+        let b_model = attitude_input_matrix(&v, l);
+        for i in 0..3 {
+            for j in 0..3 {
+                let lin = b_num[(3 + i, j)] / tau_m;
+                let rel = (b_model[(6 + i, j)] - lin).abs() / lin.abs().max(1e-12);
+                assert!(
+                    if i == j {
+                        rel < 1e-6
+                    } else {
+                        b_model[(6 + i, j)] == 0.0 && lin.abs() < 1e-6
+                    },
+                    "B at l = {l}, ({i},{j})"
+                );
+                assert!(
+                    (a_model[(i, 3 + j)] - a_num[(i, 3 + j)]).abs() < 1e-6,
+                    "kinematics ({i},{j})"
+                );
+            }
+        }
         let m = c.mpc(Loop::Attitude);
-        assert!((m.a_d() - &ad_num).amax() < 1e-9, "A_d at l = {l}");
-        let rel = (m.b_d() - &bd_num).amax() / bd_num.amax();
-        assert!(rel < 1e-6, "B_d at l = {l}: relative error {rel}");
+        let (ad, gamma) = mpc::discretize(&a_model, dt);
+        assert!((m.a_d() - &ad).amax() < 1e-12);
+        let bd = gamma * &b_model;
+        assert!((m.b_d() - &bd).amax() <= 1e-12 * bd.amax());
         // And H equals a from-scratch build at that l.
-        let (a, _, cm) = double_integrator_model([1.0; 3]);
         let fresh = AugmentedMpc::new(
-            a,
-            &attitude_input_matrix(&v, l),
-            cm,
+            a_model,
+            &b_model,
+            attitude_model(tau_m).1,
             dt,
             20,
             3,
@@ -113,14 +135,15 @@ fn lpv_rebuild_matches_a_direct_linearization_at_several_arm_lengths() {
             &c.cfg.attitude_weights.moves,
         )
         .unwrap();
-        assert!((m.h() - fresh.h()).amax() < 1e-15 * fresh.h().amax().max(1.0) + 1e-18);
+        assert!((m.h() - fresh.h()).amax() <= 1e-12 * fresh.h().amax());
         let hm: f64 = m
             .hessian()
             .iter()
             .zip(fresh.hessian())
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        assert!(hm < 1e-9);
+        let scale = fresh.hessian().iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        assert!(hm <= 1e-9 * scale);
     }
 }
 

@@ -1,0 +1,633 @@
+//! The closed loop in one process: the [`Controller`] flying the SITL plant
+//! (`morphlink_sim::Plant`) along a [`Trajectory`], faster than real time.
+//!
+//! The plant steps at its own fixed step (1 ms by default); the controller
+//! runs at its attitude rate on the plant's *measured* state (with the
+//! configured measurement noise) and its commands are held between its
+//! steps. In `Attitude` mode the flight controller's own, fixed-arm
+//! `morphlink_sim::AttitudeController` turns the position loop's attitude
+//! target and thrust into motor speeds at every plant step, as a real FC's
+//! rate loop would.
+//!
+//! Every error and clearance in the [`FlightSummary`] is measured on the
+//! TRUE state, not the noisy one the controller sees.
+
+use crate::control::{
+    ControlConfig, ControlError, ControlOutput, Controller, Estimate, OutputMode,
+};
+use crate::mission::Corridor;
+use crate::planner::trajectory::Trajectory;
+use morphlink_sim::{
+    ActuatorCommand, AttitudeController, AttitudeGains, DisturbanceConfig, Plant, PlantConfig,
+    PlantError, PlantState,
+};
+use morphlink_vehicle::{frames, FlatState, Vehicle};
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::time::Instant;
+
+/// One planned leg with a corridor, for the clearance report.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CorridorLeg {
+    pub from: Vector3<f64>,
+    pub to: Vector3<f64>,
+    pub corridor: Corridor,
+    pub t_start: f64,
+    pub t_end: f64,
+}
+
+/// How to fly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightConfig {
+    /// Controller settings; `control.mode` picks direct or attitude output.
+    pub control: ControlConfig,
+    /// Seed of the plant's random draws (overrides `plant.seed`).
+    pub seed: u64,
+    /// Measurement noise amplitude (the seed's 0.01·rand(1); overrides
+    /// `plant.measurement_noise.amplitude`).
+    pub noise: f64,
+    /// Position burst (seed §4.3; overrides `plant.disturbance` when set).
+    pub disturbance: Option<DisturbanceConfig>,
+    /// Everything else about the plant.
+    pub plant: PlantConfig,
+    /// Gains of the FC's attitude controller (`Attitude` mode only).
+    pub fc_gains: AttitudeGains,
+    /// Corridor legs for the clearance report (empty: no report).
+    pub legs: Vec<CorridorLeg>,
+    /// Seconds flown after the plan's end (holding its last point).
+    pub extra_time: f64,
+    /// Time constant (s) of the state estimator between the plant's noisy
+    /// measurements and the controller, as a flight controller's EKF sits
+    /// there: a complementary filter that integrates the (noise-free) body
+    /// rates and velocity at every plant step and pulls the result toward
+    /// the measured attitude and position with this time constant. It
+    /// averages the noise out but keeps its mean (the seed's rand(1) is
+    /// one-sided). `None`: the raw measurements go to the controller.
+    pub estimator_time_constant: Option<f64>,
+}
+
+impl Default for FlightConfig {
+    fn default() -> Self {
+        Self {
+            control: ControlConfig::default(),
+            seed: 0,
+            noise: 0.01,
+            disturbance: None,
+            plant: PlantConfig::default(),
+            fc_gains: AttitudeGains::default(),
+            legs: Vec::new(),
+            extra_time: 0.5,
+            estimator_time_constant: Some(0.2),
+        }
+    }
+}
+
+/// Why a flight could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FlightError {
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    #[error(transparent)]
+    Plant(#[from] PlantError),
+    #[error("the trajectory has no segments")]
+    EmptyTrajectory,
+    #[error("extra_time must be finite and ≥ 0 (got {0})")]
+    ExtraTime(f64),
+    #[error("estimator time constant must be finite and > 0 (got {0})")]
+    Estimator(f64),
+    #[error("noise amplitude must be finite and ≥ 0 (got {0})")]
+    Noise(f64),
+    #[error(
+        "the attitude period {attitude_s} s must be a whole number of plant steps of {plant_s} s"
+    )]
+    StepRatio { attitude_s: f64, plant_s: f64 },
+    #[error("disturbance `{0}` is not AMP@T (metres @ seconds, e.g. 0.1@3)")]
+    DisturbanceSpec(String),
+}
+
+/// Parse the CLI's `--disturbance AMP@T`: the vehicle is displaced AMP
+/// metres up (paper z; NED −down) at T seconds. The seed's Fig. 8 shows the
+/// burst in z: x/y stay steady while z overshoots and recovers.
+pub fn parse_disturbance(spec: &str) -> Result<DisturbanceConfig, FlightError> {
+    let bad = || FlightError::DisturbanceSpec(spec.to_string());
+    let (a, t) = spec.split_once('@').ok_or_else(bad)?;
+    let amp: f64 = a.trim().parse().map_err(|_| bad())?;
+    let time: f64 = t.trim().parse().map_err(|_| bad())?;
+    if !amp.is_finite() || !time.is_finite() || time < 0.0 {
+        return Err(bad());
+    }
+    Ok(DisturbanceConfig {
+        time,
+        offset: [0.0, 0.0, -amp],
+        duration: None,
+    })
+}
+
+/// One control step of the log (true state, reference, commands, QP).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FlightRow {
+    pub t: f64,
+    /// True state: x, y, z, vx, vy, vz, roll, pitch, yaw, arm.
+    pub state: [f64; 10],
+    /// Plan: the same ten, attitude from the flatness map.
+    pub reference: [f64; 10],
+    /// Attitude target flown (plan + position correction), roll, pitch, yaw.
+    pub target_rpy: [f64; 3],
+    /// Position loop totals φ, θ, T and their moves.
+    pub u_pos: [f64; 3],
+    pub du_pos: [f64; 3],
+    pub u_pos_min: [f64; 3],
+    pub u_pos_max: [f64; 3],
+    pub du_pos_max: [f64; 3],
+    /// Attitude loop torques, moves and the moving bounds (zero in `Attitude` mode).
+    pub tau: [f64; 3],
+    pub dtau: [f64; 3],
+    pub tau_max: [f64; 3],
+    pub dtau_max: [f64; 3],
+    /// True motor speeds, rad/s, and the commanded ones.
+    pub w: [f64; 4],
+    pub w_cmd: [f64; 4],
+    pub servo_angle: f64,
+    pub position_updated: bool,
+    /// QP outcome codes: 0 solved, 1 infeasible, 2 max iterations, 3 numerical.
+    pub qp_pos_status: u8,
+    pub qp_pos_iterations: usize,
+    pub qp_pos_time_s: f64,
+    pub qp_att_status: u8,
+    pub qp_att_iterations: usize,
+    pub qp_att_time_s: f64,
+    pub fallback: bool,
+}
+
+/// Count and worst size of bound violations.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Violations {
+    pub count: usize,
+    pub worst: f64,
+}
+
+impl Violations {
+    fn add(&mut self, v: f64) {
+        if v > 1e-9 {
+            self.count += 1;
+            self.worst = self.worst.max(v);
+        }
+    }
+}
+
+/// Median, 99th percentile and maximum, s.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Timing {
+    pub median_s: f64,
+    pub p99_s: f64,
+    pub max_s: f64,
+}
+
+impl Timing {
+    fn of(mut v: Vec<f64>) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Self {
+            median_s: at(0.5),
+            p99_s: at(0.99),
+            max_s: *v.last().unwrap_or(&0.0),
+        }
+    }
+}
+
+/// What a flight achieved (all on the TRUE state).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightSummary {
+    pub mode: OutputMode,
+    pub duration_s: f64,
+    pub max_xy_error_m: f64,
+    pub rms_xy_error_m: f64,
+    pub max_z_error_m: f64,
+    pub rms_z_error_m: f64,
+    /// Largest |roll|, |pitch| or |yaw| difference between the true attitude
+    /// and the attitude target flown. With the seed's one-sided noise
+    /// (mean 0.005 rad) this includes that bias: the controller can only
+    /// null the attitude it measures.
+    pub max_attitude_error_rad: f64,
+    /// The same outside the disturbance's recovery window (if any).
+    pub max_attitude_error_undisturbed_rad: f64,
+    pub u_violations: Violations,
+    pub du_violations: Violations,
+    pub qp_position: Timing,
+    pub qp_attitude: Timing,
+    pub fallbacks: u64,
+    /// min over corridor legs of D − max-axis |lateral offset| − l (true state).
+    pub min_clearance_m: Option<f64>,
+    /// Time from the disturbance until the position error (3-D) stays below
+    /// 0.02 m.
+    pub disturbance_recovery_s: Option<f64>,
+    /// Largest xy error outside the first 0.5 s after the disturbance.
+    pub max_xy_error_undisturbed_m: f64,
+    pub wall_time_s: f64,
+    /// Simulated seconds per wall-clock second.
+    pub real_time_factor: f64,
+}
+
+/// A flight's log and summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlightLog {
+    pub rows: Vec<FlightRow>,
+    pub summary: FlightSummary,
+    /// The first position and attitude QPs after the disturbance time (or
+    /// the last ones), for `--export-mpc-qp`.
+    pub position_qp: Option<crate::qp_json::QpJson>,
+    pub attitude_qp: Option<crate::qp_json::QpJson>,
+}
+
+fn status_code(s: crate::control::qp::QpStatus) -> u8 {
+    use crate::control::qp::QpStatus::*;
+    match s {
+        Solved => 0,
+        Infeasible => 1,
+        MaxIterations => 2,
+        NumericalError => 3,
+    }
+}
+
+fn plan_row(v: &Vehicle, tr: &Trajectory, t: f64) -> [f64; 10] {
+    let f = tr.flat_output(t);
+    let (r, p, y) = match FlatState::from_flat(v, &f) {
+        Ok(s) => (s.roll, s.pitch, s.yaw),
+        Err(_) => (0.0, 0.0, tr.yaw),
+    };
+    let (pos, vel) = (f.pos[0], f.pos[1]);
+    [pos.x, pos.y, pos.z, vel.x, vel.y, vel.z, r, p, y, f.arm[0]]
+}
+
+fn state_row(s: &PlantState) -> [f64; 10] {
+    let (r, p, y) = s.euler();
+    [
+        s.pos.x, s.pos.y, s.pos.z, s.vel.x, s.vel.y, s.vel.z, r, p, y, s.arm,
+    ]
+}
+
+/// Lateral offset of `p` from the segment's line, per-axis max.
+fn lateral_offset(leg: &CorridorLeg, p: &Vector3<f64>) -> f64 {
+    let d = leg.to - leg.from;
+    let rel = p - leg.from;
+    let n = d.norm();
+    let off = if n > 1e-12 {
+        let u = d / n;
+        rel - u * rel.dot(&u)
+    } else {
+        rel
+    };
+    off.amax()
+}
+
+/// Fly `trajectory` with the controller on the SITL plant.
+pub fn fly(
+    vehicle: &Vehicle,
+    trajectory: &Trajectory,
+    cfg: &FlightConfig,
+) -> Result<FlightLog, FlightError> {
+    if trajectory.segments.is_empty() {
+        return Err(FlightError::EmptyTrajectory);
+    }
+    if !(cfg.extra_time.is_finite() && cfg.extra_time >= 0.0) {
+        return Err(FlightError::ExtraTime(cfg.extra_time));
+    }
+    if !(cfg.noise.is_finite() && cfg.noise >= 0.0) {
+        return Err(FlightError::Noise(cfg.noise));
+    }
+    if let Some(tc) = cfg.estimator_time_constant {
+        if !(tc.is_finite() && tc > 0.0) {
+            return Err(FlightError::Estimator(tc));
+        }
+    }
+    let mut ctrl = Controller::new(vehicle, cfg.control.clone())?;
+    let mut pcfg = cfg.plant.clone();
+    pcfg.seed = cfg.seed;
+    pcfg.measurement_noise.amplitude = cfg.noise;
+    if cfg.disturbance.is_some() {
+        pcfg.disturbance = cfg.disturbance.clone();
+    }
+    let t0 = trajectory.start_time();
+    let dt_c = ctrl.attitude_period();
+    let sub = (dt_c / pcfg.dt).round();
+    if sub < 1.0 || (sub * pcfg.dt - dt_c).abs() > 1e-9 * dt_c {
+        return Err(FlightError::StepRatio {
+            attitude_s: dt_c,
+            plant_s: pcfg.dt,
+        });
+    }
+    let sub = sub as usize;
+    let plant_dt = pcfg.dt;
+    let mut start = Plant::hover_state(vehicle, trajectory.position(t0), trajectory.arm(t0));
+    start.on_ground = false;
+    let mut plant = Plant::try_with_state(vehicle.clone(), pcfg.clone(), start)?;
+    let mut fc = AttitudeController::new(vehicle, cfg.fc_gains);
+    let mode = cfg.control.mode;
+
+    let total = trajectory.duration() + cfg.extra_time;
+    let n_steps = (total / dt_c).floor() as usize + 1;
+    let mut rows = Vec::with_capacity(n_steps);
+    let disturbance_t = pcfg.disturbance.as_ref().map(|d| d.time);
+    let mut position_qp = None;
+    let mut attitude_qp = None;
+    let mut filter = cfg
+        .estimator_time_constant
+        .map(|tc| Complementary::new(&plant.measured(), plant_dt / tc));
+    let wall = Instant::now();
+    for k in 0..n_steps {
+        // Plant time runs from 0; the plan's time base starts at t0.
+        let tp = plant.time();
+        let t = t0 + tp;
+        let m = plant.measured();
+        let (pos, attitude) = match &filter {
+            Some(f) => (f.pos, f.attitude),
+            None => (m.pos, m.attitude),
+        };
+        let est = Estimate {
+            t,
+            pos,
+            vel: m.vel,
+            attitude,
+            body_rate: m.body_rate,
+            arm: m.arm,
+            arm_rate: m.arm_rate,
+        };
+        let out: ControlOutput = ctrl.step(&est, trajectory, t);
+        let truth = *plant.state();
+        let d = out.diagnostics;
+        let att = d.attitude;
+        rows.push(FlightRow {
+            t,
+            state: state_row(&truth),
+            reference: plan_row(vehicle, trajectory, t),
+            target_rpy: d.target_rpy,
+            u_pos: d.position.u,
+            du_pos: d.position.du,
+            u_pos_min: d.position.u_min,
+            u_pos_max: d.position.u_max,
+            du_pos_max: d.position.du_max,
+            tau: att.map_or([0.0; 3], |a| a.u),
+            dtau: att.map_or([0.0; 3], |a| a.du),
+            tau_max: att.map_or([0.0; 3], |a| a.u_max),
+            dtau_max: att.map_or([0.0; 3], |a| a.du_max),
+            w: truth.motor_speed,
+            w_cmd: out.motor_speed,
+            servo_angle: out.servo_angle,
+            position_updated: d.position_updated,
+            qp_pos_status: status_code(d.position.status),
+            qp_pos_iterations: d.position.iterations,
+            qp_pos_time_s: d.position.solve_time_s,
+            qp_att_status: att.map_or(0, |a| status_code(a.status)),
+            qp_att_iterations: att.map_or(0, |a| a.iterations),
+            qp_att_time_s: att.map_or(0.0, |a| a.solve_time_s),
+            fallback: d.bad_estimate || d.position.fallback || att.is_some_and(|a| a.fallback),
+        });
+        // Keep the first QPs at or after the disturbance (the interesting
+        // ones), otherwise the latest.
+        let keep = match disturbance_t {
+            Some(td) => t - t0 < td || position_qp.is_none(),
+            None => true,
+        };
+        if keep && d.position_updated {
+            position_qp = ctrl.export_qp(crate::control::Loop::Position);
+        }
+        if keep {
+            attitude_qp = ctrl.export_qp(crate::control::Loop::Attitude);
+        }
+        if k + 1 == n_steps {
+            break;
+        }
+        match mode {
+            OutputMode::Direct => {
+                let cmd = ActuatorCommand {
+                    motor_speed: out.motor_speed,
+                    servo_angle: out.servo_angle,
+                };
+                for _ in 0..sub {
+                    plant.step(&cmd);
+                    if let Some(f) = filter.as_mut() {
+                        f.update(&plant.measured(), plant_dt);
+                    }
+                }
+            }
+            OutputMode::Attitude => {
+                for _ in 0..sub {
+                    let w = fc.update(
+                        &plant.measured(),
+                        &out.attitude_target,
+                        out.thrust,
+                        plant_dt,
+                    );
+                    plant.step(&ActuatorCommand {
+                        motor_speed: w,
+                        servo_angle: out.servo_angle,
+                    });
+                    if let Some(f) = filter.as_mut() {
+                        f.update(&plant.measured(), plant_dt);
+                    }
+                }
+            }
+        }
+    }
+    let wall_time = wall.elapsed().as_secs_f64();
+    let summary = summarize(
+        &rows,
+        cfg,
+        mode,
+        ctrl.fallback_count(),
+        t0,
+        disturbance_t,
+        wall_time,
+    );
+    Ok(FlightLog {
+        rows,
+        summary,
+        position_qp,
+        attitude_qp,
+    })
+}
+
+/// Complementary filter: rates and velocity integrated, pulled toward the
+/// measured attitude and position by `gain` per plant step.
+#[derive(Debug, Clone)]
+struct Complementary {
+    pos: Vector3<f64>,
+    attitude: nalgebra::UnitQuaternion<f64>,
+    gain: f64,
+}
+
+impl Complementary {
+    fn new(m: &PlantState, gain: f64) -> Self {
+        Self {
+            pos: m.pos,
+            attitude: m.attitude,
+            gain: gain.clamp(0.0, 1.0),
+        }
+    }
+
+    fn update(&mut self, m: &PlantState, dt: f64) {
+        self.pos += m.vel * dt;
+        self.pos += (m.pos - self.pos) * self.gain;
+        let spin = nalgebra::UnitQuaternion::from_scaled_axis(m.body_rate * dt);
+        let predicted = self.attitude * spin;
+        self.attitude = predicted
+            .try_slerp(&m.attitude, self.gain, 1e-9)
+            .unwrap_or(m.attitude);
+    }
+}
+
+fn summarize(
+    rows: &[FlightRow],
+    cfg: &FlightConfig,
+    mode: OutputMode,
+    fallbacks: (u64, u64),
+    t0: f64,
+    disturbance_t: Option<f64>,
+    wall_time: f64,
+) -> FlightSummary {
+    let mut s = FlightSummary {
+        mode,
+        duration_s: rows.last().map_or(0.0, |r| r.t - t0),
+        max_xy_error_m: 0.0,
+        rms_xy_error_m: 0.0,
+        max_z_error_m: 0.0,
+        rms_z_error_m: 0.0,
+        max_attitude_error_rad: 0.0,
+        max_attitude_error_undisturbed_rad: 0.0,
+        u_violations: Violations::default(),
+        du_violations: Violations::default(),
+        qp_position: Timing::default(),
+        qp_attitude: Timing::default(),
+        fallbacks: fallbacks.0 + fallbacks.1,
+        min_clearance_m: None,
+        disturbance_recovery_s: None,
+        max_xy_error_undisturbed_m: 0.0,
+        wall_time_s: wall_time,
+        real_time_factor: 0.0,
+    };
+    let in_window = |t: f64| disturbance_t.is_some_and(|td| t - t0 >= td && t - t0 < td + 0.5);
+    let (mut sxy, mut sz) = (0.0, 0.0);
+    let mut pos_times = Vec::new();
+    let mut att_times = Vec::new();
+    let mut last_bad: Option<f64> = None;
+    for r in rows {
+        let exy =
+            ((r.state[0] - r.reference[0]).powi(2) + (r.state[1] - r.reference[1]).powi(2)).sqrt();
+        let ez = (r.state[2] - r.reference[2]).abs();
+        s.max_xy_error_m = s.max_xy_error_m.max(exy);
+        s.max_z_error_m = s.max_z_error_m.max(ez);
+        sxy += exy * exy;
+        sz += ez * ez;
+        let eatt = (0..3)
+            .map(|i| frames::wrap_pi(r.state[6 + i] - r.target_rpy[i]).abs())
+            .fold(0.0, f64::max);
+        s.max_attitude_error_rad = s.max_attitude_error_rad.max(eatt);
+        if !in_window(r.t) {
+            s.max_attitude_error_undisturbed_rad = s.max_attitude_error_undisturbed_rad.max(eatt);
+            s.max_xy_error_undisturbed_m = s.max_xy_error_undisturbed_m.max(exy);
+        }
+        if let Some(td) = disturbance_t {
+            let e3 = (exy * exy + ez * ez).sqrt();
+            if r.t - t0 >= td && e3 >= 0.02 {
+                last_bad = Some(r.t - t0);
+            }
+        }
+        if r.position_updated {
+            pos_times.push(r.qp_pos_time_s);
+            for i in 0..3 {
+                s.u_violations
+                    .add((r.u_pos[i] - r.u_pos_max[i]).max(r.u_pos_min[i] - r.u_pos[i]));
+                s.du_violations.add(r.du_pos[i].abs() - r.du_pos_max[i]);
+            }
+        }
+        if mode == OutputMode::Direct {
+            att_times.push(r.qp_att_time_s);
+            for i in 0..3 {
+                s.u_violations.add(r.tau[i].abs() - r.tau_max[i]);
+                s.du_violations.add(r.dtau[i].abs() - r.dtau_max[i]);
+            }
+        }
+        for leg in &cfg.legs {
+            if r.t >= leg.t_start && r.t <= leg.t_end {
+                let p = Vector3::new(r.state[0], r.state[1], r.state[2]);
+                let big_d = if leg.corridor.physical_half_width > 0.0 {
+                    leg.corridor.physical_half_width
+                } else {
+                    leg.corridor.half_width
+                };
+                let c = big_d - lateral_offset(leg, &p) - r.state[9];
+                s.min_clearance_m = Some(s.min_clearance_m.map_or(c, |m: f64| m.min(c)));
+            }
+        }
+    }
+    let n = rows.len().max(1) as f64;
+    s.rms_xy_error_m = (sxy / n).sqrt();
+    s.rms_z_error_m = (sz / n).sqrt();
+    s.qp_position = Timing::of(pos_times);
+    s.qp_attitude = Timing::of(att_times);
+    if let Some(td) = disturbance_t {
+        s.disturbance_recovery_s = Some(last_bad.map_or(0.0, |tb| tb - td + 0.0));
+    }
+    s.real_time_factor = if wall_time > 0.0 {
+        s.duration_s / wall_time
+    } else {
+        f64::INFINITY
+    };
+    s
+}
+
+/// The CSV columns (INTERFACES.md §2 names first).
+pub const CSV_HEADER: &str = "t,x,y,z,vx,vy,vz,roll,pitch,yaw,arm,\
+x_ref,y_ref,z_ref,vx_ref,vy_ref,vz_ref,roll_ref,pitch_ref,yaw_ref,arm_ref,\
+w1,w2,w3,w4,roll_cmd,pitch_cmd,yaw_cmd,\
+u_roll,u_pitch,u_thrust,du_roll,du_pitch,du_thrust,\
+u_roll_min,u_roll_max,u_thrust_min,u_thrust_max,du_tilt_max,du_thrust_max,\
+tau1,tau2,tau3,dtau1,dtau2,dtau3,tau1_max,tau2_max,tau3_max,dtau1_max,dtau2_max,dtau3_max,\
+w1_cmd,w2_cmd,w3_cmd,w4_cmd,servo_angle,position_updated,\
+qp_pos_status,qp_pos_iterations,qp_pos_time_s,qp_att_status,qp_att_iterations,qp_att_time_s,fallback";
+
+impl FlightLog {
+    /// Write the log as CSV (one row per control step).
+    pub fn write_csv(&self, w: &mut impl Write) -> std::io::Result<()> {
+        writeln!(w, "{CSV_HEADER}")?;
+        for r in &self.rows {
+            let mut f: Vec<String> = Vec::with_capacity(70);
+            f.push(format!("{:.4}", r.t));
+            f.extend(r.state.iter().map(|v| format!("{v:.6}")));
+            f.extend(r.reference.iter().map(|v| format!("{v:.6}")));
+            f.extend(r.w.iter().map(|v| format!("{v:.3}")));
+            f.extend(r.target_rpy.iter().map(|v| format!("{v:.6}")));
+            f.extend(r.u_pos.iter().map(|v| format!("{v:.6}")));
+            f.extend(r.du_pos.iter().map(|v| format!("{v:.6}")));
+            for v in [
+                r.u_pos_min[0],
+                r.u_pos_max[0],
+                r.u_pos_min[2],
+                r.u_pos_max[2],
+                r.du_pos_max[0],
+                r.du_pos_max[2],
+            ] {
+                f.push(format!("{v:.6}"));
+            }
+            for a in [r.tau, r.dtau, r.tau_max, r.dtau_max] {
+                f.extend(a.iter().map(|v| format!("{v:.6e}")));
+            }
+            f.extend(r.w_cmd.iter().map(|v| format!("{v:.3}")));
+            f.push(format!("{:.6}", r.servo_angle));
+            f.push((r.position_updated as u8).to_string());
+            f.push(r.qp_pos_status.to_string());
+            f.push(r.qp_pos_iterations.to_string());
+            f.push(format!("{:.3e}", r.qp_pos_time_s));
+            f.push(r.qp_att_status.to_string());
+            f.push(r.qp_att_iterations.to_string());
+            f.push(format!("{:.3e}", r.qp_att_time_s));
+            f.push((r.fallback as u8).to_string());
+            writeln!(w, "{}", f.join(","))?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,167 @@
+//! Closed-loop flights of the MPC on the SITL plant (the paper scenario, by
+//! hand-built trajectory: the planner is another module's job).
+
+use morphlink::control::OutputMode;
+use morphlink::flight::{fly, parse_disturbance, CorridorLeg, FlightConfig, FlightLog};
+use morphlink::mission::Corridor;
+use morphlink::planner::trajectory::{Segment, Trajectory};
+use morphlink::vehicle::Vehicle;
+use nalgebra::Vector3;
+
+/// Paper (x, y, z up) → NED with the 1 m lift of INTERFACES.md §2.
+fn ned(x: f64, y: f64, z: f64) -> Vector3<f64> {
+    Vector3::new(y, x, -(z + 1.0))
+}
+
+/// The seed's waypoints P0 → P1 → P2 → P3 → P4 → P0, one rest-to-rest
+/// degree-7 Bernstein segment per leg (zero velocity, acceleration and jerk
+/// at every waypoint), durations chosen so the peak acceleration stays near
+/// 2.5 m/s² (at least 3 s per leg). The arm shrinks 0.18 → 0.11 over the
+/// first two legs and stays short through the corridor (P2 → P3).
+fn paper_scenario() -> (Trajectory, Vec<CorridorLeg>) {
+    let wp = [
+        ned(0.0, 0.0, 0.0),
+        ned(5.0, 7.5, 0.8),
+        ned(14.0, 4.5, 2.3),
+        ned(10.0, 5.0, 4.0),
+        ned(4.5, 6.0, 4.5),
+        ned(0.0, 0.0, 0.0),
+    ];
+    let arm = [0.18, 0.145, 0.11, 0.11, 0.11, 0.11];
+    let ramp = |a: f64, b: f64| -> Vec<f64> { (0..8).map(|i| if i < 4 { a } else { b }).collect() };
+    let mut segments = Vec::new();
+    let mut legs = Vec::new();
+    let mut t0 = 0.0;
+    for i in 0..5 {
+        let (a, b) = (wp[i], wp[i + 1]);
+        // Peak acceleration of this profile is ≈ 7.5·d/T².
+        let dur = (7.5 * (b - a).norm() / 2.5).sqrt().max(3.0);
+        segments.push(Segment {
+            t0,
+            duration: dur,
+            control: [
+                ramp(a.x, b.x),
+                ramp(a.y, b.y),
+                ramp(a.z, b.z),
+                ramp(arm[i], arm[i + 1]),
+            ],
+        });
+        if i == 2 {
+            legs.push(CorridorLeg {
+                from: a,
+                to: b,
+                corridor: Corridor {
+                    half_width: 0.15,
+                    physical_half_width: 0.20,
+                    samples: 0,
+                },
+                t_start: t0,
+                t_end: t0 + dur,
+            });
+        }
+        t0 += dur;
+    }
+    (Trajectory { segments, yaw: 0.0 }, legs)
+}
+
+fn run(cfg: FlightConfig) -> FlightLog {
+    let v = Vehicle::paper();
+    let (tr, legs) = paper_scenario();
+    let cfg = FlightConfig { legs, ..cfg };
+    let log = fly(&v, &tr, &cfg).expect("flight starts");
+    eprintln!("{:#?}", log.summary);
+    log
+}
+
+#[test]
+fn direct_mode_tracks_the_paper_scenario_with_the_paper_noise() {
+    let log = run(FlightConfig::default());
+    let s = &log.summary;
+    assert_eq!(s.mode, OutputMode::Direct);
+    assert!(
+        s.max_xy_error_m <= 0.02,
+        "max xy error {}",
+        s.max_xy_error_m
+    );
+    assert!(s.max_z_error_m <= 0.03, "max z error {}", s.max_z_error_m);
+    // The seed's noise is one-sided (mean 0.005 rad on each angle): the
+    // loop nulls the attitude it measures, so the true attitude keeps that
+    // bias from the target. 0.006 holds only for centered noise.
+    assert!(
+        s.max_attitude_error_rad <= 0.01,
+        "attitude error {}",
+        s.max_attitude_error_rad
+    );
+    assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+    assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+    assert_eq!(s.fallbacks, 0);
+    let c = s.min_clearance_m.expect("the corridor leg is flown");
+    assert!(c > 0.0 && c < 0.09 + 1e-9, "clearance {c}");
+    // The torque bounds moved with the arm (seed Fig. 7b).
+    let first = log.rows.first().unwrap().tau_max[0];
+    let last = log.rows.last().unwrap().tau_max[0];
+    assert!(
+        (last / first - 0.11 / 0.18).abs() < 0.05,
+        "{first} → {last}"
+    );
+    let mut csv = Vec::new();
+    log.write_csv(&mut csv).unwrap();
+    let text = String::from_utf8(csv).unwrap();
+    assert!(text.starts_with("t,x,y,z,vx,vy,vz,roll,pitch,yaw,arm,x_ref"));
+    assert_eq!(text.lines().count(), log.rows.len() + 1);
+}
+
+#[test]
+fn a_burst_at_3s_recovers_within_half_a_second() {
+    let cfg = FlightConfig {
+        disturbance: Some(parse_disturbance("0.1@3").unwrap()),
+        ..FlightConfig::default()
+    };
+    let log = run(cfg);
+    let s = &log.summary;
+    let rec = s.disturbance_recovery_s.unwrap();
+    assert!(rec <= 0.5, "recovery {rec} s");
+    assert!(
+        s.max_z_error_m >= 0.1,
+        "the burst must show: {}",
+        s.max_z_error_m
+    );
+    assert!(
+        s.max_xy_error_m <= 0.03,
+        "xy during the burst {}",
+        s.max_xy_error_m
+    );
+    assert_eq!(s.u_violations.count + s.du_violations.count, 0);
+    let q = log.position_qp.as_ref().unwrap();
+    assert_eq!((q.n, q.m), (9, 36));
+    assert!(q.max_violation(&q.x) < 1e-9);
+}
+
+#[test]
+fn bad_flight_configs_are_errors() {
+    let v = Vehicle::paper();
+    let (tr, _) = paper_scenario();
+    let empty = Trajectory {
+        segments: vec![],
+        yaw: 0.0,
+    };
+    assert!(fly(&v, &empty, &FlightConfig::default()).is_err());
+    let cfg = FlightConfig {
+        noise: -1.0,
+        ..FlightConfig::default()
+    };
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("noise"));
+    let mut cfg = FlightConfig::default();
+    cfg.control.attitude_rate_hz = 300.0;
+    cfg.control.position_rate_hz = 50.0;
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("plant steps"));
+    assert!(parse_disturbance("0.1").is_err());
+    assert!(parse_disturbance("x@3").is_err());
+    assert_eq!(parse_disturbance("0.1@3").unwrap().offset, [0.0, 0.0, -0.1]);
+}
