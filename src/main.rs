@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Plan a mission file offline: summary, trajectory.csv, summary.json, plots.
     Plan(cmd::plan::PlanArgs),
+    /// Plan a mission and fly it in one process against the plant (faster than real time).
+    Sim(cmd::sim::SimArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Plan(args) => cmd::plan::run(args).map_err(|e| e.to_string()),
+        Command::Sim(args) => cmd::sim::run(args).map_err(|e| e.to_string()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

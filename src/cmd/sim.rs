@@ -1,0 +1,354 @@
+//! `morphlink sim MISSION`: plan a mission and fly it in one process — the
+//! controller against the SITL plant library, faster than real time — then
+//! leave `flight.csv`, `summary.json` and plots mirroring seed Figs. 6–9.
+
+use super::plan::{load_mission, plan_mission, PlanCmdError};
+use crate::control::{ControlConfig, OutputMode};
+use crate::flight::{self, CorridorLeg, FlightConfig, FlightLog, FlightSummary};
+use crate::planner::{Plan, PlannerConfig};
+use crate::report::plot::{self, palette, Panel, Series};
+use crate::vehicle::Vehicle;
+use std::path::{Path, PathBuf};
+
+/// Output mode of the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Both MPC loops here (the morph-aware LPV attitude loop); motor speeds out.
+    Direct,
+    /// Position MPC here; the flight controller's fixed-arm attitude controller flies.
+    Attitude,
+}
+
+/// Options of `morphlink sim`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    /// Mission file: QGC `.plan` or `QGC WPL 110` `.waypoints`.
+    pub mission: PathBuf,
+    /// Vehicle file (default: the built-in mission/vehicle-paper.toml).
+    #[arg(long)]
+    pub vehicle: Option<PathBuf>,
+    /// Output directory.
+    #[arg(long, default_value = "out/sim")]
+    pub out: PathBuf,
+    /// Seed of the plant's random draws.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Measurement noise amplitude (the seed's 0.01·rand).
+    #[arg(long, default_value_t = 0.01)]
+    pub noise: f64,
+    /// Position burst AMP@T: AMP metres up at T seconds (seed §4.3), e.g. 0.1@3.
+    #[arg(long)]
+    pub disturbance: Option<String>,
+    /// Controller output mode.
+    #[arg(long, value_enum, default_value_t = ModeArg::Direct)]
+    pub mode: ModeArg,
+    /// Write one step's position-MPC QP as JSON (INTERFACES.md §1); the
+    /// attitude loop's goes beside it with `-attitude` in its name.
+    #[arg(long)]
+    pub export_mpc_qp: Option<PathBuf>,
+}
+
+/// Why `sim` failed.
+#[derive(Debug, thiserror::Error)]
+pub enum SimCmdError {
+    #[error(transparent)]
+    Plan(#[from] PlanCmdError),
+    #[error(transparent)]
+    Flight(#[from] flight::FlightError),
+    #[error("cannot write {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Plot(#[from] plot::PlotError),
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimCmdError + '_ {
+    move |source| SimCmdError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// The corridor legs of a plan, in the trajectory's time base, for the
+/// clearance report.
+pub fn corridor_legs(plan: &Plan) -> Vec<CorridorLeg> {
+    plan.legs
+        .iter()
+        .filter_map(|l| {
+            l.corridor.map(|corridor| CorridorLeg {
+                from: l.from,
+                to: l.to,
+                corridor,
+                t_start: l.t_start,
+                t_end: l.t_end,
+            })
+        })
+        .collect()
+}
+
+/// The flight configuration the options ask for.
+pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmdError> {
+    let mut cfg = FlightConfig {
+        control: ControlConfig {
+            mode: match args.mode {
+                ModeArg::Direct => OutputMode::Direct,
+                ModeArg::Attitude => OutputMode::Attitude,
+            },
+            ..ControlConfig::default()
+        },
+        seed: args.seed,
+        noise: args.noise,
+        legs: corridor_legs(plan),
+        ..FlightConfig::default()
+    };
+    if let Some(spec) = &args.disturbance {
+        cfg.disturbance = Some(flight::parse_disturbance(spec)?);
+    }
+    Ok(cfg)
+}
+
+/// Run `morphlink sim`.
+pub fn run(args: &SimArgs) -> Result<(), SimCmdError> {
+    let vehicle = Vehicle::load(args.vehicle.as_deref()).map_err(PlanCmdError::from)?;
+    let mission = load_mission(&args.mission, &vehicle)?;
+    let plan =
+        plan_mission(&vehicle, &mission, &PlannerConfig::default()).map_err(PlanCmdError::from)?;
+    let cfg = flight_config(args, &plan)?;
+    let log = flight::fly(&vehicle, &plan.trajectory, &cfg)?;
+
+    std::fs::create_dir_all(&args.out).map_err(io_err(&args.out))?;
+    let csv = args.out.join("flight.csv");
+    let mut w = std::io::BufWriter::new(std::fs::File::create(&csv).map_err(io_err(&csv))?);
+    log.write_csv(&mut w).map_err(io_err(&csv))?;
+    drop(w);
+    let mut summary = super::plan::summary_json(&vehicle, &plan);
+    summary["flight"] = serde_json::to_value(&log.summary).expect("the summary serializes");
+    let sj = args.out.join("summary.json");
+    std::fs::write(
+        &sj,
+        serde_json::to_string_pretty(&summary).expect("JSON values serialize"),
+    )
+    .map_err(io_err(&sj))?;
+    if let Some(path) = &args.export_mpc_qp {
+        if let Some(qp) = &log.position_qp {
+            qp.write(path).map_err(io_err(path))?;
+        }
+        if let Some(qp) = &log.attitude_qp {
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let att = path.with_file_name(format!("{stem}-attitude.json"));
+            qp.write(&att).map_err(io_err(&att))?;
+        }
+    }
+    draw_flight_plots(&args.out, &log)?;
+    print_summary(&log.summary, &plan, &args.out);
+    Ok(())
+}
+
+fn print_summary(s: &FlightSummary, plan: &Plan, out: &Path) {
+    let us = |t: f64| t * 1e6;
+    println!(
+        "flew {} legs ({:.2} s plan, {:?} mode) at {:.0}× real time",
+        plan.legs.len(),
+        plan.duration(),
+        s.mode,
+        s.real_time_factor
+    );
+    println!(
+        "  xy error        max {:.4} m   rms {:.4} m",
+        s.max_xy_error_m, s.rms_xy_error_m
+    );
+    println!(
+        "  z error         max {:.4} m   rms {:.4} m",
+        s.max_z_error_m, s.rms_z_error_m
+    );
+    println!("  attitude error  max {:.4} rad", s.max_attitude_error_rad);
+    match s.min_clearance_m {
+        Some(c) => println!("  corridor clearance (true state, D − |offset| − l)  min {c:.4} m"),
+        None => println!("  corridor clearance  no corridor"),
+    }
+    println!(
+        "  u violations    {} (worst {:.3e})",
+        s.u_violations.count, s.u_violations.worst
+    );
+    println!(
+        "  Δu violations   {} (worst {:.3e})",
+        s.du_violations.count, s.du_violations.worst
+    );
+    println!(
+        "  QP position     median {:.1} µs  p99 {:.1} µs  max {:.1} µs",
+        us(s.qp_position.median_s),
+        us(s.qp_position.p99_s),
+        us(s.qp_position.max_s)
+    );
+    println!(
+        "  QP attitude     median {:.1} µs  p99 {:.1} µs  max {:.1} µs",
+        us(s.qp_attitude.median_s),
+        us(s.qp_attitude.p99_s),
+        us(s.qp_attitude.max_s)
+    );
+    println!("  QP fallbacks    {}", s.fallbacks);
+    if let Some(r) = s.disturbance_recovery_s {
+        println!("  burst recovery  {r:.3} s to < 0.02 m");
+    }
+    println!("results in {}/ (flight.csv, summary.json, position.png, inputs.png, input_rates.png, attitude.png, torques.png)", out.display());
+}
+
+/// Plots mirroring seed Figs. 6–9.
+fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
+    let rows = &log.rows;
+    let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
+    let series = |name: &str, f: &dyn Fn(&flight::FlightRow) -> f64, color| {
+        Series::line(
+            name,
+            rows.iter().zip(&t).map(|(r, t)| (*t, f(r))).collect(),
+            color,
+        )
+    };
+    let dashed = |name: &str, f: &dyn Fn(&flight::FlightRow) -> f64, color| {
+        Series::dashed(
+            name,
+            rows.iter().zip(&t).map(|(r, t)| (*t, f(r))).collect(),
+            color,
+        )
+    };
+    let panel = |title: &str, y: &str, series: Vec<Series>| Panel {
+        title: title.into(),
+        x_label: "t [s]".into(),
+        y_label: y.into(),
+        series,
+        equal_aspect: false,
+    };
+
+    // Fig. 6a: position tracking, and the xy error.
+    let names = ["north x", "east y", "down z"];
+    let mut panels: Vec<Panel> = (0..3)
+        .map(|k| {
+            panel(
+                &format!("{} [m]", names[k]),
+                "m",
+                vec![
+                    series("plan", &|r| r.reference[k], palette::PLAN),
+                    dashed("flight", &|r| r.state[k], palette::FLIGHT),
+                ],
+            )
+        })
+        .collect();
+    panels.push(panel(
+        "tracking error [m]",
+        "m",
+        vec![
+            series(
+                "xy",
+                &|r| (r.state[0] - r.reference[0]).hypot(r.state[1] - r.reference[1]),
+                palette::AXES[0],
+            ),
+            series(
+                "z",
+                &|r| (r.state[2] - r.reference[2]).abs(),
+                palette::AXES[2],
+            ),
+        ],
+    ));
+    panels.push(panel(
+        "arm length [m]",
+        "m",
+        vec![
+            series("plan", &|r| r.reference[9], palette::PLAN),
+            dashed("flight", &|r| r.state[9], palette::FLIGHT),
+        ],
+    ));
+    plot::draw(&out.join("position.png"), (1200, 1500), 1, &panels)?;
+
+    // Fig. 6b/c: position-loop inputs and their rates with their bounds.
+    let inputs = vec![
+        panel(
+            "roll, pitch [rad]",
+            "rad",
+            vec![
+                series("roll", &|r| r.u_pos[0], palette::AXES[0]),
+                series("pitch", &|r| r.u_pos[1], palette::AXES[1]),
+                dashed("bounds", &|r| r.u_pos_max[0], palette::BOUND),
+                dashed("", &|r| r.u_pos_min[0], palette::BOUND),
+            ],
+        ),
+        panel(
+            "thrust [N]",
+            "N",
+            vec![
+                series("T", &|r| r.u_pos[2], palette::AXES[2]),
+                dashed("bounds", &|r| r.u_pos_max[2], palette::BOUND),
+                dashed("", &|r| r.u_pos_min[2], palette::BOUND),
+            ],
+        ),
+    ];
+    plot::draw(&out.join("inputs.png"), (1200, 900), 1, &inputs)?;
+    let rates = vec![
+        panel(
+            "Δroll, Δpitch per position step [rad]",
+            "rad",
+            vec![
+                series("Δroll", &|r| r.du_pos[0], palette::AXES[0]),
+                series("Δpitch", &|r| r.du_pos[1], palette::AXES[1]),
+                dashed("bounds", &|r| r.du_pos_max[0], palette::BOUND),
+                dashed("", &|r| -r.du_pos_max[0], palette::BOUND),
+            ],
+        ),
+        panel(
+            "ΔT per position step [N]",
+            "N",
+            vec![
+                series("ΔT", &|r| r.du_pos[2], palette::AXES[2]),
+                dashed("bounds", &|r| r.du_pos_max[2], palette::BOUND),
+                dashed("", &|r| -r.du_pos_max[2], palette::BOUND),
+            ],
+        ),
+    ];
+    plot::draw(&out.join("input_rates.png"), (1200, 900), 1, &rates)?;
+
+    // Fig. 7a: attitude tracking.
+    let att: Vec<Panel> = ["roll", "pitch", "yaw"]
+        .iter()
+        .enumerate()
+        .map(|(k, name)| {
+            panel(
+                &format!("{name} [rad]"),
+                "rad",
+                vec![
+                    series("target", &|r| r.target_rpy[k], palette::PLAN),
+                    dashed("flight", &|r| r.state[6 + k], palette::FLIGHT),
+                ],
+            )
+        })
+        .collect();
+    plot::draw(&out.join("attitude.png"), (1200, 1100), 1, &att)?;
+
+    // Fig. 7b/c: torques and their rates, with bounds that move with l.
+    let mut tq = Vec::new();
+    for k in 0..3 {
+        tq.push(panel(
+            &format!("τ{} [N·m] (bounds from B(l))", k + 1),
+            "N·m",
+            vec![
+                series("τ", &|r| r.tau[k], palette::AXES[k]),
+                dashed("bounds", &|r| r.tau_max[k], palette::BOUND),
+                dashed("", &|r| -r.tau_max[k], palette::BOUND),
+            ],
+        ));
+        tq.push(panel(
+            &format!("Δτ{} per attitude step [N·m]", k + 1),
+            "N·m",
+            vec![
+                series("Δτ", &|r| r.dtau[k], palette::AXES[k]),
+                dashed("bounds", &|r| r.dtau_max[k], palette::BOUND),
+                dashed("", &|r| -r.dtau_max[k], palette::BOUND),
+            ],
+        ));
+    }
+    plot::draw(&out.join("torques.png"), (1600, 1300), 2, &tq)?;
+    Ok(())
+}

@@ -1,0 +1,99 @@
+//! `morphlink sim` on the paper scenario (automatic timing, paper noise,
+//! fixed seed): the closed loop's results as a user reads them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("morphlink-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn sim(out: &Path, extra: &[&str]) -> serde_json::Value {
+    let mission = format!("{}/mission/paper_corridor.plan", env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["sim", &mission, "--seed", "7", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("xy error") && stdout.contains("QP fallbacks"),
+        "{stdout}"
+    );
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn direct_mode_tracks_the_paper_plan_within_the_papers_figures() {
+    let out = out_dir("direct");
+    let qp = out.join("mpc-qp.json");
+    let s = sim(&out, &["--export-mpc-qp", qp.to_str().unwrap()]);
+    let f = &s["flight"];
+    assert!(f["max_xy_error_m"].as_f64().unwrap() <= 0.02, "{f}");
+    assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+    assert_eq!(f["fallbacks"].as_u64(), Some(0));
+    for png in [
+        "position.png",
+        "inputs.png",
+        "input_rates.png",
+        "attitude.png",
+        "torques.png",
+    ] {
+        assert!(
+            std::fs::metadata(out.join(png))
+                .map(|m| m.len() > 1000)
+                .unwrap_or(false),
+            "{png}"
+        );
+    }
+    // flight.csv: INTERFACES.md names, references with _ref, rows ≤ 10 ms apart.
+    let text = std::fs::read_to_string(out.join("flight.csv")).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    for c in [
+        "t", "x", "y", "z", "vx", "roll", "pitch", "yaw", "arm", "w1", "w4", "x_ref", "arm_ref",
+    ] {
+        assert!(header.contains(&c), "column {c}");
+    }
+    let t: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(t.windows(2).all(|w| w[1] - w[0] <= 0.010 + 1e-9));
+    // The exported MPC step is a well-formed problem whose x is feasible.
+    let q: morphlink::qp_json::QpJson =
+        serde_json::from_str(&std::fs::read_to_string(&qp).unwrap()).unwrap();
+    assert_eq!(q.x.len(), q.n);
+    assert!(q.max_violation(&q.x) < 1e-8);
+}
+
+#[test]
+fn a_paper_burst_at_3s_is_recovered_within_half_a_second() {
+    let s = sim(&out_dir("burst"), &["--disturbance", "0.1@3"]);
+    let f = &s["flight"];
+    let rec = f["disturbance_recovery_s"]
+        .as_f64()
+        .expect("recovery measured");
+    assert!(rec <= 0.5, "recovered in {rec} s");
+    assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn a_malformed_disturbance_is_refused() {
+    let mission = format!("{}/mission/paper_corridor.plan", env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["sim", &mission, "--disturbance", "lots", "--out"])
+        .arg(out_dir("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("AMP@T"));
+}
