@@ -34,7 +34,7 @@ use thiserror::Error;
 
 use super::{status_text, Output, Remote};
 use crate::link::{RawFrame, Unparsed};
-use crate::mission::MissionItem;
+use crate::mission::{MissionItem, MissionItemFloat, MissionItemInt};
 
 /// Timeouts and limits (the spec's defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -875,66 +875,42 @@ impl MissionProtocol {
     }
 }
 
-/// Frames whose x/y are latitude/longitude (degE7 in MISSION_ITEM_INT).
-fn is_global(frame: u8) -> bool {
-    matches!(frame, 0 | 3 | 5 | 6 | 10 | 11)
-}
-
-/// Scale of x/y in MISSION_ITEM_INT for a frame: degrees·1e7 for global
-/// frames, plain integers for MAV_FRAME_MISSION, metres·1e4 otherwise
-/// (local and body frames, as the message definition says).
-fn xy_scale(frame: u8) -> f64 {
-    if is_global(frame) {
-        1e7
-    } else if frame == 2 {
-        1.0
-    } else {
-        1e4
-    }
-}
-
-/// A MISSION_ITEM_INT as a [`MissionItem`]. QGC sends frame 3
-/// (GLOBAL_RELATIVE_ALT) with degE7 x/y, like frame 6: both are read as
-/// degrees·1e7, which is what the message defines for every global frame.
+/// A MISSION_ITEM_INT as a [`MissionItem`], through the mission module's
+/// one copy of the wire scalings (degrees·1e7 in every global frame — QGC's
+/// frame 3 included —, metres·1e4 in local frames).
 pub fn item_from_int(d: &MISSION_ITEM_INT_DATA) -> MissionItem {
-    let frame = d.frame as u8;
-    let s = xy_scale(frame);
-    MissionItem {
+    MissionItem::from_item_int(&MissionItemInt {
         seq: d.seq,
-        frame,
+        frame: d.frame as u8,
         command: d.command as u16,
-        current: d.current != 0,
-        autocontinue: d.autocontinue != 0,
-        params: [
-            d.param1 as f64,
-            d.param2 as f64,
-            d.param3 as f64,
-            d.param4 as f64,
-        ],
-        x: d.x as f64 / s,
-        y: d.y as f64 / s,
-        z: d.z as f64,
-    }
+        current: d.current,
+        autocontinue: d.autocontinue,
+        param1: d.param1,
+        param2: d.param2,
+        param3: d.param3,
+        param4: d.param4,
+        x: d.x,
+        y: d.y,
+        z: d.z,
+    })
 }
 
 /// A legacy MISSION_ITEM (float x/y: degrees or metres) as a [`MissionItem`].
 pub fn item_from_legacy(d: &MISSION_ITEM_DATA) -> MissionItem {
-    MissionItem {
+    MissionItem::from_item_float(&MissionItemFloat {
         seq: d.seq,
         frame: d.frame as u8,
         command: d.command as u16,
-        current: d.current != 0,
-        autocontinue: d.autocontinue != 0,
-        params: [
-            d.param1 as f64,
-            d.param2 as f64,
-            d.param3 as f64,
-            d.param4 as f64,
-        ],
-        x: d.x as f64,
-        y: d.y as f64,
-        z: d.z as f64,
-    }
+        current: d.current,
+        autocontinue: d.autocontinue,
+        param1: d.param1,
+        param2: d.param2,
+        param3: d.param3,
+        param4: d.param4,
+        x: d.x,
+        y: d.y,
+        z: d.z,
+    })
 }
 
 /// A [`MissionItem`] as MISSION_ITEM_INT addressed to a ground station.
@@ -951,33 +927,27 @@ pub fn item_to_int(
         seq: it.seq,
         what: format!("frame {}", it.frame),
     })?;
-    let s = xy_scale(it.frame);
-    let to_i32 = |v: f64, axis: &str| {
-        let scaled = (v * s).round();
-        if scaled.is_finite() && scaled >= i32::MIN as f64 && scaled <= i32::MAX as f64 {
-            Ok(scaled as i32)
-        } else {
-            Err(MissionProtocolError::Unrepresentable {
-                seq: it.seq,
-                what: format!("{axis} = {v}"),
-            })
-        }
-    };
+    let w = it
+        .to_item_int()
+        .map_err(|e| MissionProtocolError::Unrepresentable {
+            seq: it.seq,
+            what: e.reason(),
+        })?;
     Ok(MISSION_ITEM_INT_DATA {
-        param1: it.params[0] as f32,
-        param2: it.params[1] as f32,
-        param3: it.params[2] as f32,
-        param4: it.params[3] as f32,
-        x: to_i32(it.x, "x")?,
-        y: to_i32(it.y, "y")?,
-        z: it.z as f32,
-        seq: it.seq,
+        param1: w.param1,
+        param2: w.param2,
+        param3: w.param3,
+        param4: w.param4,
+        x: w.x,
+        y: w.y,
+        z: w.z,
+        seq: w.seq,
         command,
         target_system,
         target_component,
         frame,
-        current: it.current as u8,
-        autocontinue: it.autocontinue as u8,
+        current: w.current,
+        autocontinue: w.autocontinue,
         mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
     })
 }
