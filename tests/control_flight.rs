@@ -165,3 +165,55 @@ fn bad_flight_configs_are_errors() {
     assert!(parse_disturbance("x@3").is_err());
     assert_eq!(parse_disturbance("0.1@3").unwrap().offset, [0.0, 0.0, -0.1]);
 }
+
+/// Attitude mode: the position MPC's attitude target and thrust go to the
+/// SITL's fixed-arm FC attitude controller. It used to diverge (xy up to
+/// 0.76 m): the 0.4 s position horizon was too short for the FC's 0.17 s
+/// lag, the plan's attitude reached the FC unled, and the model's lag state
+/// drifted from what the FC flew.
+#[test]
+fn attitude_mode_flies_the_paper_scenario_through_the_fc_attitude_controller() {
+    let mut cfg = FlightConfig::default();
+    cfg.control.mode = OutputMode::Attitude;
+    let att = run(cfg);
+    let direct = run(FlightConfig::default());
+    let (s, d) = (&att.summary, &direct.summary);
+    eprintln!(
+        "direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:?} / {:?}",
+        d.max_xy_error_m,
+        s.max_xy_error_m,
+        d.max_z_error_m,
+        s.max_z_error_m,
+        d.max_attitude_error_rad,
+        s.max_attitude_error_rad,
+        d.min_clearance_m,
+        s.min_clearance_m
+    );
+    assert_eq!(s.mode, OutputMode::Attitude);
+    assert!(s.max_xy_error_m <= 0.05, "xy {}", s.max_xy_error_m);
+    assert!(s.max_z_error_m <= 0.03, "z {}", s.max_z_error_m);
+    // Target vs flown attitude: the FC lags the (led) target by design.
+    assert!(
+        s.max_attitude_error_rad <= 0.2,
+        "attitude {}",
+        s.max_attitude_error_rad
+    );
+    assert_eq!(s.u_violations.count + s.du_violations.count, 0);
+    assert_eq!(s.fallbacks, 0);
+    assert!(s.min_clearance_m.expect("corridor flown") > 0.0);
+    // Against the PLAN's attitude (what the trajectory needs), both loops.
+    let plan_err = |l: &FlightLog| {
+        l.rows
+            .iter()
+            .flat_map(|r| (6..9).map(move |i| (r.state[i] - r.reference[i]).abs()))
+            .fold(0.0, f64::max)
+    };
+    let (pd, pa) = (plan_err(&direct), plan_err(&att));
+    eprintln!(
+        "rms xy {:.4} / {:.4}, rms z {:.4} / {:.4}, attitude vs plan {pd:.4} / {pa:.4}",
+        d.rms_xy_error_m, s.rms_xy_error_m, d.rms_z_error_m, s.rms_z_error_m
+    );
+    assert!(pa <= 0.1, "attitude vs plan {pa}");
+    // The morph-aware inner loop tracks the attitude far better.
+    assert!(d.max_attitude_error_rad * 5.0 < s.max_attitude_error_rad);
+}

@@ -127,6 +127,27 @@ pub struct ControlConfig {
     /// in `Direct` mode (this crate's attitude loop), 0.17 s / 0.02 s in
     /// `Attitude` mode (the FC's default attitude controller).
     pub attitude_lag_s: Option<[f64; 2]>,
+    /// How far ahead (s) of the plan the feed-forward roll/pitch/thrust
+    /// handed out is sampled. The position model lags only the correction:
+    /// it assumes the feed-forward itself is flown on time. That holds for
+    /// this crate's attitude loop (it feeds the plan's torques forward) but
+    /// not for an FC attitude controller that only sees an attitude target,
+    /// which follows it with about its closed-loop lag. Sampling the plan
+    /// that much ahead puts the achieved attitude back on the plan. `None`:
+    /// 0 in `Direct` mode, 0.17 s / 0.02 s (the lags) in `Attitude` mode.
+    pub feedforward_lead_s: Option<[f64; 2]>,
+    /// Prediction horizon (steps) of the position loop alone. `None`: `ny`
+    /// in `Direct` mode, 40 (0.8 s at 50 Hz) in `Attitude` mode: with the
+    /// FC's 0.17 s lag, 0.4 s is too short to see the response of a tilt and
+    /// the loop oscillates and diverges (a 5 cm offset in hover grows).
+    pub position_ny: Option<usize>,
+    /// Take the position model's achieved roll/pitch (the lag state) from
+    /// the estimate (measured attitude − plan attitude) instead of
+    /// propagating it from the commanded corrections. `None`: off in
+    /// `Direct` mode (its attitude loop follows the model closely), on in
+    /// `Attitude` mode (the FC follows a first-order lag only roughly, and
+    /// an open-loop lag state drifts from what it actually flies).
+    pub measured_lag_state: Option<bool>,
 }
 
 impl Default for ControlConfig {
@@ -154,6 +175,9 @@ impl Default for ControlConfig {
             torque_step_fraction: 0.6,
             thrust_headroom: 0.15,
             attitude_lag_s: None,
+            feedforward_lead_s: None,
+            position_ny: None,
+            measured_lag_state: None,
         }
     }
 }
@@ -171,6 +195,8 @@ pub enum ControlError {
     TorqueStep(f64),
     #[error("attitude_lag_s must be finite and > 0 (got {0:?})")]
     Lag([f64; 2]),
+    #[error("feedforward_lead_s must be finite and ≥ 0 (got {0:?})")]
+    Lead([f64; 2]),
     #[error("thrust_headroom must be in [0, 0.5) (got {0})")]
     ThrustHeadroom(f64),
     #[error(transparent)]
@@ -211,6 +237,16 @@ impl ControlConfig {
         if let Some(l) = self.attitude_lag_s {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ControlError::Lag(l));
+            }
+        }
+        if let Some(l) = self.feedforward_lead_s {
+            if l.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+                return Err(ControlError::Lead(l));
+            }
+        }
+        if let Some(ny) = self.position_ny {
+            if self.nu == 0 || self.nu > ny {
+                return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
         }
         if self.nu == 0 || self.nu > self.ny {
@@ -398,6 +434,10 @@ pub struct Controller {
     att_filter: Option<MedianFilter<3>>,
     fallbacks: [u64; 2],
     last_output: Option<ControlOutput>,
+    /// `feedforward_lead_s` resolved for the mode: roll/pitch, thrust.
+    ff_lead: [f64; 2],
+    /// `measured_lag_state` resolved for the mode.
+    measured_lag: bool,
 }
 
 /// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
@@ -494,14 +534,25 @@ impl Controller {
             OutputMode::Direct => [0.04, 0.02],
             OutputMode::Attitude => [0.17, 0.02],
         });
+        let ff_lead = cfg.feedforward_lead_s.unwrap_or(match cfg.mode {
+            OutputMode::Direct => [0.0, 0.0],
+            OutputMode::Attitude => lag,
+        });
         let (pa, pb, pc) = position_model(vehicle, lag);
         let (a, c) = attitude_model(vehicle.motor.time_constant);
+        let pos_ny = cfg.position_ny.unwrap_or(match cfg.mode {
+            OutputMode::Direct => cfg.ny,
+            OutputMode::Attitude => 40,
+        });
+        let measured_lag = cfg
+            .measured_lag_state
+            .unwrap_or(cfg.mode == OutputMode::Attitude);
         let pos_mpc = AugmentedMpc::new(
             pa,
             &pb,
             pc,
             dt_pos,
-            cfg.ny,
+            pos_ny,
             cfg.nu,
             &cfg.position_weights.output,
             &cfg.position_weights.moves,
@@ -547,6 +598,8 @@ impl Controller {
             att_filter: filt,
             fallbacks: [0; 2],
             last_output: None,
+            ff_lead,
+            measured_lag,
             cfg,
         })
     }
@@ -593,7 +646,22 @@ impl Controller {
         }
     }
 
+    /// The plan's feed-forward at `t`, with roll/pitch and thrust sampled
+    /// `ff_lead` ahead (position, velocity and torques stay at `t`).
     fn feedforward(&self, reference: &Trajectory, t: f64) -> Feedforward {
+        let mut f = self.feedforward_at(reference, t);
+        let [la, lt] = self.ff_lead;
+        if la > 0.0 {
+            let a = self.feedforward_at(reference, t + la);
+            (f.roll, f.pitch) = (a.roll, a.pitch);
+        }
+        if lt > 0.0 {
+            f.thrust = self.feedforward_at(reference, t + lt).thrust;
+        }
+        f
+    }
+
+    fn feedforward_at(&self, reference: &Trajectory, t: f64) -> Feedforward {
         let flat = reference.flat_output(t);
         match FlatState::from_flat(&self.vehicle, &flat) {
             Ok(s) => Feedforward {
@@ -661,7 +729,16 @@ impl Controller {
                     a * self.pos_lag_state[j] + (1.0 - a) * self.pos_correction[j];
             }
         }
-        let sl = self.pos_lag_state;
+        let mut sl = self.pos_lag_state;
+        if self.measured_lag {
+            // The model's achieved tilt is relative to the plan's attitude
+            // now (not the lead sampled one).
+            let now = self.feedforward_at(reference, t);
+            let r = est.attitude.to_rotation_matrix().into_inner();
+            let (roll, pitch, _) = frames::euler_from_rotation(&r);
+            sl[0] = frames::wrap_pi(roll - now.roll);
+            sl[1] = frames::wrap_pi(pitch - now.pitch);
+        }
         let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
         let prev = self.pos_x_prev.unwrap_or(x);
         let xa: [f64; 12] = augmented_state(&x, &prev);
