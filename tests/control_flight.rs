@@ -217,3 +217,20 @@ fn attitude_mode_flies_the_paper_scenario_through_the_fc_attitude_controller() {
     // The morph-aware inner loop tracks the attitude far better.
     assert!(d.max_attitude_error_rad * 5.0 < s.max_attitude_error_rad);
 }
+
+#[test]
+fn progress_reports_monotone_simulated_time_up_to_the_total() {
+    let v = Vehicle::paper();
+    let (tr, _) = paper_scenario();
+    let cfg = FlightConfig::default();
+    let mut calls: Vec<(f64, f64)> = Vec::new();
+    let log =
+        morphlink::flight::fly_with_progress(&v, &tr, &cfg, &mut |t, total| calls.push((t, total)))
+            .unwrap();
+    let total = tr.duration() + cfg.extra_time;
+    assert_eq!(calls.len(), log.rows.len());
+    assert!(calls.windows(2).all(|w| w[1].0 >= w[0].0));
+    assert!(calls.iter().all(|c| (c.1 - total).abs() < 1e-12));
+    assert_eq!(calls.last().unwrap().0, total);
+    assert_eq!(calls[0].0, 0.0);
+}

@@ -290,6 +290,18 @@ pub fn fly(
     trajectory: &Trajectory,
     cfg: &FlightConfig,
 ) -> Result<FlightLog, FlightError> {
+    fly_with_progress(vehicle, trajectory, cfg, &mut |_, _| {})
+}
+
+/// [`fly`], calling `progress(t, total)` after every control step with the
+/// simulated seconds flown so far and the flight's total (plan duration plus
+/// `extra_time`), e.g. for a progress bar. The last call has `t == total`.
+pub fn fly_with_progress(
+    vehicle: &Vehicle,
+    trajectory: &Trajectory,
+    cfg: &FlightConfig,
+    progress: &mut dyn FnMut(f64, f64),
+) -> Result<FlightLog, FlightError> {
     if trajectory.segments.is_empty() {
         return Err(FlightError::EmptyTrajectory);
     }
@@ -399,8 +411,10 @@ pub fn fly(
             attitude_qp = ctrl.export_qp(crate::control::Loop::Attitude);
         }
         if k + 1 == n_steps {
+            progress(total, total);
             break;
         }
+        progress(tp, total);
         match mode {
             OutputMode::Direct => {
                 let cmd = ActuatorCommand {
