@@ -234,3 +234,96 @@ fn progress_reports_monotone_simulated_time_up_to_the_total() {
     assert_eq!(calls.last().unwrap().0, total);
     assert_eq!(calls[0].0, 0.0);
 }
+
+/// The paper scenario as the service flies it: planned from the mission
+/// file, with its corridor legs.
+fn planned_paper_scenario(v: &Vehicle) -> (Trajectory, Vec<CorridorLeg>) {
+    use morphlink::mission::{Mission, MissionLimits};
+    use morphlink::planner::{plan, PlannerConfig, StartState};
+    let mission = Mission::load(
+        std::path::Path::new("mission/paper_corridor.plan"),
+        &MissionLimits::for_vehicle(v),
+    )
+    .expect("mission loads");
+    let p = plan(
+        v,
+        &StartState::hover(mission.start, v.arm.nominal),
+        &mission.legs,
+        &PlannerConfig::default(),
+    )
+    .expect("mission plans");
+    let legs = p
+        .legs
+        .iter()
+        .filter_map(|l| {
+            l.corridor.map(|corridor| CorridorLeg {
+                from: l.from,
+                to: l.to,
+                corridor,
+                t_start: l.t_start,
+                t_end: l.t_end,
+            })
+        })
+        .collect();
+    (p.trajectory, legs)
+}
+
+/// Issue 4 §3: a sideways burst of 3× the paper's 0.1 m at 3 s. Before the
+/// tilt-rate bound (`tilt_rate_max`) a 0.24 m one tumbled the vehicle.
+#[test]
+fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    assert_eq!(legs.len(), 1);
+    let c = legs[0];
+    let along = (c.to - c.from).normalize();
+    let side = along.cross(&Vector3::z()).normalize() * 0.3;
+    let cfg = FlightConfig {
+        legs,
+        disturbance: Some(morphlink_sim::DisturbanceConfig {
+            time: 3.0,
+            offset: [side.x, side.y, side.z],
+            duration: None,
+        }),
+        ..FlightConfig::default()
+    };
+    let s = fly(&v, &tr, &cfg).unwrap().summary;
+    eprintln!("{s:#?}");
+    assert!(
+        s.max_xy_error_m >= 0.29,
+        "the burst must show: {}",
+        s.max_xy_error_m
+    );
+    let clearance = s.min_clearance_m.expect("corridor flown");
+    assert!(clearance >= 0.0, "clearance {clearance}");
+    assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+    assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+    assert!(s.disturbance_recovery_s.unwrap() < 3.5);
+}
+
+/// Just before the corridor the margin is what the corridor leaves
+/// (D − l = 0.09 m at the centre line): a burst of the paper's 0.1 m
+/// upward 0.2 s before it must still clear; 0.3 m cannot.
+#[test]
+fn a_paper_burst_just_before_the_corridor_keeps_it_and_a_triple_one_does_not() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let t_burst = legs[0].t_start - tr.start_time() - 0.2;
+    let flight = |amp: f64| {
+        let cfg = FlightConfig {
+            legs: legs.clone(),
+            disturbance: Some(morphlink_sim::DisturbanceConfig {
+                time: t_burst,
+                offset: [0.0, 0.0, -amp],
+                duration: None,
+            }),
+            ..FlightConfig::default()
+        };
+        fly(&v, &tr, &cfg).unwrap().summary
+    };
+    let paper = flight(0.1);
+    assert!(paper.min_clearance_m.unwrap() >= 0.0, "{paper:#?}");
+    assert_eq!(paper.u_violations.count + paper.du_violations.count, 0);
+    let triple = flight(0.3);
+    assert!(triple.min_clearance_m.unwrap() < 0.0, "{triple:#?}");
+}

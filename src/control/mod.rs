@@ -148,6 +148,14 @@ pub struct ControlConfig {
     /// `Attitude` mode (the FC follows a first-order lag only roughly, and
     /// an open-loop lag state drifts from what it actually flies).
     pub measured_lag_state: Option<bool>,
+    /// Tilt rate (rad/s) the position loop's roll/pitch target may move at,
+    /// on top of the vehicle's per-step bound (0.6·tilt_max per step is
+    /// 19 rad/s at 50 Hz). A large burst otherwise swings the target faster
+    /// than the torque-limited attitude loop can follow and brake: it
+    /// overshoots past tilt_max and the vehicle tumbles (a 0.24 m sideways
+    /// burst did; 4 rad/s lifts that to 0.38 m, see docs/benchmarks.md).
+    /// `None`: no extra bound.
+    pub tilt_rate_max: Option<f64>,
 }
 
 impl Default for ControlConfig {
@@ -178,6 +186,7 @@ impl Default for ControlConfig {
             feedforward_lead_s: None,
             position_ny: None,
             measured_lag_state: None,
+            tilt_rate_max: Some(4.0),
         }
     }
 }
@@ -197,6 +206,8 @@ pub enum ControlError {
     Lag([f64; 2]),
     #[error("feedforward_lead_s must be finite and ≥ 0 (got {0:?})")]
     Lead([f64; 2]),
+    #[error("tilt_rate_max must be finite and > 0 (got {0})")]
+    TiltRate(f64),
     #[error("thrust_headroom must be in [0, 0.5) (got {0})")]
     ThrustHeadroom(f64),
     #[error(transparent)]
@@ -237,6 +248,11 @@ impl ControlConfig {
         if let Some(l) = self.attitude_lag_s {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ControlError::Lag(l));
+            }
+        }
+        if let Some(r) = self.tilt_rate_max {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(ControlError::TiltRate(r));
             }
         }
         if let Some(l) = self.feedforward_lead_s {
@@ -699,7 +715,10 @@ impl Controller {
     fn position_limits(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
         let l = &self.vehicle.limits;
         let (tmin, tmax) = self.thrust_bounds();
-        let dtilt = l.tilt_step_fraction * l.tilt_max;
+        let mut dtilt = l.tilt_step_fraction * l.tilt_max;
+        if let Some(r) = self.cfg.tilt_rate_max {
+            dtilt = dtilt.min(r * self.dt_pos);
+        }
         let dthrust = l.thrust_step_fraction_mg * self.vehicle.weight();
         (
             [-l.tilt_max, -l.tilt_max, tmin],
