@@ -327,3 +327,45 @@ fn a_paper_burst_just_before_the_corridor_keeps_it_and_a_triple_one_does_not() {
     let triple = flight(0.3);
     assert!(triple.min_clearance_m.unwrap() < 0.0, "{triple:#?}");
 }
+
+/// Issue 4 item 3: with CENTRED noise of the seed's amplitude (no 0.005 rad
+/// mean the loop cannot see) the attitude error meets the 0.006 rad target.
+/// Also prints the Direct / Attitude comparison without noise and with
+/// centred noise.
+#[test]
+fn centred_noise_attitude_error_meets_the_target() {
+    let flight = |mode: OutputMode, noise: f64| {
+        let mut cfg = FlightConfig {
+            noise,
+            ..FlightConfig::default()
+        };
+        cfg.plant.measurement_noise.centered = true;
+        cfg.control.mode = mode;
+        run(cfg).summary
+    };
+    for noise in [0.0, 0.01] {
+        let (d, a) = (
+            flight(OutputMode::Direct, noise),
+            flight(OutputMode::Attitude, noise),
+        );
+        eprintln!(
+            "noise {noise} centred, direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:.4} / {:.4} m",
+            d.max_xy_error_m,
+            a.max_xy_error_m,
+            d.max_z_error_m,
+            a.max_z_error_m,
+            d.max_attitude_error_rad,
+            a.max_attitude_error_rad,
+            d.min_clearance_m.unwrap(),
+            a.min_clearance_m.unwrap()
+        );
+        if noise > 0.0 {
+            assert!(
+                d.max_attitude_error_rad <= 0.006,
+                "attitude error {}",
+                d.max_attitude_error_rad
+            );
+            assert!(d.max_xy_error_m <= 0.02);
+        }
+    }
+}
