@@ -285,6 +285,49 @@ fn bad_estimates_and_configs_never_panic() {
     assert!(bad(&|c| c.median_filter = Some(4)).contains("odd"));
     assert!(bad(&|c| c.nu = 30).contains("nu"));
     assert!(bad(&|c| c.attitude_weights.moves = [0.0; 3]).contains("move weights"));
+    assert!(bad(&|c| c.feedforward_lead_s = Some([-0.1, 0.0])).contains("feedforward_lead_s"));
+    assert!(bad(&|c| c.tilt_rate_max = Some(0.0)).contains("tilt_rate_max"));
+    assert!(bad(&|c| c.position_ny = Some(2)).contains("nu"));
+}
+
+/// In `Attitude` mode the FC gets the plan's attitude `feedforward_lead_s`
+/// ahead (it flies it that late); in `Direct` mode the plan's attitude now.
+#[test]
+fn attitude_mode_leads_the_plans_attitude_by_the_fc_lag() {
+    let v = Vehicle::paper();
+    let a = Vector3::new(0.0, 0.0, -1.0);
+    let tr = move_traj(a, Vector3::new(3.0, 2.0, -1.0), 0.18, 0.18, 3.0);
+    let plan_rpy = |t: f64| {
+        let s = FlatState::from_flat(&v, &tr.flat_output(t)).unwrap();
+        [s.roll, s.pitch]
+    };
+    let t = 0.5;
+    // The lead must be visible at this tolerance.
+    assert!((plan_rpy(t + 0.17)[0] - plan_rpy(t)[0]).abs() > 0.01);
+    let est = Estimate {
+        pos: tr.position(t),
+        vel: tr.flat_output(t).pos[1],
+        ..estimate_at(a, 0.18)
+    };
+    for (mode, lead) in [(OutputMode::Direct, 0.0), (OutputMode::Attitude, 0.17)] {
+        let cfg = ControlConfig {
+            mode,
+            // The lag state from the (level) estimate would add a correction.
+            measured_lag_state: Some(false),
+            ..ControlConfig::default()
+        };
+        let mut c = Controller::new(&v, cfg).unwrap();
+        let out = c.step(&Estimate { t, ..est }, &tr, t);
+        let want = plan_rpy(t + lead);
+        let got = out.diagnostics.target_rpy;
+        assert!(want[0].abs() > 0.02, "the plan must tilt: {want:?}");
+        for i in 0..2 {
+            assert!(
+                (got[i] - want[i]).abs() < 2e-3,
+                "{mode:?}: {got:?} vs {want:?}"
+            );
+        }
+    }
 }
 
 #[test]
