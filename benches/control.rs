@@ -110,6 +110,12 @@ fn bench(c: &mut Criterion) {
     g.bench_function("closed_loop_10s_direct", |b| {
         b.iter(|| black_box(fly(&v, &tr, &cfg).unwrap().summary.max_xy_error_m))
     });
+    // The same through the FC's attitude controller (1 kHz, every plant step).
+    let mut att = FlightConfig::default();
+    att.control.mode = morphlink::control::OutputMode::Attitude;
+    g.bench_function("closed_loop_10s_attitude", |b| {
+        b.iter(|| black_box(fly(&v, &tr, &att).unwrap().summary.max_xy_error_m))
+    });
     g.finish();
 }
 
