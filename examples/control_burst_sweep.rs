@@ -4,7 +4,8 @@
 //! before the corridor, upward (the seed's Fig. 8 direction) and sideways
 //! (horizontal, across the corridor).
 //!
-//! `cargo run --release --example control_burst_sweep [-- attitude]`
+//! `cargo run --release --example control_burst_sweep [-- direct|attitude [TILT_RATE]]`
+//! (TILT_RATE: `ControlConfig::tilt_rate_max`, rad/s; default the config's).
 
 use morphlink::control::OutputMode;
 use morphlink::flight::{fly, CorridorLeg, FlightConfig, FlightSummary};
@@ -19,6 +20,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mode = match std::env::args().nth(1).as_deref() {
         Some("attitude") => OutputMode::Attitude,
         _ => OutputMode::Direct,
+    };
+    let tilt_rate: Option<f64> = match std::env::args().nth(2) {
+        Some(a) => Some(a.parse()?),
+        None => None,
     };
     let v = Vehicle::paper();
     let mission = Mission::load(
@@ -77,6 +82,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     ..FlightConfig::default()
                 };
                 cfg.control.mode = mode;
+                if tilt_rate.is_some() {
+                    cfg.control.tilt_rate_max = tilt_rate;
+                }
                 Ok(fly(&v, &p.trajectory, &cfg)?.summary)
             };
             let ok = |s: &FlightSummary| {

@@ -269,7 +269,8 @@ fn planned_paper_scenario(v: &Vehicle) -> (Trajectory, Vec<CorridorLeg>) {
 }
 
 /// Issue 4 §3: a sideways burst of 3× the paper's 0.1 m at 3 s. Before the
-/// tilt-rate bound (`tilt_rate_max`) a 0.24 m one tumbled the vehicle.
+/// tilt-rate bound (`tilt_rate_max`, 3 rad/s) a 0.24 m one tumbled the
+/// vehicle; the sweep (examples/control_burst_sweep) finds 0.45 m now.
 #[test]
 fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
     let v = Vehicle::paper();

@@ -153,7 +153,7 @@ pub struct ControlConfig {
     /// 19 rad/s at 50 Hz). A large burst otherwise swings the target faster
     /// than the torque-limited attitude loop can follow and brake: it
     /// overshoots past tilt_max and the vehicle tumbles (a 0.24 m sideways
-    /// burst did; 4 rad/s lifts that to 0.38 m, see docs/benchmarks.md).
+    /// burst did; 3 rad/s lifts that to 0.45 m, see docs/benchmarks.md).
     /// `None`: no extra bound.
     pub tilt_rate_max: Option<f64>,
 }
@@ -186,7 +186,7 @@ impl Default for ControlConfig {
             feedforward_lead_s: None,
             position_ny: None,
             measured_lag_state: None,
-            tilt_rate_max: Some(4.0),
+            tilt_rate_max: Some(3.0),
         }
     }
 }
