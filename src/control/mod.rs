@@ -15,7 +15,14 @@
 //!   (`ṡ = (δu − s)/τ`, `attitude_lag_s`): without it the velocity-form MPC
 //!   believes a move acts at once, keeps adding moves while the inner loop
 //!   catches up, and oscillates on the plant. The lag state comes from an
-//!   internal model of the applied corrections (no noisy differencing).
+//!   internal model of the applied corrections (no noisy differencing) in
+//!   `Direct` mode, from the estimate (measured − plan attitude) in
+//!   `Attitude` mode (`measured_lag_state`).
+//! - **`Attitude` mode** hands the target and thrust to an FC attitude
+//!   controller that follows with ~0.17 s of lag and is blind to the plan:
+//!   the feed-forward roll/pitch is sampled that far ahead
+//!   (`feedforward_lead_s`) and the position horizon is 0.8 s
+//!   (`position_ny`); with the 0.4 s one a 5 cm hover offset diverges.
 //!   About the reference instead of hover the gains carry cos-of-tilt
 //!   factors (within 5 % below 18° of tilt); keeping the hover Jacobian keeps
 //!   the loop LTI, so its prediction matrices and Hessian factor are computed
@@ -36,7 +43,8 @@
 //!   `T ∈ vehicle.thrust_range()` (the motors' real range, not the seed's
 //!   unreachable [0, 2mg]) less a headroom at both ends that keeps torque
 //!   authority (`thrust_headroom`, 15 % of the range by default), `|Δφ|, |Δθ| ≤ 0.6·tilt_max`, `|ΔT| ≤ 0.6·mg` per
-//!   position step. Attitude loop: `|τᵢ| ≤ torque_limits(T)ᵢ` at the current
+//!   position step, and `|Δφ|, |Δθ| ≤ tilt_rate_max·Δt` (3 rad/s, so
+//!   the attitude loop can follow and brake). Attitude loop: `|τᵢ| ≤ torque_limits(T)ᵢ` at the current
 //!   arm length and `|Δτᵢ| ≤ torque_step_fraction·torque_limits(T)ᵢ` per
 //!   attitude step (the seed moves both with `l`, Fig. 7b, 7c).
 //! - **QP.** Each step solves the condensed ΔU problem (9 variables, 36
