@@ -4,8 +4,9 @@
 //! before the corridor, upward (the seed's Fig. 8 direction) and sideways
 //! (horizontal, across the corridor).
 //!
-//! `cargo run --release --example control_burst_sweep [-- direct|attitude [TILT_RATE]]`
-//! (TILT_RATE: `ControlConfig::tilt_rate_max`, rad/s; default the config's).
+//! `cargo run --release --example control_burst_sweep [-- direct|attitude [TILT_RATE [POSITION_NY]]]`
+//! (`ControlConfig::tilt_rate_max`, rad/s, and `position_ny`; default the
+//! config's).
 
 use morphlink::control::OutputMode;
 use morphlink::flight::{fly, CorridorLeg, FlightConfig, FlightSummary};
@@ -22,6 +23,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         _ => OutputMode::Direct,
     };
     let tilt_rate: Option<f64> = match std::env::args().nth(2) {
+        Some(a) => Some(a.parse()?),
+        None => None,
+    };
+    let position_ny: Option<usize> = match std::env::args().nth(3) {
         Some(a) => Some(a.parse()?),
         None => None,
     };
@@ -82,6 +87,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     ..FlightConfig::default()
                 };
                 cfg.control.mode = mode;
+                if position_ny.is_some() {
+                    cfg.control.position_ny = position_ny;
+                }
                 if tilt_rate.is_some() {
                     cfg.control.tilt_rate_max = tilt_rate;
                 }
