@@ -165,3 +165,208 @@ fn bad_flight_configs_are_errors() {
     assert!(parse_disturbance("x@3").is_err());
     assert_eq!(parse_disturbance("0.1@3").unwrap().offset, [0.0, 0.0, -0.1]);
 }
+
+/// Attitude mode: the position MPC's attitude target and thrust go to the
+/// SITL's fixed-arm FC attitude controller. It used to diverge (xy up to
+/// 0.76 m): the 0.4 s position horizon was too short for the FC's 0.17 s
+/// lag, the plan's attitude reached the FC unled, and the model's lag state
+/// drifted from what the FC flew.
+#[test]
+fn attitude_mode_flies_the_paper_scenario_through_the_fc_attitude_controller() {
+    let mut cfg = FlightConfig::default();
+    cfg.control.mode = OutputMode::Attitude;
+    let att = run(cfg);
+    let direct = run(FlightConfig::default());
+    let (s, d) = (&att.summary, &direct.summary);
+    eprintln!(
+        "direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:?} / {:?}",
+        d.max_xy_error_m,
+        s.max_xy_error_m,
+        d.max_z_error_m,
+        s.max_z_error_m,
+        d.max_attitude_error_rad,
+        s.max_attitude_error_rad,
+        d.min_clearance_m,
+        s.min_clearance_m
+    );
+    assert_eq!(s.mode, OutputMode::Attitude);
+    assert!(s.max_xy_error_m <= 0.05, "xy {}", s.max_xy_error_m);
+    assert!(s.max_z_error_m <= 0.03, "z {}", s.max_z_error_m);
+    // Target vs flown attitude: the FC lags the (led) target by design.
+    assert!(
+        s.max_attitude_error_rad <= 0.2,
+        "attitude {}",
+        s.max_attitude_error_rad
+    );
+    assert_eq!(s.u_violations.count + s.du_violations.count, 0);
+    assert_eq!(s.fallbacks, 0);
+    assert!(s.min_clearance_m.expect("corridor flown") > 0.0);
+    // Against the PLAN's attitude (what the trajectory needs), both loops.
+    let plan_err = |l: &FlightLog| {
+        l.rows
+            .iter()
+            .flat_map(|r| (6..9).map(move |i| (r.state[i] - r.reference[i]).abs()))
+            .fold(0.0, f64::max)
+    };
+    let (pd, pa) = (plan_err(&direct), plan_err(&att));
+    eprintln!(
+        "rms xy {:.4} / {:.4}, rms z {:.4} / {:.4}, attitude vs plan {pd:.4} / {pa:.4}",
+        d.rms_xy_error_m, s.rms_xy_error_m, d.rms_z_error_m, s.rms_z_error_m
+    );
+    assert!(pa <= 0.1, "attitude vs plan {pa}");
+    // The morph-aware inner loop tracks the attitude far better.
+    assert!(d.max_attitude_error_rad * 5.0 < s.max_attitude_error_rad);
+}
+
+#[test]
+fn progress_reports_monotone_simulated_time_up_to_the_total() {
+    let v = Vehicle::paper();
+    let (tr, _) = paper_scenario();
+    let cfg = FlightConfig::default();
+    let mut calls: Vec<(f64, f64)> = Vec::new();
+    let log =
+        morphlink::flight::fly_with_progress(&v, &tr, &cfg, &mut |t, total| calls.push((t, total)))
+            .unwrap();
+    let total = tr.duration() + cfg.extra_time;
+    assert_eq!(calls.len(), log.rows.len());
+    assert!(calls.windows(2).all(|w| w[1].0 >= w[0].0));
+    assert!(calls.iter().all(|c| (c.1 - total).abs() < 1e-12));
+    assert_eq!(calls.last().unwrap().0, total);
+    assert_eq!(calls[0].0, 0.0);
+}
+
+/// The paper scenario as the service flies it: planned from the mission
+/// file, with its corridor legs.
+fn planned_paper_scenario(v: &Vehicle) -> (Trajectory, Vec<CorridorLeg>) {
+    use morphlink::mission::{Mission, MissionLimits};
+    use morphlink::planner::{plan, PlannerConfig, StartState};
+    let mission = Mission::load(
+        std::path::Path::new("mission/paper_corridor.plan"),
+        &MissionLimits::for_vehicle(v),
+    )
+    .expect("mission loads");
+    let p = plan(
+        v,
+        &StartState::hover(mission.start, v.arm.nominal),
+        &mission.legs,
+        &PlannerConfig::default(),
+    )
+    .expect("mission plans");
+    let legs = p
+        .legs
+        .iter()
+        .filter_map(|l| {
+            l.corridor.map(|corridor| CorridorLeg {
+                from: l.from,
+                to: l.to,
+                corridor,
+                t_start: l.t_start,
+                t_end: l.t_end,
+            })
+        })
+        .collect();
+    (p.trajectory, legs)
+}
+
+/// Issue 4 §3: a sideways burst of 3× the paper's 0.1 m at 3 s. Before the
+/// tilt-rate bound (`tilt_rate_max`, 3 rad/s) a 0.24 m one tumbled the
+/// vehicle; the sweep (examples/control_burst_sweep) finds 0.45 m now.
+#[test]
+fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    assert_eq!(legs.len(), 1);
+    let c = legs[0];
+    let along = (c.to - c.from).normalize();
+    let side = along.cross(&Vector3::z()).normalize() * 0.3;
+    let cfg = FlightConfig {
+        legs,
+        disturbance: Some(morphlink_sim::DisturbanceConfig {
+            time: 3.0,
+            offset: [side.x, side.y, side.z],
+            duration: None,
+        }),
+        ..FlightConfig::default()
+    };
+    let s = fly(&v, &tr, &cfg).unwrap().summary;
+    eprintln!("{s:#?}");
+    assert!(
+        s.max_xy_error_m >= 0.29,
+        "the burst must show: {}",
+        s.max_xy_error_m
+    );
+    let clearance = s.min_clearance_m.expect("corridor flown");
+    assert!(clearance >= 0.0, "clearance {clearance}");
+    assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+    assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+    assert!(s.disturbance_recovery_s.unwrap() < 3.5);
+}
+
+/// Just before the corridor the margin is what the corridor leaves
+/// (D − l = 0.09 m at the centre line): a burst of the paper's 0.1 m
+/// upward 0.2 s before it must still clear; 0.3 m cannot.
+#[test]
+fn a_paper_burst_just_before_the_corridor_keeps_it_and_a_triple_one_does_not() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let t_burst = legs[0].t_start - tr.start_time() - 0.2;
+    let flight = |amp: f64| {
+        let cfg = FlightConfig {
+            legs: legs.clone(),
+            disturbance: Some(morphlink_sim::DisturbanceConfig {
+                time: t_burst,
+                offset: [0.0, 0.0, -amp],
+                duration: None,
+            }),
+            ..FlightConfig::default()
+        };
+        fly(&v, &tr, &cfg).unwrap().summary
+    };
+    let paper = flight(0.1);
+    assert!(paper.min_clearance_m.unwrap() >= 0.0, "{paper:#?}");
+    assert_eq!(paper.u_violations.count + paper.du_violations.count, 0);
+    let triple = flight(0.3);
+    assert!(triple.min_clearance_m.unwrap() < 0.0, "{triple:#?}");
+}
+
+/// Issue 4 item 3: with CENTRED noise of the seed's amplitude (no 0.005 rad
+/// mean the loop cannot see) the attitude error meets the 0.006 rad target.
+/// Also prints the Direct / Attitude comparison without noise and with
+/// centred noise.
+#[test]
+fn centred_noise_attitude_error_meets_the_target() {
+    let flight = |mode: OutputMode, noise: f64| {
+        let mut cfg = FlightConfig {
+            noise,
+            ..FlightConfig::default()
+        };
+        cfg.plant.measurement_noise.centered = true;
+        cfg.control.mode = mode;
+        run(cfg).summary
+    };
+    for noise in [0.0, 0.01] {
+        let (d, a) = (
+            flight(OutputMode::Direct, noise),
+            flight(OutputMode::Attitude, noise),
+        );
+        eprintln!(
+            "noise {noise} centred, direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:.4} / {:.4} m",
+            d.max_xy_error_m,
+            a.max_xy_error_m,
+            d.max_z_error_m,
+            a.max_z_error_m,
+            d.max_attitude_error_rad,
+            a.max_attitude_error_rad,
+            d.min_clearance_m.unwrap(),
+            a.min_clearance_m.unwrap()
+        );
+        if noise > 0.0 {
+            assert!(
+                d.max_attitude_error_rad <= 0.006,
+                "attitude error {}",
+                d.max_attitude_error_rad
+            );
+            assert!(d.max_xy_error_m <= 0.02);
+        }
+    }
+}
