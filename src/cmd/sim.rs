@@ -109,6 +109,38 @@ pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmd
     Ok(cfg)
 }
 
+/// Fly with a progress bar on a terminal, quietly otherwise.
+fn fly_with_bar(
+    vehicle: &Vehicle,
+    plan: &Plan,
+    cfg: &FlightConfig,
+) -> Result<FlightLog, SimCmdError> {
+    use std::io::IsTerminal;
+    if !std::io::stderr().is_terminal() {
+        return Ok(flight::fly(vehicle, &plan.trajectory, cfg)?);
+    }
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("flying {bar:40} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let mut last = 0;
+    let log = flight::fly_with_progress(vehicle, &plan.trajectory, cfg, &mut |t, total| {
+        let k = if total > 0.0 {
+            (1000.0 * t / total) as u64
+        } else {
+            1000
+        };
+        if k != last {
+            last = k;
+            bar.set_position(k);
+            bar.set_message(format!("{t:.1} / {total:.1} s simulated"));
+        }
+    });
+    bar.finish_and_clear();
+    Ok(log?)
+}
+
 /// Run `morphlink sim`.
 pub fn run(args: &SimArgs) -> Result<(), SimCmdError> {
     let vehicle = Vehicle::load(args.vehicle.as_deref()).map_err(PlanCmdError::from)?;
@@ -116,7 +148,7 @@ pub fn run(args: &SimArgs) -> Result<(), SimCmdError> {
     let plan =
         plan_mission(&vehicle, &mission, &PlannerConfig::default()).map_err(PlanCmdError::from)?;
     let cfg = flight_config(args, &plan)?;
-    let log = flight::fly(&vehicle, &plan.trajectory, &cfg)?;
+    let log = fly_with_bar(&vehicle, &plan, &cfg)?;
 
     std::fs::create_dir_all(&args.out).map_err(io_err(&args.out))?;
     let csv = args.out.join("flight.csv");
