@@ -60,18 +60,18 @@ impl PolySeg {
         }
     }
 
-    /// Every (dim, order) value at s at once, `out[dim · (max_order+1) +
-    /// order]`: one Horner pass over all tables, so the multiply-add chains
-    /// run side by side instead of one after another.
-    pub fn values_into(&self, s: f64, out: &mut [f64]) {
-        let p = 4 * self.orders;
-        out[..p].iter_mut().for_each(|o| *o = 0.0);
-        for j in (0..self.np1).rev() {
-            let c = &self.coef_t[j * p..][..p];
-            for (o, &cj) in out[..p].iter_mut().zip(c) {
+    /// Every (dim, order) value at s at once, `out[dim · 5 + order]`, for a
+    /// table built with `max_order` 4: one Horner pass over a fixed-size
+    /// array, so the 20 multiply-add chains run side by side (vectorized).
+    pub fn values5(&self, s: f64) -> [f64; 20] {
+        debug_assert_eq!(self.orders, 5);
+        let mut out = [0.0; 20];
+        for c in self.coef_t.chunks_exact(20).rev() {
+            for (o, &cj) in out.iter_mut().zip(c) {
                 *o = *o * s + cj;
             }
         }
+        out
     }
 
     /// Time derivative `order` of `dim` at normalized time s.
@@ -172,7 +172,12 @@ pub(crate) fn verify(
         times.push(total);
     }
     let mut seg = 0;
-    let mut buf = [0.0; 20];
+    // Tilt is tracked through cos(tilt) = R₃₃ (its acos only where a
+    // breach is noted), and the square-root terms of the slow-down factor
+    // through their squares: the same figures without a libm call per
+    // point beyond the flatness map's own.
+    let mut min_cos_tilt = f64::INFINITY;
+    let cos_tilt_max = tilt_max.cos();
     for &t in &times {
         while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
             seg += 1;
@@ -181,7 +186,7 @@ pub(crate) fn verify(
         let leg = leg_of_segment[seg];
         let g = &setup.legs[leg];
         let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
-        p.values_into(s, &mut buf);
+        let buf = p.values5(s);
         let d = |dim: usize, k: usize| buf[dim * 5 + k];
         let pos: [Vector3<f64>; 5] =
             std::array::from_fn(|k| Vector3::new(d(0, k), d(1, k), d(2, k)));
@@ -192,6 +197,8 @@ pub(crate) fn verify(
             arm,
         };
         let mut f = 0.0f64;
+        // Terms entering f as a square root, kept squared.
+        let mut f2 = 0.0f64;
 
         // Kinematics per axis (and the leg's cruise speed).
         for a in 0..3 {
@@ -205,7 +212,8 @@ pub(crate) fn verify(
             if acc > amax[a] * (1.0 + 1e-6) {
                 note(leg, Limit::Acceleration, acc, amax[a], t);
             }
-            f = f.max(vel / vb).max((acc / amax[a]).sqrt());
+            f = f.max(vel / vb);
+            f2 = f2.max(acc / amax[a]);
         }
         if let Some(sp) = g.speed {
             let along = pos[1].dot(&g.dir).abs();
@@ -233,13 +241,17 @@ pub(crate) fn verify(
         // Attitude, thrust and motors through the flatness map.
         match FlatState::from_flat(v, &flat) {
             Ok(st) => {
-                let tilt = st.tilt();
-                rep.max_tilt = rep.max_tilt.max(tilt);
-                if tilt > tilt_max + 1e-9 {
-                    note(leg, Limit::Tilt, tilt, tilt_max, t);
+                let c = st.rotation[(2, 2)].clamp(-1.0, 1.0);
+                min_cos_tilt = min_cos_tilt.min(c);
+                if c < cos_tilt_max {
+                    let tilt = st.tilt();
+                    if tilt > tilt_max + 1e-9 {
+                        note(leg, Limit::Tilt, tilt, tilt_max, t);
+                    }
                 }
-                if tilt < std::f64::consts::FRAC_PI_2 {
-                    f = f.max((tilt.tan() / tan_tilt_max).sqrt());
+                if c > 0.0 {
+                    // tan(tilt) from its cosine.
+                    f2 = f2.max((1.0 - c * c).sqrt() / c / tan_tilt_max);
                 } else {
                     f = f.max(10.0);
                 }
@@ -251,10 +263,10 @@ pub(crate) fn verify(
                 } else if th < t_min {
                     note(leg, Limit::Thrust, th, t_min, t);
                 }
-                f = f.max(if th >= mg {
-                    ((th - mg) / (t_max - mg)).sqrt()
+                f2 = f2.max(if th >= mg {
+                    (th - mg) / (t_max - mg)
                 } else {
-                    ((mg - th) / (mg - t_min)).sqrt()
+                    (mg - th) / (mg - t_min)
                 });
                 for (w2, w) in st.motor_w2.iter().zip(st.motor_speed.iter()) {
                     // Below zero there is no speed: report it as 0 rad/s.
@@ -266,10 +278,10 @@ pub(crate) fn verify(
                     } else if w < w_min {
                         note(leg, Limit::MotorSpeed, w, w_min, t);
                     }
-                    f = f.max(if *w2 >= w2_hover {
-                        ((w2 - w2_hover) / (w2_max - w2_hover)).sqrt()
+                    f2 = f2.max(if *w2 >= w2_hover {
+                        (w2 - w2_hover) / (w2_max - w2_hover)
                     } else {
-                        ((w2_hover - w2) / (w2_hover - w2_min)).sqrt()
+                        (w2_hover - w2) / (w2_hover - w2_min)
                     });
                 }
             }
@@ -299,7 +311,10 @@ pub(crate) fn verify(
                 }
             }
         }
-        factor[leg] = factor[leg].max(f);
+        factor[leg] = factor[leg].max(f).max(f2.sqrt());
+    }
+    if min_cos_tilt.is_finite() {
+        rep.max_tilt = rep.max_tilt.max(min_cos_tilt.acos());
     }
     let mut violations: Vec<Violation> = worst
         .into_iter()
