@@ -296,12 +296,16 @@ fn solve_once(
         vec![ZeroConeT(eqs.len()), NonnegativeConeT(ineqs.len())]
     };
     let t = Instant::now();
-    // Default settings first; on a numerical failure retry with stronger
-    // regularization and more iterations, then without equilibration.
+    // Default settings without iterative refinement first: the KKT solves
+    // are accurate enough here (convergence is judged on the true
+    // residuals) and refinement cost about half the solve time. On a
+    // numerical failure retry with refinement, stronger regularization and
+    // more iterations, then also without equilibration.
     let mut solver = None;
     for attempt in 0..3 {
         let mut settings = DefaultSettings {
             verbose: false,
+            iterative_refinement_enable: attempt >= 1,
             ..DefaultSettings::default()
         };
         if attempt >= 1 {
