@@ -143,19 +143,15 @@ pub(crate) fn solve(
     let eqs = equalities(setup, durations);
     let mut cands = candidates(setup, durations);
     let mut sampled = std::collections::HashSet::new();
-    // Start with the corridor rows, and on corridor legs and their
-    // neighbours also the arm's lower bounds (the arm shrinks towards them
-    // there): saves a round without bloating long missions.
-    let near_corridor = |leg: usize| {
-        (leg.saturating_sub(1)..=(leg + 1).min(setup.legs.len() - 1))
-            .any(|i| setup.legs[i].corridor.is_some())
-    };
+    // Start with the corridor rows and every arm-range row. Arm rows only
+    // near corridors were fewer, but the arm's minimum-l̈ spline then rings
+    // past its range on the legs in between, and each round of adding them
+    // cost a whole re-solve (3 rounds at 100 and 200 legs); with them all in
+    // from the start one solve suffices (callgrind: 100 legs 6.3 → 4.1 G
+    // instructions, 200 legs 12.9 → 8.2 G).
     let mut active: Vec<bool> = cands
         .iter()
-        .map(|c| {
-            c.limit == Limit::Corridor
-                || (c.limit == Limit::ArmRange && c.row.entries[0].1 < 0.0 && near_corridor(c.leg))
-        })
+        .map(|c| matches!(c.limit, Limit::Corridor | Limit::ArmRange))
         .collect();
     let p = hessian(setup, durations);
     let q = vec![0.0; setup.n_vars()];
