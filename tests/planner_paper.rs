@@ -583,3 +583,39 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn a_plan_from_hover_starts_without_a_body_rate_step() {
+    // Jerk maps to the body rates through flatness: a vehicle at rest must
+    // be asked for zero rates at t = 0, or the attitude loop starts behind.
+    let v = Vehicle::paper();
+    let p = plan(
+        &v,
+        &start(),
+        &paper_legs(None, Some(paper_corridor(0))),
+        &PlannerConfig::default(),
+    )
+    .unwrap();
+    let t0 = p.trajectory.start_time();
+    let jerk = p.trajectory.eval(t0, 3);
+    assert!(jerk.fixed_rows::<3>(0).norm() < 1e-6, "start jerk {jerk}");
+    let st = FlatState::from_flat(&v, &p.trajectory.flat_output(t0)).unwrap();
+    assert!(
+        st.body_rate.norm() < 1e-6,
+        "start body rate {}",
+        st.body_rate
+    );
+    let bad = StartState {
+        jerk: Vector3::new(f64::NAN, 0.0, 0.0),
+        ..start()
+    };
+    assert!(matches!(
+        plan(
+            &v,
+            &bad,
+            &paper_legs(Some(2.0), None),
+            &paper_cfg(CorridorMode::ControlPoints)
+        ),
+        Err(PlanError::BadStart(_))
+    ));
+}

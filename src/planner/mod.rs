@@ -93,6 +93,9 @@ pub struct StartState {
     pub pos: Vector3<f64>,
     pub vel: Vector3<f64>,
     pub acc: Vector3<f64>,
+    /// Jerk, m/s³: through flatness the body rates, so a vehicle at rest
+    /// starts with zero jerk (else the plan would ask for a rate step).
+    pub jerk: Vector3<f64>,
     /// Arm length, m.
     pub arm: f64,
     /// Arm rate, m/s.
@@ -106,6 +109,7 @@ impl StartState {
             pos,
             vel: Vector3::zeros(),
             acc: Vector3::zeros(),
+            jerk: Vector3::zeros(),
             arm,
             arm_rate: 0.0,
         }
@@ -397,9 +401,10 @@ fn validate<'a>(
         return bad_cfg("verify_step must be in (0, 1] s");
     }
     let arm = &vehicle.arm;
-    if !(finite3(&start.pos) && finite3(&start.vel) && finite3(&start.acc)) {
+    if !(finite3(&start.pos) && finite3(&start.vel) && finite3(&start.acc) && finite3(&start.jerk))
+    {
         return Err(PlanError::BadStart(
-            "position, velocity and acceleration must be finite".into(),
+            "position, velocity, acceleration and jerk must be finite".into(),
         ));
     }
     if !(start.arm.is_finite() && start.arm >= arm.min && start.arm <= arm.max) {

@@ -468,14 +468,14 @@ fn equalities(setup: &Setup, durations: &[f64]) -> Vec<Row> {
     };
     let s = &setup.start;
     let start_vals = [
-        [s.pos.x, s.vel.x, s.acc.x],
-        [s.pos.y, s.vel.y, s.acc.y],
-        [s.pos.z, s.vel.z, s.acc.z],
+        [s.pos.x, s.vel.x, s.acc.x, s.jerk.x],
+        [s.pos.y, s.vel.y, s.acc.y, s.jerk.y],
+        [s.pos.z, s.vel.z, s.acc.z, s.jerk.z],
     ];
     #[allow(clippy::needless_range_loop)] // dim indexes several tables
     for dim in 0..4 {
         let is_arm = dim == 3;
-        // Start: position, velocity, acceleration (arm: length and rate).
+        // Start: position, velocity, acceleration, jerk (arm: length and rate).
         let mut starts: Vec<f64> = if is_arm {
             vec![s.arm, s.arm_rate]
         } else {
