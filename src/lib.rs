@@ -13,6 +13,9 @@
 //!   (mission upload/download, parameters, command de-duplication).
 //! - [`planner`]: the morph-aware minimum-snap planner (Bernstein QP solved
 //!   with Clarabel), time allocation and the feasibility report.
+//! - [`control`]: the dual-loop augmented MPC (position LTI, attitude LPV in
+//!   the arm length) with flatness feed-forward, its dense QP solver, the
+//!   allocation through B(l) and the arm servo command.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //! - [`report`]: CSV tables and PNG plots that runs leave behind.
 //!
@@ -21,6 +24,7 @@
 //! is `morphlink-sim`.
 
 pub mod cmd;
+pub mod control;
 pub mod gcs;
 pub mod link;
 pub mod mission;
