@@ -18,6 +18,7 @@
 //!   allocation through B(l) and the arm servo command.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //! - [`report`]: CSV tables and PNG plots that runs leave behind.
+//! - [`service`]: `morphlink serve`: commander, telemetry, missions, control loop.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
@@ -31,5 +32,6 @@ pub mod mission;
 pub mod planner;
 pub mod qp_json;
 pub mod report;
+pub mod service;
 
 pub use morphlink_vehicle as vehicle;

@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Plan a mission file offline: summary, trajectory.csv, summary.json, plots.
     Plan(cmd::plan::PlanArgs),
+    /// The companion service: ground stations, planner, MPC, flight controller.
+    Serve(cmd::serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +36,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Plan(args) => cmd::plan::run(args).map_err(|e| e.to_string()),
+        Command::Serve(args) => cmd::serve::run(args).map_err(|e| e.to_string()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,3 +1,4 @@
 //! One module per subcommand of the `morphlink` binary.
 
 pub mod plan;
+pub mod serve;

@@ -1,0 +1,136 @@
+//! The commander: the flight modes and which transitions are allowed.
+//! Pure state (no I/O): the service asks it, then acts.
+
+use nalgebra::Vector3;
+
+use crate::planner::trajectory::{Segment, Trajectory};
+
+/// Flight modes; the number is the HEARTBEAT `custom_mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlightMode {
+    /// Disarmed on the ground.
+    Standby = 0,
+    /// Armed on the ground, motors idle.
+    Armed = 1,
+    Takeoff = 2,
+    Mission = 3,
+    Hold = 4,
+    Land = 5,
+    ReturnToLaunch = 6,
+}
+
+impl FlightMode {
+    pub fn from_custom(mode: u32) -> Option<FlightMode> {
+        Some(match mode {
+            0 => FlightMode::Standby,
+            1 => FlightMode::Armed,
+            2 => FlightMode::Takeoff,
+            3 => FlightMode::Mission,
+            4 => FlightMode::Hold,
+            5 => FlightMode::Land,
+            6 => FlightMode::ReturnToLaunch,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FlightMode::Standby => "standby",
+            FlightMode::Armed => "armed",
+            FlightMode::Takeoff => "take-off",
+            FlightMode::Mission => "mission",
+            FlightMode::Hold => "hold",
+            FlightMode::Land => "land",
+            FlightMode::ReturnToLaunch => "return to launch",
+        }
+    }
+
+    pub fn armed(self) -> bool {
+        self != FlightMode::Standby
+    }
+
+    /// Off the ground (or leaving it): the controller flies.
+    pub fn flying(self) -> bool {
+        !matches!(self, FlightMode::Standby | FlightMode::Armed)
+    }
+}
+
+/// Why a command was refused (the STATUSTEXT says it).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Refusal {
+    #[error("no state from the flight controller")]
+    NoFcState,
+    #[error("not armed")]
+    NotArmed,
+    #[error("already {0}")]
+    Already(&'static str),
+    #[error("no mission plan")]
+    NoPlan,
+    #[error("not in flight")]
+    NotFlying,
+    #[error("in flight: land first")]
+    InFlight,
+    #[error("{0}")]
+    Other(String),
+}
+
+/// A degree-7 Bernstein segment from `a` to `b` over `duration`: four equal
+/// control points at each end make velocity, acceleration and jerk zero at
+/// both ends (a "smootherstep"), the shape used for take-off, landing and
+/// the return leg, flown by the same controller as the plan.
+pub fn smooth_move(
+    t0: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    arm: f64,
+    yaw: f64,
+    peak_speed: f64,
+) -> Trajectory {
+    // Peak speed of the degree-7 smootherstep is 35/16 · distance / T.
+    let dist = (b - a).norm();
+    let duration = (35.0 / 16.0 * dist / peak_speed.max(1e-3)).max(1.0);
+    let dim = |i: usize| {
+        let mut v = vec![a[i]; 4];
+        v.extend([b[i]; 4]);
+        v
+    };
+    Trajectory {
+        segments: vec![Segment {
+            t0,
+            duration,
+            control: [dim(0), dim(1), dim(2), vec![arm; 8]],
+        }],
+        yaw,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn smooth_move_ends_at_rest_and_respects_peak_speed() {
+        let a = Vector3::new(1.0, 2.0, 0.0);
+        let b = Vector3::new(1.0, 2.0, -2.0);
+        let tr = smooth_move(3.0, a, b, 0.15, 0.0, 0.5);
+        let t1 = tr.end_time();
+        assert!((tr.position(3.0) - a).norm() < 1e-12);
+        assert!((tr.position(t1) - b).norm() < 1e-12);
+        assert!(tr.eval(3.0, 1).norm() < 1e-12 && tr.eval(t1, 1).norm() < 1e-12);
+        assert!(tr.eval(3.0, 2).norm() < 1e-9 && tr.eval(t1, 2).norm() < 1e-9);
+        let peak = (0..=100)
+            .map(|k| tr.eval(3.0 + (t1 - 3.0) * k as f64 / 100.0, 1).norm())
+            .fold(0.0, f64::max);
+        assert!((peak - 0.5).abs() < 1e-3, "peak {peak}");
+        assert_eq!(tr.arm(4.0), 0.15);
+    }
+
+    #[test]
+    fn modes_round_trip_through_custom_mode() {
+        for m in 0..7 {
+            assert_eq!(FlightMode::from_custom(m).unwrap() as u32, m);
+        }
+        assert!(FlightMode::from_custom(7).is_none());
+        assert!(!FlightMode::Armed.flying() && FlightMode::Hold.flying());
+    }
+}

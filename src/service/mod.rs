@@ -1,0 +1,1341 @@
+//! `morphlink serve`: the companion-computer service.
+//!
+//! One tokio task owns all state and reacts to three things: frames from
+//! the links (ground stations and the flight controller), plan results from
+//! the planner worker, and a 10 ms wall-clock tick (telemetry, protocol
+//! timeouts, failsafes). The control loop runs inside the FC-frame handler,
+//! once per FC ATTITUDE, so it follows the SITL's lockstep and real time
+//! alike and never waits on a ground station. Planning runs on the
+//! blocking pool so a long solve never stalls the control loop.
+
+// The legacy mission messages and commands are still sent by MAVProxy and
+// older ground stations; they are answered, not used.
+#![allow(deprecated)]
+
+pub mod commander;
+pub mod params;
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use mavlink::dialects::common::{
+    AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage,
+    MavMissionResult, MavModeFlag, MavProtocolCapability, MavResult, MavSeverity, MavState,
+    MavType, MavVtolState, PositionTargetTypemask, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA,
+    COMMAND_ACK_DATA, COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
+    SYS_STATUS_DATA,
+};
+use mavlink::MavHeader;
+use morphlink_vehicle::{ActuatorScaling, ArmServo, Vehicle};
+use nalgebra::{UnitQuaternion, Vector3};
+use num_traits::FromPrimitive;
+use thiserror::Error;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+use crate::control::{ControlConfig, ControlError, Controller, Estimate, OutputMode};
+use crate::gcs::command::{raw_command_ack, CommandCheck, CommandDedup, RawCommand};
+use crate::gcs::mission_protocol::{MissionConfig, MissionEvent, MissionProtocol};
+use crate::gcs::params::{ParamError, ParamEvent, ParamProtocol};
+use crate::gcs::{status_text, Output, Remote};
+use crate::link::signing::{load_key, SigningKeyError};
+use crate::link::{Endpoint, LinkError, LinkEvent, LinkHub, LinkId, Signing, Target, TlogError, TlogWriter};
+use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
+use crate::planner::trajectory::Trajectory;
+use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
+use commander::{smooth_move, FlightMode, Refusal};
+
+/// PX4's force-disarm magic (param2 of COMPONENT_ARM_DISARM).
+const FORCE_DISARM: f32 = 21196.0;
+/// Our component id towards the FC (MAV_COMP_ID_ONBOARD_COMPUTER).
+const COMPANION_COMPONENT: u8 = 191;
+/// Time to settle after a move ends before the next phase starts, s.
+const SETTLE_S: f64 = 0.5;
+
+/// Everything `serve` needs to start.
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    pub gcs: Vec<Endpoint>,
+    pub fc: Endpoint,
+    pub vehicle: Vehicle,
+    pub params_file: Option<PathBuf>,
+    pub tlog: Option<PathBuf>,
+    pub signing_key: Option<PathBuf>,
+    pub system_id: u8,
+    /// Origin of local NED for missions in global frames.
+    pub home: GeoPoint,
+}
+
+#[derive(Debug, Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error("parameters: {0}")]
+    Params(#[from] ParamError),
+    #[error("tlog: {0}")]
+    Tlog(#[from] TlogError),
+    #[error("signing key: {0}")]
+    Signing(#[from] SigningKeyError),
+    #[error("controller settings: {0}")]
+    Control(#[from] ControlError),
+    #[error("system id must be 1..=255")]
+    SystemId,
+}
+
+/// The latest FC state, each piece with the wall time it arrived.
+#[derive(Debug, Default)]
+struct FcState {
+    attitude: Option<(ATTITUDE_DATA, Instant)>,
+    position: Option<(LOCAL_POSITION_NED_DATA, Instant)>,
+    /// Arm length (m), its rate (m/s) and the FC time (ms) it was measured.
+    arm: Option<(f64, f64, u32)>,
+    armed: bool,
+    stale_reported: bool,
+}
+
+/// What follows a move once it has settled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum After {
+    Hold,
+    /// Start the plan at this plan time (a leg's start).
+    Mission { t_plan: f64, leg: usize },
+    Land,
+    /// Landing: disarm once on the ground.
+    Disarm,
+}
+
+/// The reference being flown: trajectory time = FC time − `offset`.
+#[derive(Debug, Clone)]
+struct Reference {
+    traj: Arc<Trajectory>,
+    offset: f64,
+    after: After,
+}
+
+/// A validated and planned mission.
+#[derive(Debug)]
+struct Planned {
+    mission: Mission,
+    plan: Plan,
+}
+
+type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
+
+/// A telemetry stream to the ground stations.
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    interval: Option<Duration>,
+    next: Instant,
+    default: Duration,
+}
+
+struct Service {
+    hub: LinkHub,
+    gcs_links: Vec<LinkId>,
+    fc_link: LinkId,
+    vehicle: Vehicle,
+    scaling: ActuatorScaling,
+    servo: ArmServo,
+    home: GeoPoint,
+    system_id: u8,
+    start: Instant,
+    mp: MissionProtocol,
+    params: ParamProtocol,
+    dedup: CommandDedup,
+    planned: Option<Arc<Planned>>,
+    /// The plan being flown (kept when a new upload replaces `planned`).
+    active: Option<Arc<Planned>>,
+    next_leg: usize,
+    plan_tx: mpsc::Sender<PlanResult>,
+    mode: FlightMode,
+    reference: Option<Reference>,
+    controller: Option<Controller>,
+    output_mode: OutputMode,
+    fc: FcState,
+    /// Last reference sample: FC time, position, velocity, acceleration, arm.
+    target: Option<(f64, Vector3<f64>, Vector3<f64>, Vector3<f64>, f64)>,
+    gcs_heartbeat: Option<Instant>,
+    gcs_lost: bool,
+    streams: HashMap<u32, Stream>,
+    text_id: u16,
+}
+
+/// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
+const HEARTBEAT_ID: u32 = 0;
+const SYS_STATUS_ID: u32 = 1;
+const ATTITUDE_ID: u32 = 30;
+const LOCAL_POSITION_ID: u32 = 32;
+const MISSION_CURRENT_ID: u32 = 42;
+const POSITION_TARGET_ID: u32 = 85;
+const EXTENDED_SYS_STATE_ID: u32 = 245;
+const NAMED_VALUE_FLOAT_ID: u32 = 251;
+const AUTOPILOT_VERSION_ID: u32 = 148;
+
+/// Run the service until Ctrl-C (or the links fail to open).
+pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
+    if cfg.system_id == 0 {
+        return Err(ServeError::SystemId);
+    }
+    let (hub, mut rx) = LinkHub::new(4096);
+    if let Some(path) = &cfg.signing_key {
+        hub.set_signing(Some(Signing::strict(load_key(path)?)));
+    }
+    if let Some(path) = &cfg.tlog {
+        hub.set_tlog(TlogWriter::create(path)?.boxed());
+    }
+    let mut gcs_links = Vec::new();
+    for ep in &cfg.gcs {
+        let id = hub.open(ep).await?;
+        announce("gcs", ep, hub.local_addr(id)?);
+        gcs_links.push(id);
+    }
+    let fc_link = hub.open(&cfg.fc).await?;
+    announce("fc", &cfg.fc, hub.local_addr(fc_link)?);
+
+    let proto = ParamProtocol::new(params::table()?, cfg.system_id, 1);
+    let params = match &cfg.params_file {
+        Some(p) => {
+            let (proto, report) = proto.with_store(p)?;
+            tracing::info!(?report, "parameters loaded from {}", p.display());
+            proto
+        }
+        None => proto,
+    };
+    let (plan_tx, mut plan_rx) = mpsc::channel(4);
+    let now = Instant::now();
+    let mut svc = Service {
+        hub: hub.clone(),
+        gcs_links,
+        fc_link,
+        scaling: ActuatorScaling::new(&cfg.vehicle),
+        servo: ArmServo::new(&cfg.vehicle),
+        vehicle: cfg.vehicle.clone(),
+        home: cfg.home,
+        system_id: cfg.system_id,
+        start: now,
+        mp: MissionProtocol::new(MissionConfig {
+            system_id: cfg.system_id,
+            ..MissionConfig::default()
+        }),
+        params,
+        dedup: CommandDedup::default(),
+        planned: None,
+        active: None,
+        next_leg: 0,
+        plan_tx,
+        mode: FlightMode::Standby,
+        reference: None,
+        controller: None,
+        output_mode: OutputMode::Direct,
+        fc: FcState::default(),
+        target: None,
+        gcs_heartbeat: None,
+        gcs_lost: false,
+        streams: HashMap::new(),
+        text_id: 0,
+    };
+    svc.init_streams(now);
+    // Build once now so bad controller parameters are reported at start.
+    svc.build_controller()?;
+    svc.controller = None;
+
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let shutdown = tokio::signal::ctrl_c();
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            ev = rx.recv() => {
+                let Some(ev) = ev else { break };
+                if ev.link == svc.fc_link {
+                    svc.on_fc(ev);
+                } else {
+                    svc.on_gcs(ev);
+                }
+            }
+            Some(res) = plan_rx.recv() => svc.on_planned(res),
+            _ = tick.tick() => svc.on_tick(),
+            _ = &mut shutdown => break,
+        }
+    }
+    hub.close();
+    Ok(())
+}
+
+fn announce(side: &str, ep: &Endpoint, addr: Option<std::net::SocketAddr>) {
+    // One line per link on stdout so scripts can learn ports bound as 0.
+    match addr {
+        Some(a) => println!("LISTEN {side} {ep} {a}"),
+        None => println!("LISTEN {side} {ep} -"),
+    }
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+}
+
+fn name10(s: &str) -> mavlink::types::CharArray<10> {
+    let mut b = [0u8; 10];
+    let n = s.len().min(10);
+    b[..n].copy_from_slice(&s.as_bytes()[..n]);
+    b.into()
+}
+
+/// A command with its parameters as floats, whether it came as
+/// COMMAND_LONG or COMMAND_INT (x, y as given, z as param7).
+struct Cmd {
+    command: MavCmd,
+    p: [f32; 7],
+}
+
+impl Service {
+    fn now(&self) -> Duration {
+        self.start.elapsed()
+    }
+
+    fn header(&self) -> MavHeader {
+        MavHeader {
+            system_id: self.system_id.into(),
+            component_id: 1,
+            sequence: 0,
+        }
+    }
+
+    fn param(&self, name: &str) -> f32 {
+        self.params.get(name).unwrap_or_else(|| {
+            tracing::error!("parameter {name} missing from the table");
+            0.0
+        })
+    }
+
+    fn to_gcs(&self, msg: &MavMessage) {
+        for l in &self.gcs_links {
+            if let Err(e) = self.hub.send(Target::Link(*l), self.header(), msg) {
+                tracing::debug!("gcs send: {e}");
+            }
+        }
+    }
+
+    fn to_fc(&self, msg: &MavMessage) {
+        let h = MavHeader {
+            system_id: self.system_id.into(),
+            component_id: COMPANION_COMPONENT,
+            sequence: 0,
+        };
+        if let Err(e) = self.hub.send(Target::Link(self.fc_link), h, msg) {
+            tracing::debug!("fc send: {e}");
+        }
+    }
+
+    fn deliver<E>(&self, out: &Output<E>) {
+        for o in &out.send {
+            if let Err(e) = self.hub.send(Target::Peer(o.to.peer), self.header(), &o.msg) {
+                tracing::debug!("reply: {e}");
+            }
+        }
+    }
+
+    fn text(&mut self, severity: MavSeverity, text: &str) {
+        tracing::info!("STATUSTEXT {text}");
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        for m in status_text(severity, text, self.text_id) {
+            self.to_gcs(&m);
+        }
+    }
+
+    // ---- streams -------------------------------------------------------
+
+    fn init_streams(&mut self, now: Instant) {
+        let fast = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
+        let slow = Duration::from_secs(1);
+        for (id, d) in [
+            (HEARTBEAT_ID, slow),
+            (SYS_STATUS_ID, slow),
+            (EXTENDED_SYS_STATE_ID, slow),
+            (MISSION_CURRENT_ID, slow),
+            (ATTITUDE_ID, fast),
+            (LOCAL_POSITION_ID, fast),
+            (POSITION_TARGET_ID, fast),
+            (NAMED_VALUE_FLOAT_ID, fast),
+        ] {
+            self.streams.insert(
+                id,
+                Stream {
+                    interval: Some(d),
+                    next: now,
+                    default: d,
+                },
+            );
+        }
+    }
+
+    fn stream_message(&self, id: u32) -> Vec<MavMessage> {
+        let t_ms = self.now().as_millis() as u32;
+        match id {
+            HEARTBEAT_ID => vec![self.heartbeat()],
+            SYS_STATUS_ID => vec![MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                voltage_battery: u16::MAX,
+                current_battery: -1,
+                battery_remaining: -1,
+                ..Default::default()
+            })],
+            EXTENDED_SYS_STATE_ID => vec![MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: self.landed_state(),
+            })],
+            MISSION_CURRENT_ID => vec![self.mp.mission_current()],
+            ATTITUDE_ID => self
+                .fc
+                .attitude
+                .as_ref()
+                .map(|(a, _)| MavMessage::ATTITUDE(a.clone()))
+                .into_iter()
+                .collect(),
+            LOCAL_POSITION_ID => self
+                .fc
+                .position
+                .as_ref()
+                .map(|(p, _)| MavMessage::LOCAL_POSITION_NED(p.clone()))
+                .into_iter()
+                .collect(),
+            POSITION_TARGET_ID => self
+                .target
+                .map(|(t, p, v, a, _)| {
+                    MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+                        time_boot_ms: (t * 1000.0) as u32,
+                        x: p.x as f32,
+                        y: p.y as f32,
+                        z: p.z as f32,
+                        vx: v.x as f32,
+                        vy: v.y as f32,
+                        vz: v.z as f32,
+                        afx: a.x as f32,
+                        afy: a.y as f32,
+                        afz: a.z as f32,
+                        yaw: self.reference.as_ref().map_or(0.0, |r| r.traj.yaw as f32),
+                        yaw_rate: 0.0,
+                        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+                        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                    })
+                })
+                .into_iter()
+                .collect(),
+            NAMED_VALUE_FLOAT_ID => {
+                let mut v = Vec::new();
+                if let Some((arm, _, t)) = self.fc.arm {
+                    v.push(MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                        time_boot_ms: t,
+                        value: arm as f32,
+                        name: name10("ARM_LEN"),
+                    }));
+                }
+                if let Some((_, _, _, _, arm)) = self.target {
+                    v.push(MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                        time_boot_ms: t_ms,
+                        value: arm as f32,
+                        name: name10("ARM_LEN_SP"),
+                    }));
+                }
+                v
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.mode.armed() {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        if self.mode.flying() {
+            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        }
+        if matches!(self.mode, FlightMode::Mission | FlightMode::ReturnToLaunch) {
+            base |= MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
+        }
+        let status = if self.gcs_lost || self.fc.stale_reported {
+            MavState::MAV_STATE_CRITICAL
+        } else if self.mode.flying() {
+            MavState::MAV_STATE_ACTIVE
+        } else {
+            MavState::MAV_STATE_STANDBY
+        };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.mode as u32,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: base,
+            system_status: status,
+            mavlink_version: 3,
+        })
+    }
+
+    fn landed_state(&self) -> MavLandedState {
+        match self.mode {
+            FlightMode::Standby | FlightMode::Armed => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+            FlightMode::Takeoff if self.fc_pos().is_some_and(|p| p.z > -0.1) => {
+                MavLandedState::MAV_LANDED_STATE_TAKEOFF
+            }
+            FlightMode::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
+            _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+        }
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        let v = |s: &str| s.parse::<u32>().unwrap_or(0);
+        let version = (v(env!("CARGO_PKG_VERSION_MAJOR")) << 24)
+            | (v(env!("CARGO_PKG_VERSION_MINOR")) << 16)
+            | (v(env!("CARGO_PKG_VERSION_PATCH")) << 8)
+            | 0xff; // FIRMWARE_VERSION_TYPE_OFFICIAL
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT,
+            flight_sw_version: version,
+            middleware_sw_version: version,
+            uid: 0x6d6f_7270_686c_6e6b, // "morphlnk"
+            ..Default::default()
+        })
+    }
+
+    fn on_tick(&mut self) {
+        let now = Instant::now();
+        let due: Vec<u32> = self
+            .streams
+            .iter()
+            .filter(|(_, s)| s.interval.is_some() && s.next <= now)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in due {
+            for m in self.stream_message(id) {
+                self.to_gcs(&m);
+            }
+            if let Some(s) = self.streams.get_mut(&id) {
+                let iv = s.interval.unwrap_or(s.default);
+                s.next += iv;
+                if s.next < now {
+                    s.next = now + iv;
+                }
+            }
+        }
+        let out = self.mp.poll(self.now());
+        self.deliver(&out);
+        self.mission_events(out.events);
+        self.failsafes(now);
+    }
+
+    fn failsafes(&mut self, now: Instant) {
+        let fc_timeout = Duration::from_secs_f32(self.param("FS_FC_TIMEOUT"));
+        let stale = self
+            .fc
+            .attitude
+            .as_ref()
+            .is_none_or(|(_, at)| now.duration_since(*at) > fc_timeout);
+        if self.mode.flying() && stale && !self.fc.stale_reported {
+            self.fc.stale_reported = true;
+            self.text(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Failsafe: FC state stale, holding",
+            );
+            // Motion commands stop now; on the next fresh state the
+            // vehicle holds where it is.
+            self.mode = FlightMode::Hold;
+            self.reference = None;
+        }
+        let gcs_timeout = Duration::from_secs_f32(self.param("FS_GCS_TIMEOUT"));
+        if let Some(at) = self.gcs_heartbeat {
+            if now.duration_since(at) > gcs_timeout && !self.gcs_lost {
+                self.gcs_lost = true;
+                if self.mode.flying() {
+                    let act = self.param("FS_GCS_ACT");
+                    if act == params::FS_HOLD {
+                        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS lost, holding");
+                        self.hold_here();
+                    } else if act == params::FS_RTL {
+                        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS lost, returning");
+                        let _ = self.return_to_launch();
+                    } else {
+                        self.text(MavSeverity::MAV_SEVERITY_WARNING, "GCS lost, continuing");
+                    }
+                } else {
+                    self.text(MavSeverity::MAV_SEVERITY_WARNING, "GCS lost");
+                }
+            }
+        }
+    }
+
+    // ---- ground stations ---------------------------------------------
+
+    fn on_gcs(&mut self, ev: LinkEvent) {
+        let from = Remote::of(&ev);
+        let now = self.now();
+        let msg = match &ev.msg {
+            Ok(m) => m,
+            Err(raw) => {
+                if let Some(c) = RawCommand::of(raw) {
+                    if c.target_system == self.system_id || c.target_system == 0 {
+                        let hdr = MavHeader {
+                            sequence: self.hub.next_sequence(ev.link).unwrap_or(0),
+                            ..self.header()
+                        };
+                        let frame = raw_command_ack(hdr, c.command, 3, from);
+                        let _ = self.hub.send_raw(Target::Peer(ev.peer), &frame);
+                        return;
+                    }
+                }
+                let out = self.mp.handle_unparsed(now, from, raw);
+                if out.is_empty() {
+                    let _ = self.hub.send_raw(Target::Link(self.fc_link), &ev.raw);
+                }
+                self.deliver(&out);
+                self.mission_events(out.events);
+                return;
+            }
+        };
+        match msg {
+            MavMessage::HEARTBEAT(_) => {
+                self.gcs_heartbeat = Some(Instant::now());
+                if self.gcs_lost {
+                    self.gcs_lost = false;
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "GCS link regained");
+                }
+            }
+            MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+            | MavMessage::MISSION_ITEM(_)
+            | MavMessage::MISSION_REQUEST_LIST(_)
+            | MavMessage::MISSION_REQUEST_PARTIAL_LIST(_)
+            | MavMessage::MISSION_WRITE_PARTIAL_LIST(_)
+            | MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_REQUEST(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_CLEAR_ALL(_)
+            | MavMessage::MISSION_SET_CURRENT(_) => {
+                let out = self.mp.handle(now, from, msg);
+                self.deliver(&out);
+                self.mission_events(out.events);
+            }
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => {
+                let out = self.params.handle(from, msg);
+                self.deliver(&out);
+                for e in out.events {
+                    match e {
+                        ParamEvent::Changed { name, value } => self.param_changed(&name, value),
+                        ParamEvent::SaveFailed { reason } => self.text(
+                            MavSeverity::MAV_SEVERITY_ERROR,
+                            &format!("parameters not saved: {reason}"),
+                        ),
+                        ParamEvent::Refused { .. } => {}
+                    }
+                }
+            }
+            MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
+                let check = self.dedup.check_long(now, from, c);
+                let cmd = Cmd {
+                    command: c.command,
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                    ],
+                };
+                self.command(ev.peer, from, check, cmd);
+            }
+            MavMessage::COMMAND_INT(c) if self.for_us(c.target_system, c.target_component) => {
+                let check = self.dedup.check_int(now, from, c);
+                let cmd = Cmd {
+                    command: c.command,
+                    p: [
+                        c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z,
+                    ],
+                };
+                self.command(ev.peer, from, check, cmd);
+            }
+            _ => {
+                // Not ours: on to the flight controller.
+                let _ = self.hub.send_raw(Target::Link(self.fc_link), &ev.raw);
+            }
+        }
+    }
+
+    fn for_us(&self, sys: u8, comp: u8) -> bool {
+        (sys == self.system_id || sys == 0) && (comp == 1 || comp == 0)
+    }
+
+    fn param_changed(&mut self, name: &str, value: f32) {
+        if name == "TEL_RATE_HZ" {
+            let d = Duration::from_secs_f32(1.0 / value);
+            for id in [ATTITUDE_ID, LOCAL_POSITION_ID, POSITION_TARGET_ID, NAMED_VALUE_FLOAT_ID] {
+                if let Some(s) = self.streams.get_mut(&id) {
+                    s.default = d;
+                    s.interval = Some(d);
+                }
+            }
+        }
+        // Planner parameters apply to the next upload, controller ones at
+        // the next arming (a running controller is not rebuilt mid-flight).
+    }
+
+    fn command(&mut self, peer: crate::link::PeerId, from: Remote, check: CommandCheck, cmd: Cmd) {
+        let ack = match check {
+            CommandCheck::InProgress => return,
+            CommandCheck::Repeat(ack) => ack,
+            CommandCheck::Execute => {
+                let result = self.execute(from, &cmd);
+                let ack = COMMAND_ACK_DATA {
+                    command: cmd.command,
+                    result,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: from.system_id,
+                    target_component: from.component_id,
+                };
+                self.dedup.record(from, ack.clone());
+                ack
+            }
+        };
+        let _ = self
+            .hub
+            .send(Target::Peer(peer), self.header(), &MavMessage::COMMAND_ACK(ack));
+    }
+
+    fn execute(&mut self, from: Remote, cmd: &Cmd) -> MavResult {
+        let p = cmd.p;
+        let r: Result<(), Refusal> = match cmd.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                if p[0] == 1.0 {
+                    self.arm()
+                } else if p[0] == 0.0 {
+                    self.disarm(p[1] == FORCE_DISARM)
+                } else {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6]),
+            MavCmd::MAV_CMD_MISSION_START => self.mission_start(),
+            MavCmd::MAV_CMD_NAV_LAND => self.land(),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.return_to_launch(),
+            MavCmd::MAV_CMD_DO_SET_MODE => match FlightMode::from_custom(p[1] as u32) {
+                Some(FlightMode::Mission) => self.mission_start(),
+                Some(FlightMode::Hold) if self.mode.flying() => {
+                    self.hold_here();
+                    Ok(())
+                }
+                Some(FlightMode::Land) => self.land(),
+                Some(FlightMode::ReturnToLaunch) => self.return_to_launch(),
+                Some(m) if m == self.mode => Ok(()),
+                _ => return MavResult::MAV_RESULT_DENIED,
+            },
+            MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT => {
+                if self.mode == FlightMode::Mission {
+                    Err(Refusal::Other(
+                        "cannot jump inside the trajectory being flown".into(),
+                    ))
+                } else if p[0] >= 0.0 && self.mp.set_current(p[0] as u16) {
+                    let m = self.mp.mission_current();
+                    self.to_gcs(&m);
+                    Ok(())
+                } else if p[0] >= 0.0 && self.mp.current() == p[0] as u16 {
+                    Ok(())
+                } else {
+                    return MavResult::MAV_RESULT_DENIED;
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = p[0] as u32;
+                let msgs = if id == AUTOPILOT_VERSION_ID {
+                    vec![self.autopilot_version()]
+                } else {
+                    self.stream_message(id)
+                };
+                if msgs.is_empty() {
+                    return MavResult::MAV_RESULT_UNSUPPORTED;
+                }
+                for m in msgs {
+                    let _ = self.hub.send(Target::Peer(from.peer), self.header(), &m);
+                }
+                Ok(())
+            }
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
+                let m = self.autopilot_version();
+                let _ = self.hub.send(Target::Peer(from.peer), self.header(), &m);
+                Ok(())
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                let id = p[0] as u32;
+                let Some(s) = self.streams.get_mut(&id) else {
+                    return MavResult::MAV_RESULT_DENIED;
+                };
+                s.interval = if p[1] < 0.0 {
+                    None
+                } else if p[1] == 0.0 {
+                    Some(s.default)
+                } else {
+                    Some(Duration::from_micros(p[1] as u64))
+                };
+                s.next = Instant::now();
+                Ok(())
+            }
+            _ => return MavResult::MAV_RESULT_UNSUPPORTED,
+        };
+        match r {
+            Ok(()) => MavResult::MAV_RESULT_ACCEPTED,
+            Err(e) => {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("{:?} refused: {e}", cmd.command),
+                );
+                if matches!(e, Refusal::Already(_)) {
+                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                } else {
+                    MavResult::MAV_RESULT_DENIED
+                }
+            }
+        }
+    }
+
+    // ---- commander transitions ----------------------------------------
+
+    fn fc_fresh(&self) -> bool {
+        let t = Duration::from_secs_f32(self.param("FS_FC_TIMEOUT").max(0.5));
+        let fresh = |at: Instant| at.elapsed() <= t;
+        self.fc.attitude.as_ref().is_some_and(|(_, at)| fresh(*at))
+            && self.fc.position.as_ref().is_some_and(|(_, at)| fresh(*at))
+            && self.fc.arm.is_some()
+    }
+
+    fn fc_pos(&self) -> Option<Vector3<f64>> {
+        self.fc
+            .position
+            .as_ref()
+            .map(|(p, _)| Vector3::new(p.x as f64, p.y as f64, p.z as f64))
+    }
+
+    fn fc_time(&self) -> f64 {
+        self.fc
+            .attitude
+            .as_ref()
+            .map_or(0.0, |(a, _)| a.time_boot_ms as f64 / 1000.0)
+    }
+
+    fn current_arm(&self) -> f64 {
+        self.fc.arm.map_or(self.vehicle.arm.nominal, |a| a.0)
+    }
+
+    fn build_controller(&mut self) -> Result<(), ControlError> {
+        let mode = if self.param("MPC_MODE") >= 1.0 {
+            OutputMode::Attitude
+        } else {
+            OutputMode::Direct
+        };
+        let cfg = ControlConfig {
+            position_rate_hz: self.param("MPC_POS_HZ") as f64,
+            attitude_rate_hz: self.param("MPC_ATT_HZ") as f64,
+            ny: self.param("MPC_NY") as usize,
+            nu: self.param("MPC_NU") as usize,
+            mode,
+            ..ControlConfig::default()
+        };
+        self.controller = Some(Controller::new(&self.vehicle, cfg)?);
+        self.output_mode = mode;
+        Ok(())
+    }
+
+    fn arm(&mut self) -> Result<(), Refusal> {
+        if self.mode.armed() {
+            return Ok(());
+        }
+        if !self.fc_fresh() {
+            return Err(Refusal::NoFcState);
+        }
+        self.build_controller()
+            .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
+        self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+        self.mode = FlightMode::Armed;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Armed");
+        Ok(())
+    }
+
+    fn disarm(&mut self, force: bool) -> Result<(), Refusal> {
+        if self.mode.flying() && !force {
+            return Err(Refusal::InFlight);
+        }
+        let p2 = if force { FORCE_DISARM } else { 0.0 };
+        self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
+        self.mode = FlightMode::Standby;
+        self.reference = None;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed");
+        Ok(())
+    }
+
+    fn fly(&mut self, mode: FlightMode, traj: Trajectory, offset: f64, after: After) {
+        self.mode = mode;
+        self.reference = Some(Reference {
+            traj: Arc::new(traj),
+            offset,
+            after,
+        });
+    }
+
+    fn takeoff_to(&mut self, target: Vector3<f64>, after: After) -> Result<(), Refusal> {
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        let t = self.fc_time();
+        let v = self.param("TKO_SPEED") as f64;
+        let traj = smooth_move(t, pos, target, self.current_arm(), 0.0, v);
+        self.fly(FlightMode::Takeoff, traj, 0.0, after);
+        Ok(())
+    }
+
+    fn takeoff(&mut self, alt: f32) -> Result<(), Refusal> {
+        match self.mode {
+            FlightMode::Standby => return Err(Refusal::NotArmed),
+            FlightMode::Armed => {}
+            m => return Err(Refusal::Already(m.name())),
+        }
+        let alt = if alt.is_finite() && alt > 0.0 {
+            alt as f64
+        } else {
+            self.param("TKO_ALT") as f64
+        };
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        self.takeoff_to(Vector3::new(pos.x, pos.y, -alt), After::Hold)?;
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("Taking off to {alt:.1} m"),
+        );
+        Ok(())
+    }
+
+    fn mission_start(&mut self) -> Result<(), Refusal> {
+        let planned = self.planned.clone().ok_or(Refusal::NoPlan)?;
+        match self.mode {
+            FlightMode::Standby => return Err(Refusal::NotArmed),
+            FlightMode::Mission => return Err(Refusal::Already("in mission")),
+            _ => {}
+        }
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        // Start at the current item's leg (DO_SET_MISSION_CURRENT), else
+        // at the first.
+        let cur = self.mp.current();
+        let leg = planned
+            .plan
+            .legs
+            .iter()
+            .position(|l| l.item >= cur)
+            .unwrap_or(0);
+        let lp = planned.plan.legs[leg];
+        let start = if leg == 0 {
+            planned.plan.trajectory.position(0.0)
+        } else {
+            lp.from
+        };
+        let xy = ((start.x - pos.x).powi(2) + (start.y - pos.y).powi(2)).sqrt();
+        if self.mode == FlightMode::Armed && xy > 1.0 {
+            return Err(Refusal::Other(format!(
+                "mission starts {xy:.1} m from the vehicle: move it under the start first"
+            )));
+        }
+        self.active = Some(planned);
+        self.next_leg = leg;
+        self.takeoff_to(
+            start,
+            After::Mission {
+                t_plan: if leg == 0 { 0.0 } else { lp.t_start },
+                leg,
+            },
+        )?;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission: to the start point");
+        Ok(())
+    }
+
+    fn land(&mut self) -> Result<(), Refusal> {
+        if !self.mode.flying() {
+            return Err(Refusal::NotFlying);
+        }
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        self.land_from(pos);
+        Ok(())
+    }
+
+    fn land_from(&mut self, pos: Vector3<f64>) {
+        let t = self.fc_time();
+        let v = self.param("LND_SPEED") as f64;
+        // Aim a little below the ground so the vehicle settles onto it.
+        let ground = Vector3::new(pos.x, pos.y, 0.05);
+        let traj = smooth_move(t, pos, ground, self.current_arm(), 0.0, v);
+        self.fly(FlightMode::Land, traj, 0.0, After::Disarm);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing");
+    }
+
+    fn return_to_launch(&mut self) -> Result<(), Refusal> {
+        if !self.mode.flying() {
+            return Err(Refusal::NotFlying);
+        }
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        let t = self.fc_time();
+        let v = self.param("TKO_SPEED") as f64;
+        let traj = smooth_move(
+            t,
+            pos,
+            Vector3::new(0.0, 0.0, pos.z.min(-0.5)),
+            self.current_arm(),
+            0.0,
+            v,
+        );
+        self.fly(FlightMode::ReturnToLaunch, traj, 0.0, After::Land);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Returning to launch");
+        Ok(())
+    }
+
+    fn hold_here(&mut self) {
+        let Some(pos) = self.fc_pos() else { return };
+        let t = self.fc_time();
+        let traj = smooth_move(t, pos, pos, self.current_arm(), 0.0, 1.0);
+        self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
+    }
+
+    // ---- missions -------------------------------------------------------
+
+    fn mission_events(&mut self, events: Vec<MissionEvent>) {
+        for e in events {
+            match e {
+                MissionEvent::UploadComplete { items, .. } => self.validate_and_plan(items),
+                MissionEvent::MissionCleared { .. } => {
+                    self.planned = None;
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission cleared");
+                }
+                MissionEvent::UploadFailed { reason, .. } => {
+                    tracing::info!("upload failed: {reason}");
+                }
+                MissionEvent::MissionReplaced { .. } | MissionEvent::CurrentChanged { .. } => {}
+            }
+        }
+    }
+
+    fn validate_and_plan(&mut self, items: Vec<MissionItem>) {
+        let vehicle = self.vehicle.clone();
+        let home = self.home;
+        let mut cfg = PlannerConfig::default();
+        cfg.mu_r = self.param("PLN_MU_R") as f64;
+        cfg.mu_l = self.param("PLN_MU_L") as f64;
+        cfg.degree = self.param("PLN_DEGREE") as usize;
+        let tx = self.plan_tx.clone();
+        tokio::task::spawn_blocking(move || {
+            let res = validate_and_plan(&vehicle, &items, home, &cfg);
+            let _ = tx.blocking_send(res);
+        });
+    }
+
+    fn on_planned(&mut self, res: PlanResult) {
+        let decision = res.as_ref().map(|_| ()).map_err(|e| e.clone());
+        match self.mp.finish_upload(decision) {
+            Ok(out) => {
+                self.deliver(&out);
+                self.mission_events(out.events);
+            }
+            Err(e) => {
+                tracing::warn!("plan result without an upload: {e}");
+                return;
+            }
+        }
+        if let Ok(p) = res {
+            let text = format!(
+                "legs {}, {:.1} s, min arm {:.3} m, planned in {:.0} ms",
+                p.plan.legs.len(),
+                p.plan.duration(),
+                p.plan.report.arm_range.0,
+                p.plan.stats.plan_time_ms
+            );
+            self.planned = Some(p);
+            self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
+        }
+    }
+
+    // ---- flight controller --------------------------------------------
+
+    fn on_fc(&mut self, ev: LinkEvent) {
+        let Ok(msg) = &ev.msg else {
+            self.forward_to_gcs(&ev.raw);
+            return;
+        };
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                let armed = h
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                if self.fc.armed && !armed && self.mode.armed() {
+                    self.mode = FlightMode::Standby;
+                    self.reference = None;
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Flight controller disarmed",
+                    );
+                }
+                self.fc.armed = armed;
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                self.fc.position = Some((p.clone(), Instant::now()));
+            }
+            MavMessage::NAMED_VALUE_FLOAT(n) if &n.name[..7] == b"ARM_LEN" => {
+                let l = n.value as f64;
+                let rate = match self.fc.arm {
+                    Some((l0, _, t0)) if n.time_boot_ms > t0 => {
+                        (l - l0) / ((n.time_boot_ms - t0) as f64 / 1000.0)
+                    }
+                    Some((_, r0, _)) => r0,
+                    None => 0.0,
+                };
+                self.fc.arm = Some((l, rate, n.time_boot_ms));
+            }
+            MavMessage::ATTITUDE(a) => {
+                self.fc.attitude = Some((a.clone(), Instant::now()));
+                if self.fc.stale_reported {
+                    self.fc.stale_reported = false;
+                    if self.mode.flying() {
+                        self.hold_here();
+                    }
+                }
+                self.control_step(a);
+            }
+            MavMessage::COMMAND_ACK(a) if a.target_component == COMPANION_COMPONENT => {
+                if a.result != MavResult::MAV_RESULT_ACCEPTED {
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("FC refused {:?}: {:?}", a.command, a.result),
+                    );
+                }
+            }
+            _ => self.forward_to_gcs(&ev.raw),
+        }
+    }
+
+    fn forward_to_gcs(&self, raw: &[u8]) {
+        for l in &self.gcs_links {
+            let _ = self.hub.send_raw(Target::Link(*l), raw);
+        }
+    }
+
+    fn estimate(&self, a: &ATTITUDE_DATA) -> Option<Estimate> {
+        let (p, _) = self.fc.position.as_ref()?;
+        let (arm, arm_rate, _) = self.fc.arm?;
+        // Position older than the timeout (FC time) is not flown on.
+        let age = (a.time_boot_ms as f64 - p.time_boot_ms as f64) / 1000.0;
+        if age > self.param("FS_FC_TIMEOUT") as f64 {
+            return None;
+        }
+        Some(Estimate {
+            t: a.time_boot_ms as f64 / 1000.0,
+            pos: Vector3::new(p.x as f64, p.y as f64, p.z as f64),
+            vel: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
+            attitude: UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64),
+            body_rate: Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64),
+            arm,
+            arm_rate,
+        })
+    }
+
+    /// One control period, on each FC ATTITUDE. Always answers (a setpoint
+    /// or a lockstep tick) so a lockstep SITL keeps moving.
+    fn control_step(&mut self, a: &ATTITUDE_DATA) {
+        let t = a.time_boot_ms as f64 / 1000.0;
+        let est = self.estimate(a);
+        let flying = self.mode.flying();
+        if let (true, Some(est), Some(r), Some(ctl)) = (
+            flying,
+            est,
+            self.reference.clone(),
+            self.controller.as_mut(),
+        ) {
+            let tr = t - r.offset;
+            let out = ctl.step(&est, &r.traj, tr);
+            let d = |k| {
+                let v = r.traj.eval(tr, k);
+                Vector3::new(v[0], v[1], v[2])
+            };
+            self.target = Some((t, d(0), d(1), d(2), r.traj.arm(tr)));
+            self.send_servo(a.time_boot_ms, out.servo_angle);
+            match self.output_mode {
+                OutputMode::Direct => {
+                    let mut controls = [0f32; 8];
+                    for (c, w) in controls.iter_mut().zip(out.motor_speed) {
+                        *c = self.scaling.motor_to_control(w);
+                    }
+                    self.to_fc(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
+                        SET_ACTUATOR_CONTROL_TARGET_DATA {
+                            time_usec: a.time_boot_ms as u64 * 1000,
+                            controls,
+                            group_mlx: 0,
+                            target_system: 1,
+                            target_component: 1,
+                        },
+                    ));
+                }
+                OutputMode::Attitude => {
+                    let q = out.attitude_target;
+                    self.to_fc(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                        time_boot_ms: a.time_boot_ms,
+                        q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+                        thrust: self.scaling.thrust_to_normalized(out.thrust),
+                        target_system: 1,
+                        target_component: 1,
+                        type_mask: AttitudeTargetTypemask::from_bits_truncate(1 | 2 | 4),
+                        ..Default::default()
+                    }));
+                }
+            }
+            self.progress(t, tr, &r, &est);
+        } else {
+            if flying && est.is_none() && !self.fc.stale_reported {
+                // No position: stop commanding motion; the FC's own
+                // failsafe takes over if this lasts.
+                self.fc.stale_reported = true;
+                self.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Failsafe: FC position stale, not commanding",
+                );
+            }
+            let servo = self.servo.static_angle(self.vehicle.arm.nominal);
+            self.send_servo(a.time_boot_ms, servo);
+            self.to_fc(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                time_boot_ms: a.time_boot_ms,
+                q: [1.0, 0.0, 0.0, 0.0],
+                target_system: 1,
+                target_component: 1,
+                type_mask: AttitudeTargetTypemask::from_bits_truncate(1 | 2 | 4 | 64 | 128),
+                ..Default::default()
+            }));
+        }
+    }
+
+    fn send_servo(&self, t_ms: u32, angle: f64) {
+        let mut controls = [0f32; 8];
+        controls[0] = self.scaling.servo_to_control(angle);
+        self.to_fc(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
+            SET_ACTUATOR_CONTROL_TARGET_DATA {
+                time_usec: t_ms as u64 * 1000,
+                controls,
+                group_mlx: 2,
+                target_system: 1,
+                target_component: 1,
+            },
+        ));
+    }
+
+    /// Mission progress and the end of moves.
+    fn progress(&mut self, t: f64, tr: f64, r: &Reference, est: &Estimate) {
+        if self.mode == FlightMode::Mission {
+            if let Some(p) = self.active.clone() {
+                while let Some(leg) = p.plan.legs.get(self.next_leg) {
+                    if tr < leg.t_end {
+                        break;
+                    }
+                    self.to_gcs(&MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA {
+                        seq: leg.item,
+                    }));
+                    self.next_leg += 1;
+                    let next = p
+                        .plan
+                        .legs
+                        .get(self.next_leg)
+                        .map_or(leg.item + 1, |l| l.item);
+                    if self.mp.set_current(next) {
+                        let m = self.mp.mission_current();
+                        self.to_gcs(&m);
+                    }
+                }
+                if tr >= r.traj.end_time() + SETTLE_S {
+                    use crate::mission::Ending;
+                    match p.mission.ending {
+                        Ending::Hover => {
+                            self.mode = FlightMode::Hold;
+                            self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission complete: holding");
+                        }
+                        Ending::Land { .. } => {
+                            self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission complete");
+                            self.land_from(est.pos);
+                        }
+                        Ending::ReturnToLaunch { .. } => {
+                            self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission complete");
+                            let _ = self.return_to_launch();
+                        }
+                    }
+                }
+            }
+            return;
+        }
+        if tr < r.traj.end_time() + SETTLE_S {
+            return;
+        }
+        match r.after {
+            After::Hold => {
+                if self.mode != FlightMode::Hold {
+                    self.mode = FlightMode::Hold;
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Holding");
+                }
+            }
+            After::Mission { t_plan, leg } => {
+                if let Some(p) = self.active.clone() {
+                    self.next_leg = leg;
+                    self.fly(
+                        FlightMode::Mission,
+                        p.plan.trajectory.clone(),
+                        t - t_plan,
+                        After::Hold,
+                    );
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission started");
+                }
+            }
+            After::Land => self.land_from(est.pos),
+            After::Disarm => {
+                if est.pos.z > -0.1 && est.vel.norm() < 0.3 {
+                    self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0));
+                    self.mode = FlightMode::Standby;
+                    self.reference = None;
+                    self.target = None;
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Landed: disarmed");
+                }
+            }
+        }
+    }
+}
+
+fn fc_command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: p1,
+        param2: p2,
+        command,
+        target_system: 1,
+        target_component: 1,
+        confirmation: 0,
+        ..Default::default()
+    })
+}
+
+/// Validate an upload and plan it: `Ok` is the mission to hold, `Err` the
+/// MISSION_ACK code and the STATUSTEXT naming the item and the reason.
+fn validate_and_plan(
+    vehicle: &Vehicle,
+    items: &[MissionItem],
+    home: GeoPoint,
+    cfg: &PlannerConfig,
+) -> PlanResult {
+    let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
+        .map_err(|e| {
+            let code = MavMissionResult::from_u8(e.mav_result())
+                .unwrap_or(MavMissionResult::MAV_MISSION_ERROR);
+            (code, format!("mission refused: {}", e.short()))
+        })?;
+    let start = StartState::hover(mission.start, vehicle.arm.nominal);
+    let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
+        let code = match e {
+            PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+            _ => MavMissionResult::MAV_MISSION_INVALID,
+        };
+        (code, format!("mission refused: {e}"))
+    })?;
+    Ok(Arc::new(Planned { mission, plan }))
+}

@@ -1,0 +1,64 @@
+//! The service's parameters (PARAM protocol names, ≤ 16 characters).
+
+use crate::gcs::params::{ParamError, ParamKind, ParamSpec, ParamTable};
+
+/// GCS-loss failsafe actions (`FS_GCS_ACT`).
+pub const FS_CONTINUE: f32 = 0.0;
+pub const FS_HOLD: f32 = 1.0;
+pub const FS_RTL: f32 = 2.0;
+
+/// Every parameter the service reads, with its default and range.
+pub fn table() -> Result<ParamTable, ParamError> {
+    let mut t = ParamTable::new();
+    let specs = [
+        ParamSpec::new("PLN_MU_R", ParamKind::F32, 1.0)
+            .range(0.0, 1e6)
+            .describe("planner weight of the position snap"),
+        ParamSpec::new("PLN_MU_L", ParamKind::F32, 1.0)
+            .range(0.0, 1e6)
+            .describe("planner weight of the arm-length term"),
+        ParamSpec::new("PLN_DEGREE", ParamKind::U8, 11.0)
+            .range(6.0, 15.0)
+            .describe("Bernstein degree per leg"),
+        ParamSpec::new("MPC_MODE", ParamKind::U8, 0.0)
+            .range(0.0, 1.0)
+            .describe("output mode: 0 direct (motors), 1 attitude (SET_ATTITUDE_TARGET)"),
+        ParamSpec::new("MPC_NY", ParamKind::U16, 20.0)
+            .range(1.0, 100.0)
+            .describe("MPC prediction horizon, steps"),
+        ParamSpec::new("MPC_NU", ParamKind::U16, 3.0)
+            .range(1.0, 20.0)
+            .describe("MPC control horizon, moves"),
+        ParamSpec::new("MPC_POS_HZ", ParamKind::F32, 50.0)
+            .range(1.0, 500.0)
+            .describe("position loop rate, Hz (divides MPC_ATT_HZ)"),
+        ParamSpec::new("MPC_ATT_HZ", ParamKind::F32, 250.0)
+            .range(1.0, 1000.0)
+            .describe("attitude loop rate, Hz (the FC's ATTITUDE rate)"),
+        ParamSpec::new("TEL_RATE_HZ", ParamKind::F32, 50.0)
+            .range(0.1, 250.0)
+            .describe("rate of the fast telemetry to the GCS"),
+        ParamSpec::new("FS_FC_TIMEOUT", ParamKind::F32, 0.1)
+            .range(0.01, 10.0)
+            .describe("FC state older than this (s) stops motion commands"),
+        ParamSpec::new("FS_GCS_TIMEOUT", ParamKind::F32, 5.0)
+            .range(0.5, 600.0)
+            .describe("GCS heartbeat lost after this (s)"),
+        ParamSpec::new("FS_GCS_ACT", ParamKind::U8, FS_CONTINUE)
+            .range(0.0, 2.0)
+            .describe("on GCS loss in flight: 0 continue, 1 hold, 2 return to launch"),
+        ParamSpec::new("TKO_ALT", ParamKind::F32, 1.0)
+            .range(0.2, 100.0)
+            .describe("take-off altitude when NAV_TAKEOFF gives none, m"),
+        ParamSpec::new("TKO_SPEED", ParamKind::F32, 0.5)
+            .range(0.05, 5.0)
+            .describe("peak vertical speed of take-off, m/s"),
+        ParamSpec::new("LND_SPEED", ParamKind::F32, 0.4)
+            .range(0.05, 5.0)
+            .describe("peak vertical speed of landing, m/s"),
+    ];
+    for s in specs {
+        t.register(s)?;
+    }
+    Ok(t)
+}

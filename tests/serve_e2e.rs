@@ -1,0 +1,359 @@
+//! `morphlink serve` end to end: the real binary, the real SITL in
+//! lockstep, and a ground station speaking MAVLink over UDP. Waits are
+//! event-driven (the next matching message) with bounded deadlines.
+
+use std::io::{BufRead, BufReader};
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{
+    MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavProtocolCapability,
+    MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
+    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
+};
+use mavlink::MavHeader;
+use morphlink::gcs::mission_protocol::{item_from_int, item_to_int};
+use morphlink::link::frame::{encode_v2, parse_datagram};
+use morphlink::link::Parsed;
+use morphlink::mission::{load_mission_file, MissionItem};
+
+struct Proc(Child);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn sitl_bin() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_morphlink"))
+        .with_file_name("morphlink-sitl")
+}
+
+struct Rig {
+    _serve: Proc,
+    _sitl: Proc,
+    gcs: Gcs,
+    truth: PathBuf,
+}
+
+/// Start `serve` on free ports (port 0, learnt from its LISTEN lines),
+/// then the SITL in lockstep sending to the service's FC port.
+fn rig(name: &str, extra: &[&str]) -> Rig {
+    let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["serve", "--gcs", "udpin:127.0.0.1:0", "--fc", "udpin:127.0.0.1:0"])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(serve.stdout.take().unwrap()).lines();
+    let mut addr = |side: &str| -> SocketAddr {
+        let l = lines.next().unwrap().unwrap();
+        let f: Vec<&str> = l.split_whitespace().collect();
+        assert_eq!((f[0], f[1]), ("LISTEN", side), "{l}");
+        f[3].parse().unwrap()
+    };
+    let gcs_addr = addr("gcs");
+    let fc_addr = addr("fc");
+    let serve = Proc(serve);
+    assert!(sitl_bin().exists(), "build morphlink-sitl first (cargo test --workspace)");
+    let truth = dir.join("truth.csv");
+    let sitl = Proc(
+        Command::new(sitl_bin())
+            .args(["--fc", &format!("udpout:{fc_addr}"), "--lockstep", "--truth-log"])
+            .arg(&truth)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let gcs = Gcs::new(gcs_addr);
+    Rig {
+        _serve: serve,
+        _sitl: sitl,
+        gcs,
+        truth,
+    }
+}
+
+struct Gcs {
+    sock: UdpSocket,
+    seq: u8,
+}
+
+impl Gcs {
+    fn new(to: SocketAddr) -> Gcs {
+        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+        sock.connect(to).unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        let mut g = Gcs { sock, seq: 0 };
+        g.heartbeat();
+        g
+    }
+
+    fn send(&mut self, msg: &MavMessage) {
+        self.seq = self.seq.wrapping_add(1);
+        let h = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: self.seq,
+        };
+        self.sock.send(&encode_v2(h, msg)).unwrap();
+    }
+
+    fn heartbeat(&mut self) {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            ..Default::default()
+        }));
+    }
+
+    /// The next message for which `pick` says Some, within `secs`; keeps
+    /// sending our heartbeat meanwhile.
+    fn wait<T>(&mut self, secs: f64, mut pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
+        let deadline = Instant::now() + Duration::from_secs_f64(secs);
+        let mut beat = Instant::now();
+        let mut buf = [0u8; 4096];
+        while Instant::now() < deadline {
+            if beat.elapsed() > Duration::from_secs(1) {
+                self.heartbeat();
+                beat = Instant::now();
+            }
+            let Ok(n) = self.sock.recv(&mut buf) else {
+                continue;
+            };
+            for p in parse_datagram(&buf[..n]) {
+                if let Parsed::Frame(f) = p {
+                    if let Ok(m) = &f.msg {
+                        if let Some(t) = pick(m) {
+                            return t;
+                        }
+                    }
+                }
+            }
+        }
+        panic!("no matching message within {secs} s");
+    }
+
+    fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        self.wait(5.0, |m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        })
+    }
+
+    /// Upload; returns the final ACK code and the STATUSTEXTs seen.
+    fn upload(&mut self, items: &[MissionItem]) -> (MavMissionResult, Vec<String>) {
+        self.send(&MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        }));
+        let mut texts = Vec::new();
+        loop {
+            enum Got {
+                Req(u16),
+                Ack(MavMissionResult),
+            }
+            let got = self.wait(20.0, |m| match m {
+                MavMessage::MISSION_REQUEST_INT(r) => Some(Got::Req(r.seq)),
+                MavMessage::MISSION_ACK(a) => Some(Got::Ack(a.mavtype)),
+                MavMessage::STATUSTEXT(s) => {
+                    texts.push(text(&s.text[..]));
+                    None
+                }
+                _ => None,
+            });
+            match got {
+                Got::Req(s) => {
+                    let it = item_to_int(&items[s as usize], 1, 1).unwrap();
+                    self.send(&MavMessage::MISSION_ITEM_INT(it));
+                }
+                Got::Ack(a) => {
+                    // The plan summary / refusal follows or precedes the ACK.
+                    let extra = self.wait(3.0, |m| match m {
+                        MavMessage::STATUSTEXT(s) => Some(text(&s.text[..])),
+                        _ => None,
+                    });
+                    texts.push(extra);
+                    return (a, texts);
+                }
+            }
+        }
+    }
+
+    fn download(&mut self) -> Vec<MissionItem> {
+        self.send(&MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        }));
+        let n = self.wait(5.0, |m| match m {
+            MavMessage::MISSION_COUNT(c) => Some(c.count),
+            _ => None,
+        });
+        (0..n)
+            .map(|s| {
+                self.send(&MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                    seq: s,
+                    target_system: 1,
+                    target_component: 1,
+                    mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                }));
+                self.wait(5.0, |m| match m {
+                    MavMessage::MISSION_ITEM_INT(d) if d.seq == s => Some(item_from_int(d)),
+                    _ => None,
+                })
+            })
+            .collect()
+    }
+}
+
+fn text(b: &[u8]) -> String {
+    let end = b.iter().position(|c| *c == 0).unwrap_or(b.len());
+    String::from_utf8_lossy(&b[..end]).into_owned()
+}
+
+fn mission(name: &str) -> Vec<MissionItem> {
+    load_mission_file(&repo().join("mission").join(name)).unwrap()
+}
+
+fn same(a: &MissionItem, b: &MissionItem) -> bool {
+    let f = |x: f64, y: f64| (x.is_nan() && y.is_nan()) || (x - y).abs() <= 1e-6 * x.abs().max(1.0);
+    a.seq == b.seq
+        && a.command == b.command
+        && a.frame == b.frame
+        && a.params.iter().zip(b.params).all(|(x, y)| f(*x, y))
+        && f(a.x, b.x)
+        && f(a.y, b.y)
+        && f(a.z, b.z)
+}
+
+#[test]
+fn identity_commands_and_atomic_mission_uploads() {
+    let mut r = rig("identity", &[]);
+    let g = &mut r.gcs;
+    let hb = g.wait(5.0, |m| match m {
+        MavMessage::HEARTBEAT(h) => Some(h.clone()),
+        _ => None,
+    });
+    assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
+    assert!(!hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+
+    // AUTOPILOT_VERSION on REQUEST_MESSAGE(148), with the capability bits.
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0., 0., 0., 0., 0., 0.]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let caps = g.wait(5.0, |m| match m {
+        MavMessage::AUTOPILOT_VERSION(v) => Some(v.capabilities),
+        _ => None,
+    });
+    for c in [
+        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET,
+        MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+    ] {
+        assert!(caps.contains(c), "{caps:?} lacks {c:?}");
+    }
+    // Unsupported command, and a refused transition (no plan).
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_DO_SET_SERVO, [1.0, 1500.0, 0., 0., 0., 0., 0.]),
+        MavResult::MAV_RESULT_UNSUPPORTED
+    );
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+        MavResult::MAV_RESULT_DENIED
+    );
+
+    // Telemetry relayed from the SITL.
+    g.wait(5.0, |m| matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(()));
+    g.wait(5.0, |m| match m {
+        MavMessage::NAMED_VALUE_FLOAT(n) if text(&n.name[..]) == "ARM_LEN" => Some(()),
+        _ => None,
+    });
+
+    // The flyable mission is planned and accepted with its summary.
+    let good = mission("paper_corridor.plan");
+    let (ack, texts) = g.upload(&good);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    assert!(texts.iter().any(|t| t.starts_with("legs ") && t.contains("planned in")), "{texts:?}");
+
+    // The 2 s one is infeasible: refused with a reason, old mission kept.
+    let (ack, texts) = g.upload(&mission("paper_corridor_2s.plan"));
+    assert_ne!(ack, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert!(texts.iter().any(|t| t.contains("refused")), "{texts:?}");
+    let back = g.download();
+    assert_eq!(back.len(), good.len());
+    for (a, b) in back.iter().zip(&good) {
+        assert!(same(a, b), "{a:?} != {b:?}");
+    }
+}
+
+#[test]
+fn flies_the_paper_mission_end_to_end() {
+    let mut r = rig("fly", &[]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(()));
+    let good = mission("paper_corridor.plan");
+    let (ack, texts) = g.upload(&good);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let mut reached = Vec::new();
+    let mut texts = Vec::new();
+    g.wait(600.0, |m| match m {
+        MavMessage::MISSION_ITEM_REACHED(r) => {
+            reached.push(r.seq);
+            None
+        }
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            let done = t.contains("Landed: disarmed") || t.contains("Failsafe");
+            texts.push(t);
+            done.then_some(())
+        }
+        _ => None,
+    });
+    assert!(texts.iter().any(|t| t == "Landed: disarmed"), "{texts:?}");
+    // One MISSION_ITEM_REACHED per navigation waypoint of the plan.
+    let nav: Vec<u16> = good
+        .iter()
+        .filter(|i| i.command == 16 && i.seq > 0)
+        .map(|i| i.seq)
+        .collect();
+    assert_eq!(reached, nav, "{texts:?}");
+    let truth = std::fs::read_to_string(&r.truth).unwrap_or_default();
+    assert!(truth.lines().count() > 1000, "truth log too short");
+}
