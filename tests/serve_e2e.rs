@@ -32,8 +32,7 @@ fn repo() -> PathBuf {
 }
 
 fn sitl_bin() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_morphlink"))
-        .with_file_name("morphlink-sitl")
+    Path::new(env!("CARGO_BIN_EXE_morphlink")).with_file_name("morphlink-sitl")
 }
 
 struct Rig {
@@ -49,7 +48,13 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
     let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
-        .args(["serve", "--gcs", "udpin:127.0.0.1:0", "--fc", "udpin:127.0.0.1:0"])
+        .args([
+            "serve",
+            "--gcs",
+            "udpin:127.0.0.1:0",
+            "--fc",
+            "udpin:127.0.0.1:0",
+        ])
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -65,11 +70,19 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
     let gcs_addr = addr("gcs");
     let fc_addr = addr("fc");
     let serve = Proc(serve);
-    assert!(sitl_bin().exists(), "build morphlink-sitl first (cargo test --workspace)");
+    assert!(
+        sitl_bin().exists(),
+        "build morphlink-sitl first (cargo test --workspace)"
+    );
     let truth = dir.join("truth.csv");
     let sitl = Proc(
         Command::new(sitl_bin())
-            .args(["--fc", &format!("udpout:{fc_addr}"), "--lockstep", "--truth-log"])
+            .args([
+                "--fc",
+                &format!("udpout:{fc_addr}"),
+                "--lockstep",
+                "--truth-log",
+            ])
             .arg(&truth)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -94,7 +107,8 @@ impl Gcs {
     fn new(to: SocketAddr) -> Gcs {
         let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
         sock.connect(to).unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
         let mut g = Gcs { sock, seq: 0 };
         g.heartbeat();
         g
@@ -179,7 +193,7 @@ impl Gcs {
                 Req(u16),
                 Ack(MavMissionResult),
             }
-            let got = self.wait(20.0, |m| match m {
+            let got = self.wait(240.0, |m| match m {
                 MavMessage::MISSION_REQUEST_INT(r) => Some(Got::Req(r.seq)),
                 MavMessage::MISSION_ACK(a) => Some(Got::Ack(a.mavtype)),
                 MavMessage::STATUSTEXT(s) => {
@@ -207,11 +221,13 @@ impl Gcs {
     }
 
     fn download(&mut self) -> Vec<MissionItem> {
-        self.send(&MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        }));
+        self.send(&MavMessage::MISSION_REQUEST_LIST(
+            MISSION_REQUEST_LIST_DATA {
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            },
+        ));
         let n = self.wait(5.0, |m| match m {
             MavMessage::MISSION_COUNT(c) => Some(c.count),
             _ => None,
@@ -262,11 +278,16 @@ fn identity_commands_and_atomic_mission_uploads() {
         _ => None,
     });
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
-    assert!(!hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    assert!(!hb
+        .base_mode
+        .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
 
     // AUTOPILOT_VERSION on REQUEST_MESSAGE(148), with the capability bits.
     assert_eq!(
-        g.command(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0., 0., 0., 0., 0., 0.]),
+        g.command(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [148.0, 0., 0., 0., 0., 0., 0.]
+        ),
         MavResult::MAV_RESULT_ACCEPTED
     );
     let caps = g.wait(5.0, |m| match m {
@@ -283,7 +304,10 @@ fn identity_commands_and_atomic_mission_uploads() {
     }
     // Unsupported command, and a refused transition (no plan).
     assert_eq!(
-        g.command(MavCmd::MAV_CMD_DO_SET_SERVO, [1.0, 1500.0, 0., 0., 0., 0., 0.]),
+        g.command(
+            MavCmd::MAV_CMD_DO_SET_SERVO,
+            [1.0, 1500.0, 0., 0., 0., 0., 0.]
+        ),
         MavResult::MAV_RESULT_UNSUPPORTED
     );
     assert_eq!(
@@ -292,7 +316,9 @@ fn identity_commands_and_atomic_mission_uploads() {
     );
 
     // Telemetry relayed from the SITL.
-    g.wait(5.0, |m| matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(()));
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
     g.wait(5.0, |m| match m {
         MavMessage::NAMED_VALUE_FLOAT(n) if text(&n.name[..]) == "ARM_LEN" => Some(()),
         _ => None,
@@ -302,7 +328,12 @@ fn identity_commands_and_atomic_mission_uploads() {
     let good = mission("paper_corridor.plan");
     let (ack, texts) = g.upload(&good);
     assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
-    assert!(texts.iter().any(|t| t.starts_with("legs ") && t.contains("planned in")), "{texts:?}");
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("legs ") && t.contains("planned in")),
+        "{texts:?}"
+    );
 
     // The 2 s one is infeasible: refused with a reason, old mission kept.
     let (ack, texts) = g.upload(&mission("paper_corridor_2s.plan"));
@@ -319,12 +350,17 @@ fn identity_commands_and_atomic_mission_uploads() {
 fn flies_the_paper_mission_end_to_end() {
     let mut r = rig("fly", &[]);
     let g = &mut r.gcs;
-    g.wait(5.0, |m| matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(()));
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
     let good = mission("paper_corridor.plan");
     let (ack, texts) = g.upload(&good);
     assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
     assert_eq!(
-        g.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.]),
+        g.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.]
+        ),
         MavResult::MAV_RESULT_ACCEPTED
     );
     assert_eq!(

@@ -73,8 +73,8 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         .iter()
         .map(|s| s.parse::<Endpoint>())
         .collect::<Result<Vec<_>, _>>()?;
-    let vehicle =
-        Vehicle::load(args.vehicle.as_deref()).map_err(|e| ServeCmdError::Vehicle(e.to_string()))?;
+    let vehicle = Vehicle::load(args.vehicle.as_deref())
+        .map_err(|e| ServeCmdError::Vehicle(e.to_string()))?;
     Ok(ServeConfig {
         gcs,
         fc: args.fc.parse()?,

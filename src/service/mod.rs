@@ -43,7 +43,9 @@ use crate::gcs::mission_protocol::{MissionConfig, MissionEvent, MissionProtocol}
 use crate::gcs::params::{ParamError, ParamEvent, ParamProtocol};
 use crate::gcs::{status_text, Output, Remote};
 use crate::link::signing::{load_key, SigningKeyError};
-use crate::link::{Endpoint, LinkError, LinkEvent, LinkHub, LinkId, Signing, Target, TlogError, TlogWriter};
+use crate::link::{
+    Endpoint, LinkError, LinkEvent, LinkHub, LinkId, Signing, Target, TlogError, TlogWriter,
+};
 use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
 use crate::planner::trajectory::Trajectory;
 use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
@@ -102,7 +104,10 @@ struct FcState {
 enum After {
     Hold,
     /// Start the plan at this plan time (a leg's start).
-    Mission { t_plan: f64, leg: usize },
+    Mission {
+        t_plan: f64,
+        leg: usize,
+    },
     Land,
     /// Landing: disarm once on the ground.
     Disarm,
@@ -162,6 +167,8 @@ struct Service {
     gcs_lost: bool,
     streams: HashMap<u32, Stream>,
     text_id: u16,
+    /// Replies to a command, sent after its COMMAND_ACK.
+    after_ack: Vec<(crate::link::PeerId, MavMessage)>,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -237,6 +244,7 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         gcs_lost: false,
         streams: HashMap::new(),
         text_id: 0,
+        after_ack: Vec::new(),
     };
     svc.init_streams(now);
     // Build once now so bad controller parameters are reported at start.
@@ -331,7 +339,10 @@ impl Service {
 
     fn deliver<E>(&self, out: &Output<E>) {
         for o in &out.send {
-            if let Err(e) = self.hub.send(Target::Peer(o.to.peer), self.header(), &o.msg) {
+            if let Err(e) = self
+                .hub
+                .send(Target::Peer(o.to.peer), self.header(), &o.msg)
+            {
                 tracing::debug!("reply: {e}");
             }
         }
@@ -381,10 +392,12 @@ impl Service {
                 battery_remaining: -1,
                 ..Default::default()
             })],
-            EXTENDED_SYS_STATE_ID => vec![MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                landed_state: self.landed_state(),
-            })],
+            EXTENDED_SYS_STATE_ID => {
+                vec![MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                    landed_state: self.landed_state(),
+                })]
+            }
             MISSION_CURRENT_ID => vec![self.mp.mission_current()],
             ATTITUDE_ID => self
                 .fc
@@ -553,10 +566,16 @@ impl Service {
                 if self.mode.flying() {
                     let act = self.param("FS_GCS_ACT");
                     if act == params::FS_HOLD {
-                        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS lost, holding");
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe: GCS lost, holding",
+                        );
                         self.hold_here();
                     } else if act == params::FS_RTL {
-                        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe: GCS lost, returning");
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe: GCS lost, returning",
+                        );
                         let _ = self.return_to_launch();
                     } else {
                         self.text(MavSeverity::MAV_SEVERITY_WARNING, "GCS lost, continuing");
@@ -669,7 +688,12 @@ impl Service {
     fn param_changed(&mut self, name: &str, value: f32) {
         if name == "TEL_RATE_HZ" {
             let d = Duration::from_secs_f32(1.0 / value);
-            for id in [ATTITUDE_ID, LOCAL_POSITION_ID, POSITION_TARGET_ID, NAMED_VALUE_FLOAT_ID] {
+            for id in [
+                ATTITUDE_ID,
+                LOCAL_POSITION_ID,
+                POSITION_TARGET_ID,
+                NAMED_VALUE_FLOAT_ID,
+            ] {
                 if let Some(s) = self.streams.get_mut(&id) {
                     s.default = d;
                     s.interval = Some(d);
@@ -698,9 +722,14 @@ impl Service {
                 ack
             }
         };
-        let _ = self
-            .hub
-            .send(Target::Peer(peer), self.header(), &MavMessage::COMMAND_ACK(ack));
+        let _ = self.hub.send(
+            Target::Peer(peer),
+            self.header(),
+            &MavMessage::COMMAND_ACK(ack),
+        );
+        for (p, m) in std::mem::take(&mut self.after_ack) {
+            let _ = self.hub.send(Target::Peer(p), self.header(), &m);
+        }
     }
 
     fn execute(&mut self, from: Remote, cmd: &Cmd) -> MavResult {
@@ -755,14 +784,14 @@ impl Service {
                 if msgs.is_empty() {
                     return MavResult::MAV_RESULT_UNSUPPORTED;
                 }
-                for m in msgs {
-                    let _ = self.hub.send(Target::Peer(from.peer), self.header(), &m);
-                }
+                // Sent after the COMMAND_ACK, the order senders expect.
+                self.after_ack
+                    .extend(msgs.into_iter().map(|m| (from.peer, m)));
                 Ok(())
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 let m = self.autopilot_version();
-                let _ = self.hub.send(Target::Peer(from.peer), self.header(), &m);
+                self.after_ack.push((from.peer, m));
                 Ok(())
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
@@ -948,7 +977,10 @@ impl Service {
                 leg,
             },
         )?;
-        self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission: to the start point");
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            "Mission: to the start point",
+        );
         Ok(())
     }
 
@@ -1131,7 +1163,11 @@ impl Service {
             t: a.time_boot_ms as f64 / 1000.0,
             pos: Vector3::new(p.x as f64, p.y as f64, p.z as f64),
             vel: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
-            attitude: UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64),
+            attitude: UnitQuaternion::from_euler_angles(
+                a.roll as f64,
+                a.pitch as f64,
+                a.yaw as f64,
+            ),
             body_rate: Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64),
             arm,
             arm_rate,
@@ -1233,9 +1269,9 @@ impl Service {
                     if tr < leg.t_end {
                         break;
                     }
-                    self.to_gcs(&MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA {
-                        seq: leg.item,
-                    }));
+                    self.to_gcs(&MavMessage::MISSION_ITEM_REACHED(
+                        MISSION_ITEM_REACHED_DATA { seq: leg.item },
+                    ));
                     self.next_leg += 1;
                     let next = p
                         .plan
