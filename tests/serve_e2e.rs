@@ -133,7 +133,18 @@ impl Gcs {
 
     /// The next message for which `pick` says Some, within `secs`; keeps
     /// sending our heartbeat meanwhile.
-    fn wait<T>(&mut self, secs: f64, mut pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
+    fn wait<T>(&mut self, secs: f64, pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
+        match self.wait_opt(secs, pick) {
+            Some(t) => t,
+            None => panic!("no matching message within {secs} s"),
+        }
+    }
+
+    fn wait_opt<T>(
+        &mut self,
+        secs: f64,
+        mut pick: impl FnMut(&MavMessage) -> Option<T>,
+    ) -> Option<T> {
         let deadline = Instant::now() + Duration::from_secs_f64(secs);
         let mut beat = Instant::now();
         let mut buf = [0u8; 4096];
@@ -149,13 +160,13 @@ impl Gcs {
                 if let Parsed::Frame(f) = p {
                     if let Ok(m) = &f.msg {
                         if let Some(t) = pick(m) {
-                            return t;
+                            return Some(t);
                         }
                     }
                 }
             }
         }
-        panic!("no matching message within {secs} s");
+        None
     }
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
@@ -209,11 +220,15 @@ impl Gcs {
                 }
                 Got::Ack(a) => {
                     // The plan summary / refusal follows or precedes the ACK.
-                    let extra = self.wait(3.0, |m| match m {
-                        MavMessage::STATUSTEXT(s) => Some(text(&s.text[..])),
-                        _ => None,
-                    });
-                    texts.push(extra);
+                    // (a refusal's text comes before its ACK, a success's
+                    // summary after it).
+                    if a == MavMissionResult::MAV_MISSION_ACCEPTED {
+                        let extra = self.wait(3.0, |m| match m {
+                            MavMessage::STATUSTEXT(s) => Some(text(&s.text[..])),
+                            _ => None,
+                        });
+                        texts.push(extra);
+                    }
                     return (a, texts);
                 }
             }
