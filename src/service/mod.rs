@@ -121,6 +121,10 @@ struct Reference {
     after: After,
 }
 
+/// The reference at one instant: FC time (s), position, velocity,
+/// acceleration (NED) and arm length (m).
+type RefSample = (f64, Vector3<f64>, Vector3<f64>, Vector3<f64>, f64);
+
 /// A validated and planned mission.
 #[derive(Debug)]
 struct Planned {
@@ -161,8 +165,8 @@ struct Service {
     controller: Option<Controller>,
     output_mode: OutputMode,
     fc: FcState,
-    /// Last reference sample: FC time, position, velocity, acceleration, arm.
-    target: Option<(f64, Vector3<f64>, Vector3<f64>, Vector3<f64>, f64)>,
+    /// Last reference sample sent to the FC.
+    target: Option<RefSample>,
     gcs_heartbeat: Option<Instant>,
     gcs_lost: bool,
     streams: HashMap<u32, Stream>,
@@ -1051,10 +1055,12 @@ impl Service {
     fn validate_and_plan(&mut self, items: Vec<MissionItem>) {
         let vehicle = self.vehicle.clone();
         let home = self.home;
-        let mut cfg = PlannerConfig::default();
-        cfg.mu_r = self.param("PLN_MU_R") as f64;
-        cfg.mu_l = self.param("PLN_MU_L") as f64;
-        cfg.degree = self.param("PLN_DEGREE") as usize;
+        let cfg = PlannerConfig {
+            mu_r: self.param("PLN_MU_R") as f64,
+            mu_l: self.param("PLN_MU_L") as f64,
+            degree: self.param("PLN_DEGREE") as usize,
+            ..PlannerConfig::default()
+        };
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
             let res = validate_and_plan(&vehicle, &items, home, &cfg);

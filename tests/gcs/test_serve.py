@@ -1,0 +1,126 @@
+"""Ground-station view of `morphlink serve` through pymavlink."""
+import json
+import math
+import os
+
+from pymavlink import mavutil
+
+from conftest import REPO, wait
+
+L = mavutil.mavlink
+
+
+def command(m, cmd, *p):
+    p = list(p) + [0.0] * (7 - len(p))
+    m.mav.command_long_send(1, 1, cmd, 0, *p)
+    return wait(m, "COMMAND_ACK", 10, lambda a: a.command == cmd).result
+
+
+def test_heartbeat_identifies_a_quadrotor(vehicle):
+    m = vehicle.m
+    hb = wait(m, "HEARTBEAT", 5, lambda h: m.target_system == 1)
+    assert hb.type == L.MAV_TYPE_QUADROTOR
+    assert hb.autopilot != L.MAV_AUTOPILOT_INVALID
+    assert m.target_system == 1
+
+
+def test_autopilot_version_and_unsupported_command(vehicle):
+    m = vehicle.m
+    assert command(m, L.MAV_CMD_REQUEST_MESSAGE, 148) == L.MAV_RESULT_ACCEPTED
+    v = wait(m, "AUTOPILOT_VERSION", 5)
+    for bit in (L.MAV_PROTOCOL_CAPABILITY_MISSION_INT, L.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                L.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET, L.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
+        assert v.capabilities & bit
+    assert command(m, L.MAV_CMD_DO_SET_SERVO, 1, 1500) == L.MAV_RESULT_UNSUPPORTED
+
+
+def test_params_set_and_persisted_across_restart(vehicle):
+    m = vehicle.m
+    m.mav.param_request_list_send(1, 1)
+    names = set()
+    first = wait(m, "PARAM_VALUE", 5)
+    names.add(first.param_id)
+    while len(names) < first.param_count:
+        names.add(wait(m, "PARAM_VALUE", 5).param_id)
+    assert {"PLN_MU_R", "MPC_MODE", "FS_GCS_TIMEOUT"} <= names
+    m.mav.param_set_send(1, 1, b"PLN_MU_L", 2.5, L.MAV_PARAM_TYPE_REAL32)
+    assert wait(m, "PARAM_VALUE", 5, lambda p: p.param_id == "PLN_MU_L").param_value == 2.5
+    # A NaN is refused: the old value comes back.
+    m.mav.param_set_send(1, 1, b"PLN_MU_L", float("nan"), L.MAV_PARAM_TYPE_REAL32)
+    assert wait(m, "PARAM_VALUE", 5, lambda p: p.param_id == "PLN_MU_L").param_value == 2.5
+    vehicle.restart()
+    m = vehicle.m
+    m.mav.param_request_read_send(1, 1, b"PLN_MU_L", -1)
+    assert wait(m, "PARAM_VALUE", 5, lambda p: p.param_id == "PLN_MU_L").param_value == 2.5
+
+
+def load_plan(name):
+    """Items of a QGC .plan: (seq, frame, command, params1-4, x, y, z)."""
+    with open(os.path.join(REPO, "mission", name)) as f:
+        plan = json.load(f)
+    home = plan["mission"]["plannedHomePosition"]
+    items = [(0, L.MAV_FRAME_GLOBAL, L.MAV_CMD_NAV_WAYPOINT, [0, 0, 0, 0], home[0], home[1], home[2])]
+    for it in plan["mission"]["items"]:
+        p = [float("nan") if v is None else v for v in it["params"]]
+        items.append((len(items), it["frame"], it["command"], p[:4], p[4], p[5], p[6]))
+    return items
+
+
+def upload(m, items, timeout=300):
+    m.mav.mission_count_send(1, 1, len(items), L.MAV_MISSION_TYPE_MISSION)
+    texts = []
+    while True:
+        msg = wait(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"], timeout)
+        if msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+        elif msg.get_type() == "MISSION_ACK":
+            return msg.type, texts
+        else:
+            seq, frame, cmd, p, x, y, z = items[msg.seq]
+            scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
+            m.mav.mission_item_int_send(1, 1, seq, frame, cmd, int(seq == 0), 1, *p,
+                                        int(round(x * scale)), int(round(y * scale)), z,
+                                        L.MAV_MISSION_TYPE_MISSION)
+
+
+def download(m):
+    m.mav.mission_request_list_send(1, 1, L.MAV_MISSION_TYPE_MISSION)
+    n = wait(m, "MISSION_COUNT", 5).count
+    out = []
+    for s in range(n):
+        m.mav.mission_request_int_send(1, 1, s, L.MAV_MISSION_TYPE_MISSION)
+        out.append(wait(m, "MISSION_ITEM_INT", 5, lambda i: i.seq == s))
+    m.mav.mission_ack_send(1, 1, L.MAV_MISSION_ACCEPTED, L.MAV_MISSION_TYPE_MISSION)
+    return out
+
+
+def same(a, b):
+    return (a is None and b is None) or (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-6 * max(1, abs(a))
+
+
+def test_round_trip_and_atomic_refusal(vehicle):
+    m = vehicle.m
+    good = load_plan("paper_corridor.plan")
+    result, texts = upload(m, good)
+    assert result == L.MAV_MISSION_ACCEPTED, texts
+    summary = wait(m, "STATUSTEXT", 10, lambda t: t.text.startswith("legs "))
+    assert "planned in" in summary.text
+    result, texts = upload(m, load_plan("paper_corridor_2s.plan"))
+    assert result != L.MAV_MISSION_ACCEPTED
+    assert any("refused" in t for t in texts), texts
+    back = download(m)
+    assert len(back) == len(good)
+    for got, (seq, frame, cmd, p, x, y, z) in zip(back, good):
+        scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
+        assert (got.seq, got.frame, got.command) == (seq, frame, cmd)
+        for g, w in zip([got.param1, got.param2, got.param3, got.param4], p):
+            assert same(g, w), (seq, g, w)
+        assert got.x == int(round(x * scale)) and got.y == int(round(y * scale))
+        assert same(got.z, z)
+
+
+def test_too_many_items_refused(vehicle):
+    m = vehicle.m
+    m.mav.mission_count_send(1, 1, 60000, L.MAV_MISSION_TYPE_MISSION)
+    ack = wait(m, "MISSION_ACK", 10)
+    assert ack.type == L.MAV_MISSION_NO_SPACE
