@@ -16,6 +16,8 @@
 //! - [`control`]: the dual-loop augmented MPC (position LTI, attitude LPV in
 //!   the arm length) with flatness feed-forward, its dense QP solver, the
 //!   allocation through B(l) and the arm servo command.
+//! - [`flight`]: the closed loop in one process: the controller flying the
+//!   SITL plant (`morphlink-sim`) along a trajectory, with its log and summary.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //! - [`report`]: CSV tables and PNG plots that runs leave behind.
 //! - [`service`]: `morphlink serve`: commander, telemetry, missions, control loop.
@@ -26,6 +28,7 @@
 
 pub mod cmd;
 pub mod control;
+pub mod flight;
 pub mod gcs;
 pub mod link;
 pub mod mission;

@@ -1193,6 +1193,8 @@ impl Service {
             self.controller.as_mut(),
         ) {
             let tr = t - r.offset;
+            // The controller works in the reference's time base.
+            let est = Estimate { t: tr, ..est };
             let out = ctl.step(&est, &r.traj, tr);
             let d = |k| {
                 let v = r.traj.eval(tr, k);

@@ -1,0 +1,371 @@
+//! Closed-loop flights of the MPC on the SITL plant (the paper scenario, by
+//! hand-built trajectory: the planner is another module's job).
+
+use morphlink::control::OutputMode;
+use morphlink::flight::{fly, parse_disturbance, CorridorLeg, FlightConfig, FlightLog};
+use morphlink::mission::Corridor;
+use morphlink::planner::trajectory::{Segment, Trajectory};
+use morphlink::vehicle::Vehicle;
+use nalgebra::Vector3;
+
+/// Paper (x, y, z up) → NED with the 1 m lift of INTERFACES.md §2.
+fn ned(x: f64, y: f64, z: f64) -> Vector3<f64> {
+    Vector3::new(y, x, -(z + 1.0))
+}
+
+/// The seed's waypoints P0 → P1 → P2 → P3 → P4 → P0, one rest-to-rest
+/// degree-7 Bernstein segment per leg (zero velocity, acceleration and jerk
+/// at every waypoint), durations chosen so the peak acceleration stays near
+/// 2.5 m/s² (at least 3 s per leg). The arm shrinks 0.18 → 0.11 over the
+/// first two legs and stays short through the corridor (P2 → P3).
+fn paper_scenario() -> (Trajectory, Vec<CorridorLeg>) {
+    let wp = [
+        ned(0.0, 0.0, 0.0),
+        ned(5.0, 7.5, 0.8),
+        ned(14.0, 4.5, 2.3),
+        ned(10.0, 5.0, 4.0),
+        ned(4.5, 6.0, 4.5),
+        ned(0.0, 0.0, 0.0),
+    ];
+    let arm = [0.18, 0.145, 0.11, 0.11, 0.11, 0.11];
+    let ramp = |a: f64, b: f64| -> Vec<f64> { (0..8).map(|i| if i < 4 { a } else { b }).collect() };
+    let mut segments = Vec::new();
+    let mut legs = Vec::new();
+    let mut t0 = 0.0;
+    for i in 0..5 {
+        let (a, b) = (wp[i], wp[i + 1]);
+        // Peak acceleration of this profile is ≈ 7.5·d/T².
+        let dur = (7.5 * (b - a).norm() / 2.5).sqrt().max(3.0);
+        segments.push(Segment {
+            t0,
+            duration: dur,
+            control: [
+                ramp(a.x, b.x),
+                ramp(a.y, b.y),
+                ramp(a.z, b.z),
+                ramp(arm[i], arm[i + 1]),
+            ],
+        });
+        if i == 2 {
+            legs.push(CorridorLeg {
+                from: a,
+                to: b,
+                corridor: Corridor {
+                    half_width: 0.15,
+                    physical_half_width: 0.20,
+                    samples: 0,
+                },
+                t_start: t0,
+                t_end: t0 + dur,
+            });
+        }
+        t0 += dur;
+    }
+    (Trajectory { segments, yaw: 0.0 }, legs)
+}
+
+fn run(cfg: FlightConfig) -> FlightLog {
+    let v = Vehicle::paper();
+    let (tr, legs) = paper_scenario();
+    let cfg = FlightConfig { legs, ..cfg };
+    let log = fly(&v, &tr, &cfg).expect("flight starts");
+    eprintln!("{:#?}", log.summary);
+    log
+}
+
+#[test]
+fn direct_mode_tracks_the_paper_scenario_with_the_paper_noise() {
+    let log = run(FlightConfig::default());
+    let s = &log.summary;
+    assert_eq!(s.mode, OutputMode::Direct);
+    assert!(
+        s.max_xy_error_m <= 0.02,
+        "max xy error {}",
+        s.max_xy_error_m
+    );
+    assert!(s.max_z_error_m <= 0.03, "max z error {}", s.max_z_error_m);
+    // The seed's noise is one-sided (mean 0.005 rad on each angle): the
+    // loop nulls the attitude it measures, so the true attitude keeps that
+    // bias from the target. 0.006 holds only for centered noise.
+    assert!(
+        s.max_attitude_error_rad <= 0.01,
+        "attitude error {}",
+        s.max_attitude_error_rad
+    );
+    assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+    assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+    assert_eq!(s.fallbacks, 0);
+    let c = s.min_clearance_m.expect("the corridor leg is flown");
+    assert!(c > 0.0 && c < 0.09 + 1e-9, "clearance {c}");
+    // The torque bounds moved with the arm (seed Fig. 7b).
+    let first = log.rows.first().unwrap().tau_max[0];
+    let last = log.rows.last().unwrap().tau_max[0];
+    assert!(
+        (last / first - 0.11 / 0.18).abs() < 0.05,
+        "{first} → {last}"
+    );
+    let mut csv = Vec::new();
+    log.write_csv(&mut csv).unwrap();
+    let text = String::from_utf8(csv).unwrap();
+    assert!(text.starts_with("t,x,y,z,vx,vy,vz,roll,pitch,yaw,arm,x_ref"));
+    assert_eq!(text.lines().count(), log.rows.len() + 1);
+}
+
+#[test]
+fn a_burst_at_3s_recovers_within_half_a_second() {
+    let cfg = FlightConfig {
+        disturbance: Some(parse_disturbance("0.1@3").unwrap()),
+        ..FlightConfig::default()
+    };
+    let log = run(cfg);
+    let s = &log.summary;
+    let rec = s.disturbance_recovery_s.unwrap();
+    assert!(rec <= 0.5, "recovery {rec} s");
+    assert!(
+        s.max_z_error_m >= 0.1,
+        "the burst must show: {}",
+        s.max_z_error_m
+    );
+    assert!(
+        s.max_xy_error_m <= 0.03,
+        "xy during the burst {}",
+        s.max_xy_error_m
+    );
+    assert_eq!(s.u_violations.count + s.du_violations.count, 0);
+    let q = log.position_qp.as_ref().unwrap();
+    assert_eq!((q.n, q.m), (9, 36));
+    assert!(q.max_violation(&q.x) < 1e-9);
+}
+
+#[test]
+fn bad_flight_configs_are_errors() {
+    let v = Vehicle::paper();
+    let (tr, _) = paper_scenario();
+    let empty = Trajectory {
+        segments: vec![],
+        yaw: 0.0,
+    };
+    assert!(fly(&v, &empty, &FlightConfig::default()).is_err());
+    let cfg = FlightConfig {
+        noise: -1.0,
+        ..FlightConfig::default()
+    };
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("noise"));
+    let mut cfg = FlightConfig::default();
+    cfg.control.attitude_rate_hz = 300.0;
+    cfg.control.position_rate_hz = 50.0;
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("plant steps"));
+    assert!(parse_disturbance("0.1").is_err());
+    assert!(parse_disturbance("x@3").is_err());
+    assert_eq!(parse_disturbance("0.1@3").unwrap().offset, [0.0, 0.0, -0.1]);
+}
+
+/// Attitude mode: the position MPC's attitude target and thrust go to the
+/// SITL's fixed-arm FC attitude controller. It used to diverge (xy up to
+/// 0.76 m): the 0.4 s position horizon was too short for the FC's 0.17 s
+/// lag, the plan's attitude reached the FC unled, and the model's lag state
+/// drifted from what the FC flew.
+#[test]
+fn attitude_mode_flies_the_paper_scenario_through_the_fc_attitude_controller() {
+    let mut cfg = FlightConfig::default();
+    cfg.control.mode = OutputMode::Attitude;
+    let att = run(cfg);
+    let direct = run(FlightConfig::default());
+    let (s, d) = (&att.summary, &direct.summary);
+    eprintln!(
+        "direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:?} / {:?}",
+        d.max_xy_error_m,
+        s.max_xy_error_m,
+        d.max_z_error_m,
+        s.max_z_error_m,
+        d.max_attitude_error_rad,
+        s.max_attitude_error_rad,
+        d.min_clearance_m,
+        s.min_clearance_m
+    );
+    assert_eq!(s.mode, OutputMode::Attitude);
+    assert!(s.max_xy_error_m <= 0.05, "xy {}", s.max_xy_error_m);
+    assert!(s.max_z_error_m <= 0.03, "z {}", s.max_z_error_m);
+    // Target vs flown attitude: the FC lags the (led) target by design.
+    assert!(
+        s.max_attitude_error_rad <= 0.2,
+        "attitude {}",
+        s.max_attitude_error_rad
+    );
+    assert_eq!(s.u_violations.count + s.du_violations.count, 0);
+    assert_eq!(s.fallbacks, 0);
+    assert!(s.min_clearance_m.expect("corridor flown") > 0.0);
+    // Against the PLAN's attitude (what the trajectory needs), both loops.
+    let plan_err = |l: &FlightLog| {
+        l.rows
+            .iter()
+            .flat_map(|r| (6..9).map(move |i| (r.state[i] - r.reference[i]).abs()))
+            .fold(0.0, f64::max)
+    };
+    let (pd, pa) = (plan_err(&direct), plan_err(&att));
+    eprintln!(
+        "rms xy {:.4} / {:.4}, rms z {:.4} / {:.4}, attitude vs plan {pd:.4} / {pa:.4}",
+        d.rms_xy_error_m, s.rms_xy_error_m, d.rms_z_error_m, s.rms_z_error_m
+    );
+    assert!(pa <= 0.1, "attitude vs plan {pa}");
+    // The morph-aware inner loop tracks the attitude far better.
+    assert!(d.max_attitude_error_rad * 5.0 < s.max_attitude_error_rad);
+}
+
+#[test]
+fn progress_reports_monotone_simulated_time_up_to_the_total() {
+    let v = Vehicle::paper();
+    let (tr, _) = paper_scenario();
+    let cfg = FlightConfig::default();
+    let mut calls: Vec<(f64, f64)> = Vec::new();
+    let log =
+        morphlink::flight::fly_with_progress(&v, &tr, &cfg, &mut |t, total| calls.push((t, total)))
+            .unwrap();
+    let total = tr.duration() + cfg.extra_time;
+    assert_eq!(calls.len(), log.rows.len());
+    assert!(calls.windows(2).all(|w| w[1].0 >= w[0].0));
+    assert!(calls.iter().all(|c| (c.1 - total).abs() < 1e-12));
+    assert_eq!(calls.last().unwrap().0, total);
+    assert_eq!(calls[0].0, 0.0);
+}
+
+/// The paper scenario as the service flies it: planned from the mission
+/// file, with its corridor legs.
+fn planned_paper_scenario(v: &Vehicle) -> (Trajectory, Vec<CorridorLeg>) {
+    use morphlink::mission::{Mission, MissionLimits};
+    use morphlink::planner::{plan, PlannerConfig, StartState};
+    let mission = Mission::load(
+        std::path::Path::new("mission/paper_corridor.plan"),
+        &MissionLimits::for_vehicle(v),
+    )
+    .expect("mission loads");
+    let p = plan(
+        v,
+        &StartState::hover(mission.start, v.arm.nominal),
+        &mission.legs,
+        &PlannerConfig::default(),
+    )
+    .expect("mission plans");
+    let legs = p
+        .legs
+        .iter()
+        .filter_map(|l| {
+            l.corridor.map(|corridor| CorridorLeg {
+                from: l.from,
+                to: l.to,
+                corridor,
+                t_start: l.t_start,
+                t_end: l.t_end,
+            })
+        })
+        .collect();
+    (p.trajectory, legs)
+}
+
+/// Issue 4 §3: a sideways burst of 3× the paper's 0.1 m at 3 s. Before the
+/// tilt-rate bound (`tilt_rate_max`) a 0.24 m one tumbled the vehicle.
+#[test]
+fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    assert_eq!(legs.len(), 1);
+    let c = legs[0];
+    let along = (c.to - c.from).normalize();
+    let side = along.cross(&Vector3::z()).normalize() * 0.3;
+    let cfg = FlightConfig {
+        legs,
+        disturbance: Some(morphlink_sim::DisturbanceConfig {
+            time: 3.0,
+            offset: [side.x, side.y, side.z],
+            duration: None,
+        }),
+        ..FlightConfig::default()
+    };
+    let s = fly(&v, &tr, &cfg).unwrap().summary;
+    eprintln!("{s:#?}");
+    assert!(
+        s.max_xy_error_m >= 0.29,
+        "the burst must show: {}",
+        s.max_xy_error_m
+    );
+    let clearance = s.min_clearance_m.expect("corridor flown");
+    assert!(clearance >= 0.0, "clearance {clearance}");
+    assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+    assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+    assert!(s.disturbance_recovery_s.unwrap() < 3.5);
+}
+
+/// Just before the corridor the margin is what the corridor leaves
+/// (D − l = 0.09 m at the centre line): a burst of the paper's 0.1 m
+/// upward 0.2 s before it must still clear; 0.3 m cannot.
+#[test]
+fn a_paper_burst_just_before_the_corridor_keeps_it_and_a_triple_one_does_not() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let t_burst = legs[0].t_start - tr.start_time() - 0.2;
+    let flight = |amp: f64| {
+        let cfg = FlightConfig {
+            legs: legs.clone(),
+            disturbance: Some(morphlink_sim::DisturbanceConfig {
+                time: t_burst,
+                offset: [0.0, 0.0, -amp],
+                duration: None,
+            }),
+            ..FlightConfig::default()
+        };
+        fly(&v, &tr, &cfg).unwrap().summary
+    };
+    let paper = flight(0.1);
+    assert!(paper.min_clearance_m.unwrap() >= 0.0, "{paper:#?}");
+    assert_eq!(paper.u_violations.count + paper.du_violations.count, 0);
+    let triple = flight(0.3);
+    assert!(triple.min_clearance_m.unwrap() < 0.0, "{triple:#?}");
+}
+
+/// Issue 4 item 3: with CENTRED noise of the seed's amplitude (no 0.005 rad
+/// mean the loop cannot see) the attitude error meets the 0.006 rad target.
+/// Also prints the Direct / Attitude comparison without noise and with
+/// centred noise.
+#[test]
+fn centred_noise_attitude_error_meets_the_target() {
+    let flight = |mode: OutputMode, noise: f64| {
+        let mut cfg = FlightConfig {
+            noise,
+            ..FlightConfig::default()
+        };
+        cfg.plant.measurement_noise.centered = true;
+        cfg.control.mode = mode;
+        run(cfg).summary
+    };
+    for noise in [0.0, 0.01] {
+        let (d, a) = (
+            flight(OutputMode::Direct, noise),
+            flight(OutputMode::Attitude, noise),
+        );
+        eprintln!(
+            "noise {noise} centred, direct vs attitude: xy {:.4} / {:.4} m, z {:.4} / {:.4} m, att {:.4} / {:.4} rad, clearance {:.4} / {:.4} m",
+            d.max_xy_error_m,
+            a.max_xy_error_m,
+            d.max_z_error_m,
+            a.max_z_error_m,
+            d.max_attitude_error_rad,
+            a.max_attitude_error_rad,
+            d.min_clearance_m.unwrap(),
+            a.min_clearance_m.unwrap()
+        );
+        if noise > 0.0 {
+            assert!(
+                d.max_attitude_error_rad <= 0.006,
+                "attitude error {}",
+                d.max_attitude_error_rad
+            );
+            assert!(d.max_xy_error_m <= 0.02);
+        }
+    }
+}
