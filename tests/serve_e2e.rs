@@ -405,6 +405,76 @@ fn flies_the_paper_mission_end_to_end() {
         .map(|i| i.seq)
         .collect();
     assert_eq!(reached, nav, "{texts:?}");
-    let truth = std::fs::read_to_string(&r.truth).unwrap_or_default();
-    assert!(truth.lines().count() > 1000, "truth log too short");
+    // The SITL's truth log: every waypoint passed closely, the corridor
+    // leg (item 4 applies to the leg from item 3 to item 5) flown with a
+    // non-negative clearance D − |offset| − arm, landed at home.
+    let rows = truth_rows(&r.truth);
+    let p = |r: &[f64]| [r[1], r[2], r[3]];
+    let dist = |a: [f64; 3], b: [f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let closest = |w: [f64; 3]| {
+        (0..rows.len())
+            .min_by(|&i, &j| dist(p(&rows[i]), w).total_cmp(&dist(p(&rows[j]), w)))
+            .unwrap()
+    };
+    for it in good.iter().filter(|i| i.command == 16 && i.seq > 0) {
+        let w = [it.x, it.y, it.z];
+        let d = dist(p(&rows[closest(w)]), w);
+        assert!(d < 0.15, "waypoint {} missed by {d:.3} m", it.seq);
+    }
+    let corridor = good.iter().find(|i| i.command == 31010).unwrap();
+    let (d_phys, _) = (corridor.params[1], corridor.params[0]);
+    let a = [good[3].x, good[3].y, good[3].z];
+    let b = [good[5].x, good[5].y, good[5].z];
+    let (ia, ib) = (closest(a), closest(b));
+    assert!(ia < ib);
+    let len = dist(a, b);
+    let u: Vec<f64> = (0..3).map(|k| (b[k] - a[k]) / len).collect();
+    let mut min_clearance = f64::INFINITY;
+    for r in &rows[ia..=ib] {
+        let ap: Vec<f64> = (0..3).map(|k| r[1 + k] - a[k]).collect();
+        let s: f64 = (0..3).map(|k| ap[k] * u[k]).sum();
+        let off = (0..3)
+            .map(|k| (ap[k] - s * u[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        min_clearance = min_clearance.min(d_phys - off - r[13]);
+    }
+    assert!(
+        min_clearance >= 0.0,
+        "corridor clearance {min_clearance:.4} m"
+    );
+    let tilt = rows
+        .iter()
+        .map(|r| r[7].abs().max(r[8].abs()))
+        .fold(0.0, f64::max);
+    assert!(tilt < 0.6, "max tilt {tilt:.3} rad");
+    let last = rows.last().unwrap();
+    assert!(
+        last[3].abs() < 0.02 && last[1].hypot(last[2]) < 0.2,
+        "ended at {last:?}"
+    );
+    eprintln!(
+        "flown: min corridor clearance {min_clearance:.4} m, max tilt {tilt:.3} rad, end {:?}",
+        p(last)
+    );
+}
+
+/// Complete numeric rows of the truth CSV (the last one may be cut off
+/// when the SITL is killed): t,x,y,z,vx,vy,vz,roll,pitch,yaw,p,q,r,arm,...
+fn truth_rows(path: &Path) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(&header[..4], &["t", "x", "y", "z"]);
+    assert_eq!(header[13], "arm");
+    lines
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse::<f64>())
+                .collect::<Result<Vec<_>, _>>()
+        })
+        .filter_map(|r| r.ok().filter(|r| r.len() == header.len()))
+        .collect()
 }
