@@ -171,6 +171,8 @@ struct Service {
     gcs_lost: bool,
     streams: HashMap<u32, Stream>,
     text_id: u16,
+    /// When each FC message id was last passed on to the ground stations.
+    forwarded: HashMap<u32, Instant>,
     /// Replies to a command, sent after its COMMAND_ACK.
     after_ack: Vec<(crate::link::PeerId, MavMessage)>,
 }
@@ -249,6 +251,7 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         streams: HashMap::new(),
         text_id: 0,
         after_ack: Vec::new(),
+        forwarded: HashMap::new(),
     };
     svc.init_streams(now);
     // Build once now so bad controller parameters are reported at start.
@@ -1147,7 +1150,22 @@ impl Service {
                     );
                 }
             }
-            _ => self.forward_to_gcs(&ev.raw),
+            MavMessage::STATUSTEXT(_) | MavMessage::COMMAND_ACK(_) => self.forward_to_gcs(&ev.raw),
+            other => {
+                // FC streams are passed on at most at the telemetry rate (a
+                // lockstep SITL runs many times faster than real time).
+                let id = mavlink::Message::message_id(other);
+                let min = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
+                let now = Instant::now();
+                if self
+                    .forwarded
+                    .get(&id)
+                    .is_none_or(|at| now.duration_since(*at) >= min)
+                {
+                    self.forwarded.insert(id, now);
+                    self.forward_to_gcs(&ev.raw);
+                }
+            }
         }
     }
 
@@ -1230,6 +1248,17 @@ impl Service {
                         ..Default::default()
                     }));
                 }
+            }
+            // A vehicle far off its reference is not flying the plan:
+            // land where it is rather than report progress it has not made.
+            let err = (est.pos - d(0)).norm();
+            if err > self.param("FS_TRACK_ERR") as f64 && self.mode != FlightMode::Land {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("Failsafe: tracking error {err:.2} m, landing"),
+                );
+                self.land_from(est.pos);
+                return;
             }
             self.progress(t, tr, &r, &est);
         } else {

@@ -47,6 +47,9 @@ pub fn table() -> Result<ParamTable, ParamError> {
         ParamSpec::new("FS_GCS_ACT", ParamKind::U8, FS_CONTINUE)
             .range(0.0, 2.0)
             .describe("on GCS loss in flight: 0 continue, 1 hold, 2 return to launch"),
+        ParamSpec::new("FS_TRACK_ERR", ParamKind::F32, 2.0)
+            .range(0.1, 100.0)
+            .describe("position error from the reference (m) that aborts to a landing"),
         ParamSpec::new("TKO_ALT", ParamKind::F32, 1.0)
             .range(0.2, 100.0)
             .describe("take-off altitude when NAV_TAKEOFF gives none, m"),

@@ -3,6 +3,8 @@ import json
 import math
 import os
 
+import pytest
+
 from pymavlink import mavutil
 
 from conftest import REPO, wait
@@ -124,3 +126,57 @@ def test_too_many_items_refused(vehicle):
     m.mav.mission_count_send(1, 1, 60000, L.MAV_MISSION_TYPE_MISSION)
     ack = wait(m, "MISSION_ACK", 10)
     assert ack.type == L.MAV_MISSION_NO_SPACE
+
+
+def test_refusals_name_the_item_and_keep_the_old_mission(vehicle):
+    m = vehicle.m
+    good = load_plan("paper_corridor.plan")
+    assert upload(m, good)[0] == L.MAV_MISSION_ACCEPTED
+    # Corridor narrower than the shortest arm: refused on the corridor's param1.
+    result, texts = upload(m, load_plan("too_narrow.plan"))
+    assert result == L.MAV_MISSION_INVALID_PARAM1, texts
+    assert any("item 3" in t for t in texts), texts
+    # A NaN altitude on a waypoint: refused, the item named.
+    bad = list(good)
+    seq, frame, cmd, p, x, y, z = bad[2]
+    bad[2] = (seq, frame, cmd, p, x, y, float("nan"))
+    result, texts = upload(m, bad)
+    assert result not in (L.MAV_MISSION_ACCEPTED,), texts
+    assert any("item 2" in t for t in texts), texts
+    assert len(download(m)) == len(good)
+
+
+def test_unknown_command_is_unsupported(vehicle):
+    m = vehicle.m
+    m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = wait(m, "COMMAND_ACK", 10, lambda a: a.command == 31999)
+    assert ack.result == L.MAV_RESULT_UNSUPPORTED
+
+
+def test_out_of_sequence_item_is_asked_again(vehicle):
+    m = vehicle.m
+    items = load_plan("paper_corridor.plan")
+    m.mav.mission_count_send(1, 1, len(items), L.MAV_MISSION_TYPE_MISSION)
+    assert wait(m, "MISSION_REQUEST_INT", 10).seq == 0
+    seq, frame, cmd, p, x, y, z = items[3]
+    m.mav.mission_item_int_send(1, 1, 3, frame, cmd, 0, 1, *p, int(x * 1e4), int(y * 1e4), z,
+                                L.MAV_MISSION_TYPE_MISSION)
+    assert wait(m, "MISSION_REQUEST_INT", 10).seq == 0
+
+
+@pytest.mark.xfail(strict=True, reason="known bug: with two pymavlink peers on the udpin link, "
+                   "a PARAM_REQUEST_READ from the second one to ask goes unanswered (not yet found)")
+def test_two_ground_stations_at_once(vehicle):
+    from pymavlink import mavutil as mu
+    a = vehicle.m
+    b = mu.mavlink_connection("udpout:%s:%d" % a.destination_addr, source_system=254)
+    try:
+        b.mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert b.wait_heartbeat(timeout=10) is not None
+        b.mav.param_request_read_send(1, 1, b"MPC_MODE", -1)
+        assert wait(b, "PARAM_VALUE", 5, lambda p: p.param_id == "MPC_MODE").param_value == 0
+        a.mav.param_request_read_send(1, 1, b"PLN_DEGREE", -1)
+        assert wait(a, "PARAM_VALUE", 5, lambda p: p.param_id == "PLN_DEGREE").param_value == 11
+        assert wait(b, "HEARTBEAT", 5).type == L.MAV_TYPE_QUADROTOR
+    finally:
+        b.close()
