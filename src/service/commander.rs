@@ -122,7 +122,7 @@ mod tests {
             .map(|k| tr.eval(3.0 + (t1 - 3.0) * k as f64 / 100.0, 1).norm())
             .fold(0.0, f64::max);
         assert!((peak - 0.5).abs() < 1e-3, "peak {peak}");
-        assert_eq!(tr.arm(4.0), 0.15);
+        assert!((tr.arm(4.0) - 0.15).abs() < 1e-12);
     }
 
     #[test]
