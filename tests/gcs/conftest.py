@@ -31,7 +31,8 @@ class Vehicle:
             assert f[0] == "LISTEN", f
             addrs[f[1]] = f[3]
         self.sitl = subprocess.Popen(
-            [os.path.join(BIN, "morphlink-sitl"), "--fc", "udpout:" + addrs["fc"], "--lockstep"],
+            [os.path.join(BIN, "morphlink-sitl"), "--fc", "udpout:" + addrs["fc"], "--lockstep",
+             "--truth-log", str(self.tmp / "truth.csv")],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.m = mavutil.mavlink_connection("udpout:" + addrs["gcs"], source_system=255)
         self.m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)

@@ -187,3 +187,40 @@ def test_two_ground_stations_at_once(vehicle):
         assert wait(b, "HEARTBEAT", 5).type == L.MAV_TYPE_QUADROTOR
     finally:
         b.close()
+
+
+def test_paper_mission_flown_end_to_end(vehicle):
+    import csv
+    m = vehicle.m
+    good = load_plan("paper_corridor.plan")
+    assert upload(m, good)[0] == L.MAV_MISSION_ACCEPTED
+    assert command(m, L.MAV_CMD_COMPONENT_ARM_DISARM, 1) == L.MAV_RESULT_ACCEPTED
+    assert command(m, L.MAV_CMD_MISSION_START) == L.MAV_RESULT_ACCEPTED
+    reached, texts = [], []
+    while True:
+        msg = wait(m, ["MISSION_ITEM_REACHED", "STATUSTEXT"], 600)
+        if msg.get_type() == "MISSION_ITEM_REACHED":
+            reached.append(msg.seq)
+            continue
+        texts.append(msg.text)
+        if "Landed: disarmed" in msg.text or "Failsafe" in msg.text:
+            break
+    assert texts[-1] == "Landed: disarmed", texts
+    assert reached == [s for s, f, c, *_ in good if c == L.MAV_CMD_NAV_WAYPOINT and s > 0]
+    hb = wait(m, "HEARTBEAT", 5)
+    assert not hb.base_mode & L.MAV_MODE_FLAG_SAFETY_ARMED
+    # Truth: the corridor leg (item 3 → item 5) keeps D − |offset| − arm ≥ 0.
+    with open(vehicle.tmp / "truth.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("arm") not in (None, "")]
+    pos = [(float(r["x"]), float(r["y"]), float(r["z"])) for r in rows]
+    a, b = good[3][4:7], good[5][4:7]
+    d_phys = good[4][3][1]
+    ia = min(range(len(pos)), key=lambda i: math.dist(pos[i], a))
+    ib = min(range(len(pos)), key=lambda i: math.dist(pos[i], b))
+    assert math.dist(pos[ia], a) < 0.15 and math.dist(pos[ib], b) < 0.15
+    u = [(b[k] - a[k]) / math.dist(a, b) for k in range(3)]
+    clearance = min(
+        d_phys - math.sqrt(sum((p[k] - a[k] - sum((p[j] - a[j]) * u[j] for j in range(3)) * u[k]) ** 2
+                               for k in range(3))) - float(rows[i]["arm"])
+        for i, p in zip(range(ia, ib + 1), pos[ia:ib + 1]))
+    assert clearance >= 0.0, clearance
