@@ -20,6 +20,7 @@
 //!   SITL plant (`morphlink-sim`) along a trajectory, with its log and summary.
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //! - [`report`]: CSV tables and PNG plots that runs leave behind.
+//! - [`service`]: `morphlink serve`: commander, telemetry, missions, control loop.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
@@ -34,5 +35,6 @@ pub mod mission;
 pub mod planner;
 pub mod qp_json;
 pub mod report;
+pub mod service;
 
 pub use morphlink_vehicle as vehicle;

@@ -24,6 +24,8 @@ enum Command {
     Plan(cmd::plan::PlanArgs),
     /// Plan a mission and fly it in one process against the plant (faster than real time).
     Sim(cmd::sim::SimArgs),
+    /// The companion service: ground stations, planner, MPC, flight controller.
+    Serve(cmd::serve::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Plan(args) => cmd::plan::run(args).map_err(|e| e.to_string()),
         Command::Sim(args) => cmd::sim::run(args).map_err(|e| e.to_string()),
+        Command::Serve(args) => cmd::serve::run(args).map_err(|e| e.to_string()),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
