@@ -163,6 +163,16 @@ fn ack(to: Remote, result: MavMissionResult, mission_type: MavMissionType, id: u
     })
 }
 
+/// The ACK refusing a mission type this vehicle does not keep (FENCE, RALLY).
+fn unsupported(to: Remote, mission_type: MavMissionType) -> MavMessage {
+    ack(
+        to,
+        MavMissionResult::MAV_MISSION_UNSUPPORTED,
+        mission_type,
+        0,
+    )
+}
+
 fn is_mission(t: MavMissionType) -> bool {
     t == MavMissionType::MAV_MISSION_TYPE_MISSION
 }
@@ -316,28 +326,12 @@ impl MissionProtocol {
             MavMessage::MISSION_WRITE_PARTIAL_LIST(d)
                 if self.for_us(d.target_system, d.target_component) =>
             {
-                out.push(
-                    from,
-                    ack(
-                        from,
-                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                        d.mission_type,
-                        0,
-                    ),
-                )
+                out.push(from, unsupported(from, d.mission_type))
             }
             MavMessage::MISSION_REQUEST_PARTIAL_LIST(d)
                 if self.for_us(d.target_system, d.target_component) =>
             {
-                out.push(
-                    from,
-                    ack(
-                        from,
-                        MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                        d.mission_type,
-                        0,
-                    ),
-                )
+                out.push(from, unsupported(from, d.mission_type))
             }
             _ => {}
         }
@@ -559,15 +553,7 @@ impl MissionProtocol {
         out: &mut Out,
     ) {
         if !is_mission(mission_type) {
-            out.push(
-                from,
-                ack(
-                    from,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    mission_type,
-                    0,
-                ),
-            );
+            out.push(from, unsupported(from, mission_type));
             return;
         }
         if let Some(up) = &self.upload {
@@ -706,15 +692,7 @@ impl MissionProtocol {
         out: &mut Out,
     ) {
         if !is_mission(mission_type) {
-            out.push(
-                from,
-                ack(
-                    from,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    mission_type,
-                    0,
-                ),
-            );
+            out.push(from, unsupported(from, mission_type));
             return;
         }
         if self.items.is_empty() {
@@ -755,15 +733,7 @@ impl MissionProtocol {
         out: &mut Out,
     ) {
         if !is_mission(mission_type) {
-            out.push(
-                from,
-                ack(
-                    from,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    mission_type,
-                    0,
-                ),
-            );
+            out.push(from, unsupported(from, mission_type));
             return;
         }
         let idle = self.download_idle();
@@ -826,15 +796,7 @@ impl MissionProtocol {
     fn on_clear(&mut self, from: Remote, mission_type: MavMissionType, out: &mut Out) {
         let all = mission_type == MavMissionType::MAV_MISSION_TYPE_ALL;
         if !is_mission(mission_type) && !all {
-            out.push(
-                from,
-                ack(
-                    from,
-                    MavMissionResult::MAV_MISSION_UNSUPPORTED,
-                    mission_type,
-                    0,
-                ),
-            );
+            out.push(from, unsupported(from, mission_type));
             return;
         }
         if let Some(up) = &self.upload {
