@@ -37,6 +37,10 @@ pub struct ServeArgs {
     /// Home (origin of local NED for global-frame missions): LAT,LON,ALT.
     #[arg(long, default_value = "47.397742,8.545594,488")]
     pub home: String,
+    /// CSV of every control step while flying: reference, estimate, inputs
+    /// with their bounds, motor commands, QP status (docs/serve.md).
+    #[arg(long)]
+    pub flight_log: Option<PathBuf>,
 }
 
 #[derive(Debug, Error)]
@@ -84,6 +88,7 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         signing_key: args.signing_key.clone(),
         system_id: args.sysid,
         home: parse_home(&args.home)?,
+        flight_log: args.flight_log.clone(),
     })
 }
 

@@ -68,6 +68,7 @@
 //! closed-loop time constant of the ~3 rad/s position loop. The position loop
 //! has to run at an integer fraction of the attitude rate.
 
+pub mod estimator;
 pub mod median;
 pub mod mpc;
 pub mod qp;

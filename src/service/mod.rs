@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod commander;
+pub mod flight_log;
 pub mod params;
 
 use std::collections::HashMap;
@@ -37,6 +38,7 @@ use thiserror::Error;
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
+use crate::control::estimator::Complementary;
 use crate::control::{ControlConfig, ControlError, Controller, Estimate, OutputMode};
 use crate::gcs::command::{raw_command_ack, CommandCheck, CommandDedup, RawCommand};
 use crate::gcs::mission_protocol::{MissionConfig, MissionEvent, MissionProtocol};
@@ -70,6 +72,15 @@ pub struct ServeConfig {
     pub system_id: u8,
     /// Origin of local NED for missions in global frames.
     pub home: GeoPoint,
+    /// CSV of every control step while flying (`flight_log::COLUMNS`).
+    pub flight_log: Option<PathBuf>,
+}
+
+/// The addresses the links are bound to (port 0 resolved), once open.
+#[derive(Debug, Clone)]
+pub struct Bound {
+    pub gcs: Vec<Option<std::net::SocketAddr>>,
+    pub fc: Option<std::net::SocketAddr>,
 }
 
 #[derive(Debug, Error)]
@@ -86,6 +97,11 @@ pub enum ServeError {
     Control(#[from] ControlError),
     #[error("system id must be 1..=255")]
     SystemId,
+    #[error("flight log {path}: {source}")]
+    FlightLog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// The latest FC state, each piece with the wall time it arrived.
@@ -97,6 +113,9 @@ struct FcState {
     arm: Option<(f64, f64, u32)>,
     armed: bool,
     stale_reported: bool,
+    /// Filtered position and attitude, the FC time (ms) of the last
+    /// attitude step and of the last position fix used.
+    filter: Option<(Complementary, u32, u32)>,
 }
 
 /// What follows a move once it has settled.
@@ -175,6 +194,7 @@ struct Service {
     forwarded: HashMap<u32, Instant>,
     /// Replies to a command, sent after its COMMAND_ACK.
     after_ack: Vec<(crate::link::PeerId, MavMessage)>,
+    flight_log: Option<flight_log::FlightLogWriter>,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -188,8 +208,27 @@ const EXTENDED_SYS_STATE_ID: u32 = 245;
 const NAMED_VALUE_FLOAT_ID: u32 = 251;
 const AUTOPILOT_VERSION_ID: u32 = 148;
 
-/// Run the service until Ctrl-C (or the links fail to open).
+/// Run the service until Ctrl-C (or the links fail to open), printing one
+/// `LISTEN` line per link once they are open.
 pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
+    let (gcs, fc) = (cfg.gcs.clone(), cfg.fc.clone());
+    run_until(cfg, tokio::signal::ctrl_c(), move |b: &Bound| {
+        for (ep, addr) in gcs.iter().zip(&b.gcs) {
+            announce("gcs", ep, *addr);
+        }
+        announce("fc", &fc, b.fc);
+    })
+    .await
+}
+
+/// Run the service until `shutdown` completes; `on_bound` learns the bound
+/// addresses once every link is open (in-process users such as
+/// `morphlink demo` connect to them).
+pub async fn run_until<S: std::future::Future>(
+    cfg: ServeConfig,
+    shutdown: S,
+    on_bound: impl FnOnce(&Bound),
+) -> Result<(), ServeError> {
     if cfg.system_id == 0 {
         return Err(ServeError::SystemId);
     }
@@ -200,14 +239,27 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
     if let Some(path) = &cfg.tlog {
         hub.set_tlog(TlogWriter::create(path)?.boxed());
     }
+    let flight_log = match &cfg.flight_log {
+        Some(path) => Some(flight_log::FlightLogWriter::create(path).map_err(|source| {
+            ServeError::FlightLog {
+                path: path.clone(),
+                source,
+            }
+        })?),
+        None => None,
+    };
     let mut gcs_links = Vec::new();
+    let mut bound = Bound {
+        gcs: Vec::new(),
+        fc: None,
+    };
     for ep in &cfg.gcs {
         let id = hub.open(ep).await?;
-        announce("gcs", ep, hub.local_addr(id)?);
+        bound.gcs.push(hub.local_addr(id)?);
         gcs_links.push(id);
     }
     let fc_link = hub.open(&cfg.fc).await?;
-    announce("fc", &cfg.fc, hub.local_addr(fc_link)?);
+    bound.fc = hub.local_addr(fc_link)?;
 
     let proto = ParamProtocol::new(params::table()?, cfg.system_id, 1);
     let params = match &cfg.params_file {
@@ -252,15 +304,16 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         text_id: 0,
         after_ack: Vec::new(),
         forwarded: HashMap::new(),
+        flight_log,
     };
     svc.init_streams(now);
     // Build once now so bad controller parameters are reported at start.
     svc.build_controller()?;
     svc.controller = None;
+    on_bound(&bound);
 
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let shutdown = tokio::signal::ctrl_c();
     tokio::pin!(shutdown);
     loop {
         tokio::select! {
@@ -276,6 +329,9 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
             _ = tick.tick() => svc.on_tick(),
             _ = &mut shutdown => break,
         }
+    }
+    if let Some(log) = svc.flight_log.as_mut() {
+        log.flush();
     }
     hub.close();
     Ok(())
@@ -1134,6 +1190,7 @@ impl Service {
             }
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), Instant::now()));
+                self.filter_step(a);
                 if self.fc.stale_reported {
                     self.fc.stale_reported = false;
                     if self.mode.flying() {
@@ -1175,6 +1232,41 @@ impl Service {
         }
     }
 
+    /// Advance the complementary filter to this ATTITUDE: integrate the
+    /// latest velocity and these body rates, then pull toward the measured
+    /// attitude and, when a new LOCAL_POSITION_NED came, toward it
+    /// (extrapolated to now with its velocity). The FC's messages carry
+    /// sensor noise a real autopilot's EKF would have removed.
+    fn filter_step(&mut self, a: &ATTITUDE_DATA) {
+        let tau = self.param("EST_TAU") as f64;
+        let Some((p, _)) = self.fc.position.as_ref() else {
+            return;
+        };
+        let att = UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64);
+        let pos = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+        let vel = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
+        let rate = Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64);
+        let (t, tp) = (a.time_boot_ms, p.time_boot_ms);
+        let fix = pos + vel * ((t as f64 - tp as f64) / 1000.0);
+        let usable = att.coords.iter().all(|v| v.is_finite())
+            && [pos, vel, rate].iter().flatten().all(|v| v.is_finite());
+        match self.fc.filter.as_mut() {
+            // A gap, time running backwards (FC reboot) or non-finite
+            // input restarts the filter at the measurement.
+            Some((f, t0, tp0)) if usable && t > *t0 && t - *t0 <= 100 => {
+                let dt = (t - *t0) as f64 / 1000.0;
+                f.predict(&vel, &rate, dt);
+                f.correct_attitude(&att, dt);
+                if tp > *tp0 {
+                    f.correct_position(&fix, (tp - *tp0) as f64 / 1000.0);
+                    *tp0 = tp;
+                }
+                *t0 = t;
+            }
+            _ => self.fc.filter = Some((Complementary::new(fix, att, tau), t, tp)),
+        }
+    }
+
     fn estimate(&self, a: &ATTITUDE_DATA) -> Option<Estimate> {
         let (p, _) = self.fc.position.as_ref()?;
         let (arm, arm_rate, _) = self.fc.arm?;
@@ -1183,15 +1275,18 @@ impl Service {
         if age > self.param("FS_FC_TIMEOUT") as f64 {
             return None;
         }
+        let (pos, attitude) = match &self.fc.filter {
+            Some((f, t, _)) if *t == a.time_boot_ms => (f.pos, f.attitude),
+            _ => (
+                Vector3::new(p.x as f64, p.y as f64, p.z as f64),
+                UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64),
+            ),
+        };
         Some(Estimate {
             t: a.time_boot_ms as f64 / 1000.0,
-            pos: Vector3::new(p.x as f64, p.y as f64, p.z as f64),
+            pos,
             vel: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
-            attitude: UnitQuaternion::from_euler_angles(
-                a.roll as f64,
-                a.pitch as f64,
-                a.yaw as f64,
-            ),
+            attitude,
             body_rate: Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64),
             arm,
             arm_rate,
@@ -1219,6 +1314,18 @@ impl Service {
                 Vector3::new(v[0], v[1], v[2])
             };
             self.target = Some((t, d(0), d(1), d(2), r.traj.arm(tr)));
+            if let Some(log) = self.flight_log.as_mut() {
+                let (p, v) = (d(0), d(1));
+                log.write(&flight_log::StepRecord {
+                    t,
+                    t_plan: tr,
+                    mode: self.mode as u32,
+                    leg: (self.mode == FlightMode::Mission).then_some(self.next_leg),
+                    reference: ([p.x, p.y, p.z], [v.x, v.y, v.z], r.traj.arm(tr)),
+                    estimate: &est,
+                    output: &out,
+                });
+            }
             self.send_servo(a.time_boot_ms, out.servo_angle);
             match self.output_mode {
                 OutputMode::Direct => {

@@ -50,6 +50,11 @@ pub fn table() -> Result<ParamTable, ParamError> {
         ParamSpec::new("FS_TRACK_ERR", ParamKind::F32, 2.0)
             .range(0.1, 100.0)
             .describe("position error from the reference (m) that aborts to a landing"),
+        ParamSpec::new("EST_TAU", ParamKind::F32, 0.2)
+            .range(0.0, 5.0)
+            .describe(
+                "complementary filter time constant on FC position and attitude, s (0 = raw)",
+            ),
         ParamSpec::new("TKO_ALT", ParamKind::F32, 1.0)
             .range(0.2, 100.0)
             .describe("take-off altitude when NAV_TAKEOFF gives none, m"),
