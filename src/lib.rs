@@ -21,6 +21,8 @@
 //! - [`qp_json`]: the exact QP handed to a solver, exported as JSON.
 //! - [`report`]: CSV tables and PNG plots that runs leave behind.
 //! - [`service`]: `morphlink serve`: commander, telemetry, missions, control loop.
+//! - [`demo`]: `morphlink demo`: SITL + service + a ground station on loopback,
+//!   one mission flown, judged on the truth, `report.html`.
 //!
 //! The vehicle model (mass, inertia, effectiveness B(l), servo, flatness) is
 //! the `morphlink-vehicle` crate, re-exported as [`vehicle`]; the SITL plant
@@ -28,6 +30,7 @@
 
 pub mod cmd;
 pub mod control;
+pub mod demo;
 pub mod flight;
 pub mod gcs;
 pub mod link;

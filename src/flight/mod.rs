@@ -168,7 +168,7 @@ pub struct Violations {
 }
 
 impl Violations {
-    fn add(&mut self, v: f64) {
+    pub fn add(&mut self, v: f64) {
         if v > 1e-9 {
             self.count += 1;
             self.worst = self.worst.max(v);
@@ -185,7 +185,7 @@ pub struct Timing {
 }
 
 impl Timing {
-    fn of(mut v: Vec<f64>) -> Self {
+    pub fn of(mut v: Vec<f64>) -> Self {
         if v.is_empty() {
             return Self::default();
         }

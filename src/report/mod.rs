@@ -1,8 +1,9 @@
-//! What a run leaves behind for a person: CSV tables, `summary.json` and PNG
-//! plots. Nothing here knows about planning or control; callers hand in
+//! What a run leaves behind for a person: CSV tables, `summary.json`, PNG
+//! plots and an HTML page. Nothing here knows about planning or control; callers hand in
 //! named columns and series.
 
 pub mod csv;
+pub mod html;
 pub mod plot;
 
 pub use csv::CsvTable;

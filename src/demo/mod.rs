@@ -1,0 +1,318 @@
+//! `morphlink demo`: the whole product on one machine, as a user would run
+//! it, then a report.
+//!
+//! Three parties talk MAVLink over loopback UDP, exactly as they would as
+//! separate programs:
+//! - the SITL (`morphlink_sim::sitl::Sitl`, the library behind
+//!   `morphlink-sitl`) in lockstep on its own thread, writing the truth log;
+//! - the service (`service::run_until`, the code behind `morphlink serve`)
+//!   on a tokio runtime, writing the flight log and the tlog;
+//! - a small ground station ([`station`]) that uploads the mission through
+//!   the mission protocol, arms, starts the mission and watches it to the
+//!   landing.
+//!
+//! Running them in one process keeps the README's main command a single
+//! `cargo run` (cargo builds one package's binaries) while every byte still
+//! crosses a socket. Lockstep makes the flight as fast as the messages go
+//! and the result the same on every run. [`analysis`] then judges the flight
+//! on the truth, and [`page`] writes `report.html` with its plots.
+
+pub mod analysis;
+pub mod page;
+pub mod station;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::MavCmd;
+use thiserror::Error;
+
+use crate::link::Endpoint;
+use crate::mission::{self, GeoPoint, Mission, MissionLimits};
+use crate::service::{self, ServeConfig, ServeError};
+use crate::vehicle::Vehicle;
+use analysis::{AnalysisError, CorridorGeometry, FlightFigures};
+use station::{Notice, Station, StationError};
+
+/// What to fly and where to put the results.
+#[derive(Debug, Clone)]
+pub struct DemoConfig {
+    pub mission: PathBuf,
+    pub out: PathBuf,
+    pub vehicle: Vehicle,
+    /// Seed of the SITL's random draws.
+    pub seed: u64,
+    /// Measurement noise amplitude of the SITL (the seed's 0.01·rand).
+    pub noise: f64,
+    /// Wall-clock limit for the whole flight, from MISSION_START to the
+    /// landing (the flight itself runs in lockstep, much faster).
+    pub flight_timeout: Duration,
+}
+
+#[derive(Debug, Error)]
+pub enum DemoError {
+    #[error("cannot create {path}: {source}")]
+    OutDir {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Mission(#[from] crate::mission::MissionError),
+    #[error("service: {0}")]
+    Serve(#[from] ServeError),
+    #[error("the service stopped before its links were open")]
+    ServeStart,
+    #[error("SITL: {0}")]
+    Sitl(#[from] morphlink_sim::sitl::SitlError),
+    #[error("SITL endpoint: {0}")]
+    SitlEndpoint(String),
+    #[error("ground station: {0}")]
+    Station(#[from] StationError),
+    #[error("the flight failed: {0}")]
+    Flight(String),
+    #[error("report: {0}")]
+    Analysis(#[from] AnalysisError),
+    #[error("report: {0}")]
+    Page(#[from] page::PageError),
+    #[error("runtime: {0}")]
+    Runtime(std::io::Error),
+}
+
+/// What the demo produced.
+#[derive(Debug, Clone)]
+pub struct DemoOutcome {
+    pub report: PathBuf,
+    pub figures: FlightFigures,
+    /// Legs of the mission (waypoints to reach).
+    pub legs: usize,
+    /// MISSION_ITEM_REACHED in the order received.
+    pub reached: Vec<u16>,
+    /// Every STATUSTEXT the ground station received.
+    pub texts: Vec<String>,
+    pub wall_time_s: f64,
+}
+
+/// Files the demo writes into `out`.
+pub mod files {
+    pub const FLIGHT_LOG: &str = "flight.csv";
+    pub const TRUTH_LOG: &str = "truth.csv";
+    pub const TLOG: &str = "flight.tlog";
+    pub const SUMMARY: &str = "summary.json";
+    pub const REPORT: &str = "report.html";
+}
+
+/// Progress of the flight, for a terminal bar.
+pub trait Progress {
+    /// `done` of `total` legs reached; `text` is the latest vehicle message.
+    fn update(&mut self, done: usize, total: usize, text: &str);
+}
+
+impl Progress for () {
+    fn update(&mut self, _: usize, _: usize, _: &str) {}
+}
+
+/// Fly the mission through SITL + service + ground station and write the
+/// report.
+pub fn run(cfg: &DemoConfig, progress: &mut dyn Progress) -> Result<DemoOutcome, DemoError> {
+    let wall = Instant::now();
+    std::fs::create_dir_all(&cfg.out).map_err(|source| DemoError::OutDir {
+        path: cfg.out.display().to_string(),
+        source,
+    })?;
+    let items = mission::load_mission_file(&cfg.mission)?;
+    // The SITL's home is the local origin; the same one the service uses.
+    let sitl_home = morphlink_sim::sitl::Home::default();
+    let home = GeoPoint {
+        lat: sitl_home.lat_deg,
+        lon: sitl_home.lon_deg,
+        alt: sitl_home.alt_m,
+    };
+    let interpreted =
+        Mission::from_items_with_home(&items, home, &MissionLimits::for_vehicle(&cfg.vehicle))?;
+    let corridors = CorridorGeometry::of(&interpreted);
+    let legs = interpreted.legs.len();
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(DemoError::Runtime)?;
+    let out = &cfg.out;
+    let flown = rt.block_on(fly(cfg, &items, home, legs, progress));
+    let (reached, texts) = flown?;
+    let (figures, series) = analysis::analyse(
+        &out.join(files::FLIGHT_LOG),
+        &out.join(files::TRUTH_LOG),
+        &corridors,
+    )?;
+    let wall_time_s = wall.elapsed().as_secs_f64();
+    let outcome = DemoOutcome {
+        report: out.join(files::REPORT),
+        figures,
+        legs,
+        reached,
+        texts,
+        wall_time_s,
+    };
+    page::write(cfg, &interpreted, &corridors, &series, &outcome)?;
+    Ok(outcome)
+}
+
+/// The flight itself: start the service and the SITL, run the ground
+/// station's script, stop both. Returns the items reached and the texts.
+async fn fly(
+    cfg: &DemoConfig,
+    items: &[mission::MissionItem],
+    home: GeoPoint,
+    legs: usize,
+    progress: &mut dyn Progress,
+) -> Result<(Vec<u16>, Vec<String>), DemoError> {
+    let out = &cfg.out;
+    // Port 0: the OS picks free ports; the service reports them once bound.
+    let loopback = Endpoint::UdpIn {
+        host: "127.0.0.1".into(),
+        port: 0,
+    };
+    let serve_cfg = ServeConfig {
+        gcs: vec![loopback.clone()],
+        fc: loopback,
+        vehicle: cfg.vehicle.clone(),
+        params_file: None,
+        tlog: Some(out.join(files::TLOG)),
+        signing_key: None,
+        system_id: 1,
+        home,
+        flight_log: Some(out.join(files::FLIGHT_LOG)),
+    };
+    let (stop_serve, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (bound_tx, bound_rx) = tokio::sync::oneshot::channel();
+    let serve = tokio::spawn(service::run_until(
+        serve_cfg,
+        async move {
+            let _ = stopped.await;
+        },
+        move |b| {
+            let _ = bound_tx.send(b.clone());
+        },
+    ));
+    let bound = match bound_rx.await {
+        Ok(b) => b,
+        Err(_) => {
+            return Err(match serve.await {
+                Ok(Err(e)) => DemoError::Serve(e),
+                _ => DemoError::ServeStart,
+            })
+        }
+    };
+    let (Some(gcs_addr), Some(fc_addr)) = (bound.gcs.first().copied().flatten(), bound.fc) else {
+        return Err(DemoError::ServeStart);
+    };
+
+    let mut opts = morphlink_sim::sitl::SitlOptions::new(
+        format!("udpout:{fc_addr}")
+            .parse()
+            .map_err(|e| DemoError::SitlEndpoint(format!("{e}")))?,
+        cfg.vehicle.clone(),
+    );
+    opts.lockstep = true;
+    opts.seed = cfg.seed;
+    opts.plant.measurement_noise.amplitude = cfg.noise;
+    opts.truth_log = Some(out.join(files::TRUTH_LOG));
+    let sitl = morphlink_sim::sitl::Sitl::new(opts)?;
+    let stop_sitl = Arc::new(AtomicBool::new(false));
+    let sitl_thread = {
+        let stop = stop_sitl.clone();
+        std::thread::spawn(move || sitl.run(&stop))
+    };
+
+    let script = ground_station(
+        Endpoint::UdpOut {
+            host: gcs_addr.ip().to_string(),
+            port: gcs_addr.port(),
+        },
+        items,
+        legs,
+        cfg.flight_timeout,
+        progress,
+    )
+    .await;
+
+    // Stop in order: the plant first (its truth log is complete up to the
+    // last step the service saw), then the service (flushes its logs).
+    stop_sitl.store(true, Ordering::Relaxed);
+    let sitl_result = tokio::task::spawn_blocking(move || sitl_thread.join())
+        .await
+        .ok()
+        .and_then(|j| j.ok());
+    let _ = stop_serve.send(());
+    let serve_result = serve.await;
+    let flown = script?;
+    if let Some(Err(e)) = sitl_result {
+        return Err(e.into());
+    }
+    if let Ok(Err(e)) = serve_result {
+        return Err(e.into());
+    }
+    Ok(flown)
+}
+
+/// The ground station's part: what a person at QGroundControl would do.
+async fn ground_station(
+    endpoint: Endpoint,
+    items: &[mission::MissionItem],
+    legs: usize,
+    flight_timeout: Duration,
+    progress: &mut dyn Progress,
+) -> Result<(Vec<u16>, Vec<String>), DemoError> {
+    let mut gcs = Station::connect(&endpoint).await?;
+    gcs.wait_heartbeat(Duration::from_secs(10)).await?;
+    let mut reached = Vec::new();
+    let mut last_text = String::from("uploading the mission");
+    progress.update(0, legs, &last_text);
+    let mut watch = |n: &Notice| match n {
+        Notice::Text(t) => {
+            last_text = t.clone();
+            progress.update(reached.len(), legs, t);
+        }
+        Notice::Reached(seq) => {
+            reached.push(*seq);
+            progress.update(reached.len(), legs, &last_text);
+        }
+        Notice::Position(..) => {}
+    };
+    gcs.upload(items, Duration::from_secs(60), &mut watch)
+        .await?;
+    let p = |p1: f32| [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    gcs.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, p(1.0), &mut watch)
+        .await?;
+    gcs.command(MavCmd::MAV_CMD_MISSION_START, p(0.0), &mut watch)
+        .await?;
+    let end = gcs
+        .wait_for(
+            "the landing (\"Landed: disarmed\")",
+            flight_timeout,
+            &mut watch,
+            |m| match m {
+                mavlink::dialects::common::MavMessage::STATUSTEXT(s) => {
+                    let t = s.text.to_str().unwrap_or("").trim_end_matches('\0');
+                    (t == "Landed: disarmed" || t.starts_with("Failsafe")).then(|| t.to_string())
+                }
+                _ => None,
+            },
+        )
+        .await?;
+    let texts: Vec<String> = gcs
+        .notices
+        .iter()
+        .filter_map(|n| match n {
+            Notice::Text(t) => Some(t.clone()),
+            _ => None,
+        })
+        .collect();
+    if end != "Landed: disarmed" {
+        return Err(DemoError::Flight(end));
+    }
+    Ok((reached, texts))
+}
