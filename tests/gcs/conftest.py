@@ -51,7 +51,8 @@ class Vehicle:
 
 @pytest.fixture
 def vehicle(tmp_path):
-    v = Vehicle(tmp_path, ["--params", str(tmp_path / "params.toml")])
+    v = Vehicle(tmp_path, ["--params", str(tmp_path / "params.toml"),
+                           "--flight-log", str(tmp_path / "flight.csv")])
     yield v
     v.stop()
 

@@ -224,3 +224,13 @@ def test_paper_mission_flown_end_to_end(vehicle):
                                for k in range(3))) - float(rows[i]["arm"])
         for i, p in zip(range(ia, ib + 1), pos[ia:ib + 1]))
     assert clearance >= 0.0, clearance
+    # Truth against the plan flown: the service's flight log gives the
+    # reference at every control step (FC time), the truth log the state.
+    truth = {round(float(r["t"]) * 1000): r for r in rows}
+    with open(vehicle.tmp / "flight.csv") as f:
+        steps = [r for r in csv.DictReader(f) if r["mode"] == "3"]
+    assert len(steps) > 250 * 14, len(steps)
+    xy = max(math.hypot(float(truth[round(float(st["t"]) * 1000)]["x"]) - float(st["ref_x"]),
+                        float(truth[round(float(st["t"]) * 1000)]["y"]) - float(st["ref_y"]))
+             for st in steps)
+    assert xy <= 0.02, xy

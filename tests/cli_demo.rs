@@ -1,0 +1,126 @@
+//! `morphlink demo`: the README's main command. The paper mission goes
+//! through the real mission protocol to the service, is flown against the
+//! lockstep SITL, and leaves a report whose numbers come from the truth.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use morphlink::mission::{cmd, load_mission_file};
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("morphlink-demo-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn repo(p: &str) -> String {
+    format!("{}/{p}", env!("CARGO_MANIFEST_DIR"))
+}
+
+fn demo(out: &Path, extra: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["demo", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn is_png(path: &Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| b.starts_with(b"\x89PNG\r\n\x1a\n") && b.len() > 10_000)
+}
+
+#[test]
+fn paper_mission_flown_through_the_service_with_a_report() {
+    let out = out_dir("paper");
+    let mission = repo("mission/paper_corridor.plan");
+    let o = demo(&out, &["--mission", &mission, "--seed", "3"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let report = out.join("report.html");
+    assert!(
+        stdout.contains(&format!("report: {}", report.display())),
+        "{stdout}"
+    );
+
+    // Every waypoint reached, in the mission's order, then landed.
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let waypoints: Vec<u64> = load_mission_file(Path::new(&mission))
+        .unwrap()
+        .iter()
+        .filter(|i| i.command == cmd::NAV_WAYPOINT && i.seq > 0)
+        .map(|i| i.seq as u64)
+        .collect();
+    let reached: Vec<u64> = s["reached"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert_eq!(reached, waypoints, "{s}");
+    let texts: Vec<&str> = s["texts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_str().unwrap())
+        .collect();
+    assert_eq!(texts.last(), Some(&"Landed: disarmed"), "{texts:?}");
+    // The planning STATUSTEXT arrives in two chunks and is reassembled.
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("legs 5, ") && t.ends_with(" ms")),
+        "{texts:?}"
+    );
+
+    // Judged on the SITL's truth, with the seed's sensor noise.
+    let f = &s["figures"];
+    assert!(f["max_xy_error_m"].as_f64().unwrap() <= 0.02, "{f}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+    assert!(f["min_arm_m"].as_f64().unwrap() < 0.12, "{f}");
+    assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert_eq!(f["fallbacks"].as_u64(), Some(0), "{f}");
+    assert!(f["mission_s"].as_f64().unwrap() > 14.0, "{f}");
+
+    // The page: the summary table and every plot it shows, beside the logs.
+    let html = std::fs::read_to_string(&report).unwrap();
+    assert!(html.contains("<h2>Summary</h2>") && html.contains("max xy error"));
+    let imgs: Vec<&str> = html
+        .split("<img src=\"")
+        .skip(1)
+        .map(|s| &s[..s.find('"').unwrap()])
+        .collect();
+    assert_eq!(imgs.len(), 5, "{imgs:?}");
+    for img in imgs {
+        assert!(is_png(&out.join(img)), "{img}");
+    }
+    for f in ["flight.csv", "truth.csv", "summary.json"] {
+        assert!(html.contains(&format!("href=\"{f}\"")), "{f}");
+    }
+    // The tlog: 8-byte big-endian µs timestamp, then a MAVLink 2 frame.
+    let tlog = std::fs::read(out.join("flight.tlog")).unwrap();
+    assert!(tlog.len() > 100_000);
+    let t_us = u64::from_be_bytes(tlog[..8].try_into().unwrap());
+    assert!(t_us > 1_600_000_000_000_000, "{t_us}");
+    assert_eq!(tlog[8], 0xFD);
+}
+
+#[test]
+fn a_mission_that_cannot_be_flown_is_refused_before_anything_starts() {
+    let out = out_dir("narrow");
+    let o = demo(&out, &["--mission", &repo("mission/too_narrow.plan")]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("item 3") && err.contains("corridor"), "{err}");
+    assert!(!out.join("report.html").exists());
+
+    let o = demo(&out, &["--noise", "NaN"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--noise"));
+}
