@@ -1,6 +1,7 @@
-//! Cost of the plant's RK4 step, and the lockstep loop over loopback UDP.
+//! Cost of the plant's RK4 step, simulated seconds per wall second in
+//! process, and the lockstep loop over loopback UDP.
 //!
-//! `cargo bench -p morphlink-sim`; figures in docs/benchmarks.md.
+//! `cargo bench -p morphlink-sim --bench plant`; figures in docs/benchmarks.md.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mavlink::dialects::common::*;
@@ -40,6 +41,59 @@ fn plant_step(c: &mut Criterion) {
             p.step(black_box(&cmd));
         })
     });
+}
+
+/// 10 s of simulated hover at trim, no controllers: what `morphlink sim`'s
+/// physics alone costs.
+fn hover_10s(p: &Plant, cmd: &ActuatorCommand) -> Plant {
+    let mut p = p.clone();
+    p.advance(cmd, 10.0);
+    assert_eq!(p.steps(), 10_000);
+    p
+}
+
+/// CPU time this thread has run, from the scheduler's own accounting (wall
+/// time on a shared machine counts the time other processes hold the core).
+fn thread_cpu_time() -> Option<Duration> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: u64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(Duration::from_nanos(ns))
+}
+
+fn in_process(c: &mut Criterion) {
+    let v = Vehicle::paper();
+    let s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -1.0), 0.15);
+    let p = Plant::with_state(v.clone(), PlantConfig::default(), s);
+    let cmd = ActuatorCommand::hover(&v, 0.15);
+    let mut g = c.benchmark_group("in_process");
+    g.sample_size(20);
+    g.bench_function("in_process_10s_hover", |b| {
+        b.iter(|| hover_10s(black_box(&p), black_box(&cmd)))
+    });
+    g.finish();
+    // The figure the target is stated in, from 20 more runs: the median
+    // run's wall time, and the CPU time the thread really got.
+    let mut wall = Vec::new();
+    let cpu0 = thread_cpu_time();
+    for _ in 0..20 {
+        let t = Instant::now();
+        black_box(hover_10s(&p, &cmd));
+        wall.push(t.elapsed().as_secs_f64());
+    }
+    let cpu = cpu0
+        .zip(thread_cpu_time())
+        .map(|(a, b)| (b - a).as_secs_f64() / 20.0);
+    wall.sort_by(f64::total_cmp);
+    let median = wall[wall.len() / 2];
+    print!(
+        "in-process hover, 10 s simulated at 1 kHz, no controllers: {:.3} ms wall (median of 20), sim/wall = {:.0}",
+        median * 1e3,
+        10.0 / median
+    );
+    match cpu {
+        Some(cpu) => println!("; {:.3} ms CPU, sim/CPU-s = {:.0}", cpu * 1e3, 10.0 / cpu),
+        None => println!(),
+    }
 }
 
 /// One lockstep hover of `sim_seconds`: the SITL in a thread, a client
@@ -122,5 +176,5 @@ fn lockstep(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, plant_step, lockstep);
+criterion_group!(benches, plant_step, in_process, lockstep);
 criterion_main!(benches);
