@@ -22,7 +22,7 @@
 
 use crate::config::{PlantConfig, PlantConfigError};
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
-use nalgebra::{Quaternion, SVector, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -98,8 +98,11 @@ pub enum PlantError {
 }
 
 // Integrated state: pos 0..3, vel 3..6, quaternion (w, i, j, k) 6..10,
-// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19.
-type X = SVector<f64, 19>;
+// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19. A plain array:
+// RK4's stage sums are then loops the compiler vectorises, with no
+// temporaries to zero.
+const N: usize = 19;
+type X = [f64; N];
 const POS: usize = 0;
 const VEL: usize = 3;
 const QUAT: usize = 6;
@@ -111,9 +114,43 @@ const MOTOR: usize = 15;
 /// Inputs held over one step.
 #[derive(Clone, Copy)]
 struct Hold {
-    motor_cmd: Vector4<f64>,
+    motor_cmd: [f64; 4],
     servo_angle: f64,
     wind: Vector3<f64>,
+}
+
+/// The RK4 stage state `x + k·h`.
+#[inline(always)]
+fn stage(x: &X, k: &X, h: f64) -> X {
+    let mut s = *x;
+    for (s, k) in s.iter_mut().zip(k) {
+        *s += k * h;
+    }
+    s
+}
+
+/// `sum + k·c`.
+#[inline(always)]
+fn accumulate(sum: &mut X, k: &X, c: f64) {
+    for (s, k) in sum.iter_mut().zip(k) {
+        *s += k * c;
+    }
+}
+
+/// B(l)·[ω₁², …, ω₄²] = [T, τx, τy, τz]: the rows of
+/// `Effectiveness::matrix` summed term by term in the order of its matrix
+/// product, zero entries included, so the result is the same to the bit
+/// (the unit test `wrench_is_the_effectiveness_matrix_to_the_bit` holds it
+/// there) without building the matrix at every derivative evaluation.
+#[inline(always)]
+fn wrench(k_f: f64, k_m: f64, l: f64, w: &[f64; 4]) -> (f64, Vector3<f64>) {
+    let w2 = w.map(|s| s * s);
+    let (f, m, fl) = (k_f, k_m, k_f * l);
+    let thrust = f * w2[0] + f * w2[1] + f * w2[2] + f * w2[3];
+    let roll = 0.0 * w2[0] + -fl * w2[1] + 0.0 * w2[2] + fl * w2[3];
+    let pitch = fl * w2[0] + 0.0 * w2[1] + -fl * w2[2] + 0.0 * w2[3];
+    let yaw = m * w2[0] + -m * w2[1] + m * w2[2] + -m * w2[3];
+    (thrust, Vector3::new(roll, pitch, yaw))
 }
 
 /// Rotor positions in the body frame at arm length `l` ("+" frame: 1 front,
@@ -356,18 +393,18 @@ impl Plant {
                 .servo_angle
                 .clamp(self.servo.angle_min, self.servo.angle_max);
         }
-        let mut motor_cmd = Vector4::from(self.motor_cmd);
+        let mut motor_cmd = self.motor_cmd;
         if self.cfg.motor_noise.enabled && self.cfg.motor_noise.std > 0.0 {
-            for i in 0..4 {
-                if motor_cmd[i] > 0.0 {
+            for c in motor_cmd.iter_mut() {
+                if *c > 0.0 {
                     let n = self.gaussian() * self.cfg.motor_noise.std;
-                    motor_cmd[i] = (motor_cmd[i] + n).clamp(w_lo, w_hi);
+                    *c = (*c + n).clamp(w_lo, w_hi);
                 }
             }
         }
-        for i in 0..4 {
-            if self.failed[i] {
-                motor_cmd[i] = 0.0;
+        for (c, failed) in motor_cmd.iter_mut().zip(self.failed) {
+            if failed {
+                *c = 0.0;
             }
         }
         let servo_angle = self.servo.slew(self.state.servo_angle, self.servo_cmd, dt);
@@ -378,12 +415,17 @@ impl Plant {
             wind,
         };
 
+        // RK4, with k1 + 2·k2 + 2·k3 + k4 summed as the stages come (in
+        // that order, so to the bit as summed at the end).
         let x = self.pack();
-        let k1 = self.deriv(&x, &hold);
-        let k2 = self.deriv(&(x + k1 * (0.5 * dt)), &hold);
-        let k3 = self.deriv(&(x + k2 * (0.5 * dt)), &hold);
-        let k4 = self.deriv(&(x + k3 * dt), &hold);
-        let next = x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        let mut sum = self.deriv(&x, &hold);
+        let k = self.deriv(&stage(&x, &sum, 0.5 * dt), &hold);
+        accumulate(&mut sum, &k, 2.0);
+        let k = self.deriv(&stage(&x, &k, 0.5 * dt), &hold);
+        accumulate(&mut sum, &k, 2.0);
+        let k = self.deriv(&stage(&x, &k, dt), &hold);
+        accumulate(&mut sum, &k, 1.0);
+        let next = stage(&x, &sum, dt / 6.0);
 
         self.steps += 1;
         self.unpack(&next, servo_angle);
@@ -416,34 +458,25 @@ impl Plant {
 
     fn pack(&self) -> X {
         let s = &self.state;
-        let mut x = X::zeros();
-        x.fixed_rows_mut::<3>(POS).copy_from(&s.pos);
-        x.fixed_rows_mut::<3>(VEL).copy_from(&s.vel);
         let q = s.attitude.quaternion();
-        x[QUAT] = q.w;
-        x[QUAT + 1] = q.i;
-        x[QUAT + 2] = q.j;
-        x[QUAT + 3] = q.k;
-        x.fixed_rows_mut::<3>(RATE).copy_from(&s.body_rate);
-        x[ARM] = s.arm;
-        x[ARM_RATE] = s.arm_rate;
-        for i in 0..4 {
-            x[MOTOR + i] = s.motor_speed[i];
-        }
-        x
+        let (p, v, w, m) = (&s.pos, &s.vel, &s.body_rate, &s.motor_speed);
+        [
+            p.x, p.y, p.z, v.x, v.y, v.z, q.w, q.i, q.j, q.k, w.x, w.y, w.z, s.arm, s.arm_rate,
+            m[0], m[1], m[2], m[3],
+        ]
     }
 
     fn unpack(&mut self, x: &X, servo_angle: f64) {
         let s = &mut self.state;
-        s.pos = x.fixed_rows::<3>(POS).into_owned();
-        s.vel = x.fixed_rows::<3>(VEL).into_owned();
+        s.pos = Vector3::new(x[POS], x[POS + 1], x[POS + 2]);
+        s.vel = Vector3::new(x[VEL], x[VEL + 1], x[VEL + 2]);
         s.attitude = UnitQuaternion::from_quaternion(Quaternion::new(
             x[QUAT],
             x[QUAT + 1],
             x[QUAT + 2],
             x[QUAT + 3],
         ));
-        s.body_rate = x.fixed_rows::<3>(RATE).into_owned();
+        s.body_rate = Vector3::new(x[RATE], x[RATE + 1], x[RATE + 2]);
         s.arm = x[ARM];
         s.arm_rate = x[ARM_RATE];
         // Hard stops: inelastic, the arm stops at the stop.
@@ -462,20 +495,19 @@ impl Plant {
     }
 
     /// The state derivative for held inputs `h`.
+    #[inline(always)]
     fn deriv(&self, x: &X, h: &Hold) -> X {
         let v = &self.vehicle;
-        let mut d = X::zeros();
+        let mut d = [0.0; N];
         let l = x[ARM].clamp(v.arm.min, v.arm.max);
         let l_dot = x[ARM_RATE];
-        let w = x.fixed_rows::<4>(MOTOR);
-        let w2 = w.map(|s| s * s);
-        let wrench = v.effectiveness(l).wrench(&w2);
-        let thrust = wrench[0];
-        let mut torque = Vector3::new(wrench[1], wrench[2], wrench[3]);
+        let w = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
+        let (thrust, mut torque) = wrench(v.motor.k_f, v.motor.k_m, l, &w);
 
         // Motor lag and servo run whether flying or resting.
+        let tau_m = v.motor.time_constant;
         for i in 0..4 {
-            d[MOTOR + i] = (h.motor_cmd[i] - w[i]) / v.motor.time_constant;
+            d[MOTOR + i] = (h.motor_cmd[i] - w[i]) / tau_m;
         }
         d[ARM] = l_dot;
         d[ARM_RATE] = self.servo.acceleration(x[ARM], l_dot, h.servo_angle);
@@ -485,8 +517,8 @@ impl Plant {
         }
 
         let q = Quaternion::new(x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);
-        let omega = x.fixed_rows::<3>(RATE).into_owned();
-        let vel = x.fixed_rows::<3>(VEL).into_owned();
+        let omega = Vector3::new(x[RATE], x[RATE + 1], x[RATE + 2]);
+        let vel = Vector3::new(x[VEL], x[VEL + 1], x[VEL + 2]);
         let m = v.body.mass;
         // Body z in NED, R·e3, straight from the (not quite unit, mid-step)
         // quaternion: cheaper than normalising and rotating.
@@ -500,22 +532,13 @@ impl Plant {
         let mut force = m * v.body.gravity * frames::down() - z_body * thrust;
 
         if self.cfg.drag.enabled {
-            let rot = UnitQuaternion::from_quaternion(q);
-            let air_b = rot.inverse() * (vel - h.wind);
-            let c = &self.cfg.drag.body;
-            let mut f_b = -Vector3::new(c[0] * air_b.x, c[1] * air_b.y, c[2] * air_b.z);
-            for (i, r) in rotor_positions(l).iter().enumerate() {
-                let vr = air_b + omega.cross(r);
-                let k = self.cfg.drag.rotor * w[i] / self.hover_speed;
-                let f = -k * Vector3::new(vr.x, vr.y, 0.0);
-                f_b += f;
-                torque += r.cross(&f);
-            }
-            force += rot * f_b;
+            let f = self.drag(q, vel, omega, l, &w, &h.wind, &mut torque);
+            force += f;
         }
 
-        d.fixed_rows_mut::<3>(POS).copy_from(&vel);
-        d.fixed_rows_mut::<3>(VEL).copy_from(&(force / m));
+        let acc = force / m;
+        d[POS..POS + 3].copy_from_slice(vel.as_slice());
+        d[VEL..VEL + 3].copy_from_slice(acc.as_slice());
         let q_dot = q * Quaternion::from_imag(omega) * 0.5;
         d[QUAT] = q_dot.w;
         d[QUAT + 1] = q_dot.i;
@@ -526,8 +549,38 @@ impl Plant {
         let i_omega = inertia.component_mul(&omega);
         let omega_dot = (torque - omega.cross(&i_omega) - inertia_rate.component_mul(&omega))
             .component_div(&inertia);
-        d.fixed_rows_mut::<3>(RATE).copy_from(&omega_dot);
+        d[RATE..RATE + 3].copy_from_slice(omega_dot.as_slice());
         d
+    }
+
+    /// Drag force (world) at attitude `q` (not quite unit mid-step),
+    /// velocity `vel`, rates `omega`, arm `l`, rotor speeds `w`; the rotors'
+    /// drag moments are added to `torque` (body). Out of line so the
+    /// drag-free derivative stays lean.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn drag(
+        &self,
+        q: Quaternion<f64>,
+        vel: Vector3<f64>,
+        omega: Vector3<f64>,
+        l: f64,
+        w: &[f64; 4],
+        wind: &Vector3<f64>,
+        torque: &mut Vector3<f64>,
+    ) -> Vector3<f64> {
+        let rot = UnitQuaternion::from_quaternion(q);
+        let air_b = rot.inverse() * (vel - wind);
+        let c = &self.cfg.drag.body;
+        let mut f_b = -Vector3::new(c[0] * air_b.x, c[1] * air_b.y, c[2] * air_b.z);
+        for (i, r) in rotor_positions(l).iter().enumerate() {
+            let vr = air_b + omega.cross(r);
+            let k = self.cfg.drag.rotor * w[i] / self.hover_speed;
+            let f = -k * Vector3::new(vr.x, vr.y, 0.0);
+            f_b += f;
+            *torque += r.cross(&f);
+        }
+        rot * f_b
     }
 
     /// Ground contact after a step: touch-down is inelastic and leaves the
@@ -593,5 +646,37 @@ impl Plant {
         let u1: f64 = 1.0 - self.rng.random::<f64>();
         let u2: f64 = self.rng.random();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrench_is_the_effectiveness_matrix_to_the_bit() {
+        let v = Vehicle::paper();
+        let (lo, hi) = v.speed_range();
+        let speeds = [
+            [0.0; 4],
+            [lo, hi, 0.5 * (lo + hi), v.hover_speed()],
+            [hi, 0.0, lo, 1234.567],
+            [v.hover_speed(); 4],
+        ];
+        for l in [v.arm.min, 0.1234, v.arm.max] {
+            for w in &speeds {
+                let w2 = Vector4::from(*w).map(|s| s * s);
+                let want = v.effectiveness(l).wrench(&w2);
+                let (thrust, torque) = wrench(v.motor.k_f, v.motor.k_m, l, w);
+                let got = [thrust, torque.x, torque.y, torque.z];
+                for i in 0..4 {
+                    assert_eq!(
+                        got[i].to_bits(),
+                        want[i].to_bits(),
+                        "l {l}, w {w:?}, row {i}"
+                    );
+                }
+            }
+        }
     }
 }
