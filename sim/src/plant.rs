@@ -19,10 +19,17 @@
 //! Held constant over one step (zero-order hold, as a flight controller's
 //! outputs are): the motor speed commands, the servo angle (after its
 //! slew-rate limit), the wind.
+//!
+//! The motors and the arm are linear, do not depend on the body, and see
+//! held inputs, so over a step they are solved exactly (e^(−h/τ) for the
+//! motor lag, the 2×2 matrix exponential for eq. 8, both fixed once the step
+//! is); RK4 integrates the body, taking the actuators' exact values at its
+//! stage times t, t + h/2 and t + h. The stages at t + h/2 share one
+//! thrust, torque and I(l).
 
 use crate::config::{PlantConfig, PlantConfigError};
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix2, Matrix3, Quaternion, UnitQuaternion, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -98,7 +105,7 @@ pub enum PlantError {
 }
 
 // Integrated state: pos 0..3, vel 3..6, quaternion (w, i, j, k) 6..10,
-// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19. A plain array:
+// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19. Plain arrays:
 // RK4's stage sums are then loops the compiler vectorises, with no
 // temporaries to zero.
 const N: usize = 19;
@@ -110,6 +117,67 @@ const RATE: usize = 10;
 const ARM: usize = 13;
 const ARM_RATE: usize = 14;
 const MOTOR: usize = 15;
+/// The body's part of the state, x[0..13]: position, velocity, attitude,
+/// rates (same indices).
+const BODY: usize = 13;
+type Body = [f64; BODY];
+
+/// The exact solution over a fraction of the step of the actuators' linear
+/// dynamics with the input held.
+#[derive(Debug, Clone, Copy)]
+struct ActuatorFlow {
+    /// Motor lag: ω(t) = ω_cmd + (ω(0) − ω_cmd)·`motor_decay`.
+    motor_decay: f64,
+    /// Arm, eq. 8: (l, l̇)(t) = `arm_phi`·(l, l̇)(0) + `arm_gamma`·α.
+    arm_phi: Matrix2<f64>,
+    arm_gamma: Vector2<f64>,
+}
+
+impl ActuatorFlow {
+    /// Over `t` seconds.
+    fn new(vehicle: &Vehicle, servo: &ArmServo, t: f64) -> Self {
+        // e^(M t) of the augmented system d/dt (l, l̇, α) = M·(l, l̇, α) with
+        // α held gives Φ and Γ at once.
+        #[rustfmt::skip]
+        let m = Matrix3::new(
+            0.0,     1.0,     0.0,
+            servo.b, servo.a, servo.c,
+            0.0,     0.0,     0.0,
+        );
+        let e = (m * t).exp();
+        Self {
+            motor_decay: (-t / vehicle.motor.time_constant).exp(),
+            arm_phi: e.fixed_view::<2, 2>(0, 0).into_owned(),
+            arm_gamma: e.fixed_view::<2, 1>(0, 2).into_owned(),
+        }
+    }
+
+    fn motors(&self, w0: &[f64; 4], cmd: &[f64; 4]) -> [f64; 4] {
+        std::array::from_fn(|i| cmd[i] + (w0[i] - cmd[i]) * self.motor_decay)
+    }
+
+    fn arm(&self, l: f64, l_dot: f64, angle: f64) -> (f64, f64) {
+        let y = self.arm_phi * Vector2::new(l, l_dot) + self.arm_gamma * angle;
+        (y.x, y.y)
+    }
+}
+
+/// What the body's derivative takes from the actuators at one stage time,
+/// Euler's equations divided through by I(l) once rather than at each use.
+#[derive(Clone, Copy)]
+struct StageInput {
+    /// Arm length within the stops, for the drag model.
+    arm: f64,
+    motor_speed: [f64; 4],
+    /// T/m, m/s².
+    thrust_per_mass: f64,
+    /// τ/I, (I_z − I_y)/I_x, (I_x − I_z)/I_y, (I_y − I_x)/I_z, İ/I and 1/I
+    /// per body axis: ω̇_x = τ_x/I_x − (I_z − I_y)/I_x·ω_y·ω_z − İ_x/I_x·ω_x.
+    torque_per_inertia: [f64; 3],
+    gyro: [f64; 3],
+    inertia_rate_per_inertia: [f64; 3],
+    inv_inertia: [f64; 3],
+}
 
 /// Inputs held over one step.
 #[derive(Clone, Copy)]
@@ -119,38 +187,18 @@ struct Hold {
     wind: Vector3<f64>,
 }
 
-/// The RK4 stage state `x + k·h`.
-#[inline(always)]
-fn stage(x: &X, k: &X, h: f64) -> X {
-    let mut s = *x;
-    for (s, k) in s.iter_mut().zip(k) {
-        *s += k * h;
-    }
-    s
-}
-
-/// `sum + k·c`.
-#[inline(always)]
-fn accumulate(sum: &mut X, k: &X, c: f64) {
-    for (s, k) in sum.iter_mut().zip(k) {
-        *s += k * c;
-    }
-}
-
-/// B(l)·[ω₁², …, ω₄²] = [T, τx, τy, τz]: the rows of
-/// `Effectiveness::matrix` summed term by term in the order of its matrix
-/// product, zero entries included, so the result is the same to the bit
-/// (the unit test `wrench_is_the_effectiveness_matrix_to_the_bit` holds it
-/// there) without building the matrix at every derivative evaluation.
+/// B(l)·[ω₁², …, ω₄²] = [T, τx, τy, τz], the rows of
+/// `Effectiveness::matrix` without its zero entries (the unit test
+/// `wrench_is_the_effectiveness_matrix` holds it to the vehicle crate's).
 #[inline(always)]
 fn wrench(k_f: f64, k_m: f64, l: f64, w: &[f64; 4]) -> (f64, Vector3<f64>) {
-    let w2 = w.map(|s| s * s);
-    let (f, m, fl) = (k_f, k_m, k_f * l);
-    let thrust = f * w2[0] + f * w2[1] + f * w2[2] + f * w2[3];
-    let roll = 0.0 * w2[0] + -fl * w2[1] + 0.0 * w2[2] + fl * w2[3];
-    let pitch = fl * w2[0] + 0.0 * w2[1] + -fl * w2[2] + 0.0 * w2[3];
-    let yaw = m * w2[0] + -m * w2[1] + m * w2[2] + -m * w2[3];
-    (thrust, Vector3::new(roll, pitch, yaw))
+    let [a, b, c, d] = w.map(|s| s * s);
+    let fl = k_f * l;
+    let thrust = k_f * ((a + b) + (c + d));
+    (
+        thrust,
+        Vector3::new(fl * (d - b), fl * (a - c), k_m * ((a + c) - (b + d))),
+    )
 }
 
 /// Rotor positions in the body frame at arm length `l` ("+" frame: 1 front,
@@ -182,6 +230,9 @@ pub struct Plant {
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
     hover_speed: f64,
+    /// The actuators' exact flow over half a step and a whole one.
+    half_step: ActuatorFlow,
+    full_step: ActuatorFlow,
 }
 
 impl Plant {
@@ -261,6 +312,8 @@ impl Plant {
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let steps = (s.t / cfg.dt).round() as u64;
         let hover_speed = vehicle.hover_speed();
+        let half_step = ActuatorFlow::new(&vehicle, &servo, 0.5 * cfg.dt);
+        let full_step = ActuatorFlow::new(&vehicle, &servo, cfg.dt);
         Ok(Self {
             servo,
             motor_cmd: s.motor_speed,
@@ -276,6 +329,8 @@ impl Plant {
             disturbance_offset: Vector3::zeros(),
             disturbance_stage: 0,
             hover_speed,
+            half_step,
+            full_step,
         })
     }
 
@@ -415,17 +470,7 @@ impl Plant {
             wind,
         };
 
-        // RK4, with k1 + 2·k2 + 2·k3 + k4 summed as the stages come (in
-        // that order, so to the bit as summed at the end).
-        let x = self.pack();
-        let mut sum = self.deriv(&x, &hold);
-        let k = self.deriv(&stage(&x, &sum, 0.5 * dt), &hold);
-        accumulate(&mut sum, &k, 2.0);
-        let k = self.deriv(&stage(&x, &k, 0.5 * dt), &hold);
-        accumulate(&mut sum, &k, 2.0);
-        let k = self.deriv(&stage(&x, &k, dt), &hold);
-        accumulate(&mut sum, &k, 1.0);
-        let next = stage(&x, &sum, dt / 6.0);
+        let next = self.rk4(&self.pack(), &hold, dt);
 
         self.steps += 1;
         self.unpack(&next, servo_angle);
@@ -494,63 +539,128 @@ impl Plant {
         s.servo_angle = servo_angle;
     }
 
-    /// The state derivative for held inputs `h`.
+    /// One step of the 19 states with `h` held: the actuators exactly, the
+    /// body by RK4 with the actuators' values at its stage times.
     #[inline(always)]
-    fn deriv(&self, x: &X, h: &Hold) -> X {
-        let v = &self.vehicle;
-        let mut d = [0.0; N];
-        let l = x[ARM].clamp(v.arm.min, v.arm.max);
-        let l_dot = x[ARM_RATE];
-        let w = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
-        let (thrust, mut torque) = wrench(v.motor.k_f, v.motor.k_m, l, &w);
-
-        // Motor lag and servo run whether flying or resting.
-        let tau_m = v.motor.time_constant;
-        for i in 0..4 {
-            d[MOTOR + i] = (h.motor_cmd[i] - w[i]) / tau_m;
-        }
-        d[ARM] = l_dot;
-        d[ARM_RATE] = self.servo.acceleration(x[ARM], l_dot, h.servo_angle);
+    fn rk4(&self, x: &X, h: &Hold, dt: f64) -> X {
+        let mut next = *x;
+        let w0 = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
+        let (l0, ld0) = (x[ARM], x[ARM_RATE]);
+        let w_mid = self.half_step.motors(&w0, &h.motor_cmd);
+        let w_end = self.full_step.motors(&w0, &h.motor_cmd);
+        let (l_mid, ld_mid) = self.half_step.arm(l0, ld0, h.servo_angle);
+        let (l_end, ld_end) = self.full_step.arm(l0, ld0, h.servo_angle);
+        next[MOTOR..MOTOR + 4].copy_from_slice(&w_end);
+        next[ARM] = l_end;
+        next[ARM_RATE] = ld_end;
         if self.state.on_ground {
             // Held by the ground: no translation or rotation this step.
-            return d;
+            return next;
         }
 
-        let q = Quaternion::new(x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);
-        let omega = Vector3::new(x[RATE], x[RATE + 1], x[RATE + 2]);
-        let vel = Vector3::new(x[VEL], x[VEL + 1], x[VEL + 2]);
-        let m = v.body.mass;
-        // Body z in NED, R·e3, straight from the (not quite unit, mid-step)
-        // quaternion: cheaper than normalising and rotating.
-        let (qw, qi, qj, qk) = (q.w, q.i, q.j, q.k);
-        let n2 = qw * qw + qi * qi + qj * qj + qk * qk;
-        let z_body = Vector3::new(
-            2.0 * (qi * qk + qw * qj),
-            2.0 * (qj * qk - qw * qi),
-            qw * qw - qi * qi - qj * qj + qk * qk,
-        ) / n2;
-        let mut force = m * v.body.gravity * frames::down() - z_body * thrust;
+        let u0 = self.stage_input(l0, ld0, w0);
+        let u_mid = self.stage_input(l_mid, ld_mid, w_mid);
+        let u_end = self.stage_input(l_end, ld_end, w_end);
+        let b0: Body = std::array::from_fn(|i| x[i]);
+        let stage = |k: &Body, c: f64| -> Body { std::array::from_fn(|i| b0[i] + k[i] * c) };
+        let k1 = self.body_deriv(&b0, &u0, &h.wind);
+        let k2 = self.body_deriv(&stage(&k1, 0.5 * dt), &u_mid, &h.wind);
+        let k3 = self.body_deriv(&stage(&k2, 0.5 * dt), &u_mid, &h.wind);
+        let k4 = self.body_deriv(&stage(&k3, dt), &u_end, &h.wind);
+        let h6 = dt / 6.0;
+        for i in 0..BODY {
+            next[i] = b0[i] + (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) * h6;
+        }
+        next
+    }
 
+    /// The actuators' part of the derivative at arm `l` (stops applied
+    /// here), arm rate `l_dot`, rotor speeds `w`.
+    #[inline(always)]
+    fn stage_input(&self, l: f64, l_dot: f64, w: [f64; 4]) -> StageInput {
+        let v = &self.vehicle;
+        let l = l.clamp(v.arm.min, v.arm.max);
+        let (thrust, torque) = wrench(v.motor.k_f, v.motor.k_m, l, &w);
+        let i = v.inertia_diag(l);
+        let i_dot = v.inertia_rate_diag(l, l_dot);
+        let inv = [1.0 / i.x, 1.0 / i.y, 1.0 / i.z];
+        StageInput {
+            arm: l,
+            motor_speed: w,
+            thrust_per_mass: thrust / v.body.mass,
+            torque_per_inertia: [torque.x * inv[0], torque.y * inv[1], torque.z * inv[2]],
+            gyro: [
+                (i.z - i.y) * inv[0],
+                (i.x - i.z) * inv[1],
+                (i.y - i.x) * inv[2],
+            ],
+            inertia_rate_per_inertia: [i_dot.x * inv[0], i_dot.y * inv[1], i_dot.z * inv[2]],
+            inv_inertia: inv,
+        }
+    }
+
+    /// The body's state derivative with the actuators at `u`:
+    ///
+    /// ```text
+    /// v̇ = g·e3 − (T/m)·R·e3 (+ drag/m),  q̇ = ½ q ⊗ (0, ω),
+    /// ω̇ = I⁻¹·(τ − ω × I·ω − İ·ω (+ drag moment))
+    /// ```
+    #[inline(always)]
+    fn body_deriv(&self, b: &Body, u: &StageInput, wind: &Vector3<f64>) -> Body {
+        let (qw, qi, qj, qk) = (b[QUAT], b[QUAT + 1], b[QUAT + 2], b[QUAT + 3]);
+        let (wx, wy, wz) = (b[RATE], b[RATE + 1], b[RATE + 2]);
+        // R·e3 straight from the (not quite unit, mid-step) quaternion,
+        // divided by its squared norm: cheaper than normalising and rotating.
+        let (ww, ii, jj, kk) = (qw * qw, qi * qi, qj * qj, qk * qk);
+        let s = u.thrust_per_mass / (ww + ii + jj + kk);
+        let s2 = -2.0 * s;
+        let mut acc = [
+            s2 * (qi * qk + qw * qj),
+            s2 * (qj * qk - qw * qi),
+            self.vehicle.body.gravity - s * ((ww + kk) - (ii + jj)),
+        ];
+        let [tx, ty, tz] = u.torque_per_inertia;
+        let [gx, gy, gz] = u.gyro;
+        let [dx, dy, dz] = u.inertia_rate_per_inertia;
+        let mut omega_dot = [
+            tx - gx * (wy * wz) - dx * wx,
+            ty - gy * (wz * wx) - dy * wy,
+            tz - gz * (wx * wy) - dz * wz,
+        ];
         if self.cfg.drag.enabled {
-            let f = self.drag(q, vel, omega, l, &w, &h.wind, &mut torque);
-            force += f;
+            let q = Quaternion::new(qw, qi, qj, qk);
+            let vel = Vector3::new(b[VEL], b[VEL + 1], b[VEL + 2]);
+            let mut moment = Vector3::zeros();
+            let f = self.drag(
+                q,
+                vel,
+                Vector3::new(wx, wy, wz),
+                u.arm,
+                &u.motor_speed,
+                wind,
+                &mut moment,
+            ) / self.vehicle.body.mass;
+            for i in 0..3 {
+                acc[i] += f[i];
+                omega_dot[i] += moment[i] * u.inv_inertia[i];
+            }
         }
-
-        let acc = force / m;
-        d[POS..POS + 3].copy_from_slice(vel.as_slice());
-        d[VEL..VEL + 3].copy_from_slice(acc.as_slice());
-        let q_dot = q * Quaternion::from_imag(omega) * 0.5;
-        d[QUAT] = q_dot.w;
-        d[QUAT + 1] = q_dot.i;
-        d[QUAT + 2] = q_dot.j;
-        d[QUAT + 3] = q_dot.k;
-        let inertia = v.inertia_diag(l);
-        let inertia_rate = v.inertia_rate_diag(l, l_dot);
-        let i_omega = inertia.component_mul(&omega);
-        let omega_dot = (torque - omega.cross(&i_omega) - inertia_rate.component_mul(&omega))
-            .component_div(&inertia);
-        d[RATE..RATE + 3].copy_from_slice(omega_dot.as_slice());
-        d
+        let (hx, hy, hz) = (0.5 * wx, 0.5 * wy, 0.5 * wz);
+        [
+            b[VEL],
+            b[VEL + 1],
+            b[VEL + 2],
+            acc[0],
+            acc[1],
+            acc[2],
+            -(qi * hx + qj * hy + qk * hz),
+            qw * hx + qj * hz - qk * hy,
+            qw * hy - qi * hz + qk * hx,
+            qw * hz + qi * hy - qj * hx,
+            omega_dot[0],
+            omega_dot[1],
+            omega_dot[2],
+        ]
     }
 
     /// Drag force (world) at attitude `q` (not quite unit mid-step),
@@ -654,7 +764,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn wrench_is_the_effectiveness_matrix_to_the_bit() {
+    fn wrench_is_the_effectiveness_matrix() {
         let v = Vehicle::paper();
         let (lo, hi) = v.speed_range();
         let speeds = [
@@ -669,12 +779,20 @@ mod tests {
                 let want = v.effectiveness(l).wrench(&w2);
                 let (thrust, torque) = wrench(v.motor.k_f, v.motor.k_m, l, w);
                 let got = [thrust, torque.x, torque.y, torque.z];
+                // Summed in another order: equal to rounding of the largest term.
+                let scale = [v.motor.k_f, v.motor.k_f * l, v.motor.k_f * l, v.motor.k_m]
+                    .map(|k| k * hi * hi);
                 for i in 0..4 {
-                    assert_eq!(
-                        got[i].to_bits(),
-                        want[i].to_bits(),
-                        "l {l}, w {w:?}, row {i}"
+                    assert!(
+                        (got[i] - want[i]).abs() <= 4.0 * f64::EPSILON * scale[i],
+                        "l {l}, w {w:?}, row {i}: {} vs {}",
+                        got[i],
+                        want[i]
                     );
+                }
+                // A hover is torque-free exactly, not just to rounding.
+                if w.iter().all(|s| *s == w[0]) {
+                    assert_eq!([got[1], got[2], got[3]], [0.0; 3]);
                 }
             }
         }
