@@ -470,7 +470,14 @@ impl Plant {
             wind,
         };
 
-        let next = self.rk4(&self.pack(), &hold, dt);
+        // Two copies of the step: the drag-free one has no call in its
+        // stages, so nothing is spilled around one.
+        let x = self.pack();
+        let next = if self.cfg.drag.enabled {
+            self.rk4::<true>(&x, &hold, dt)
+        } else {
+            self.rk4::<false>(&x, &hold, dt)
+        };
 
         self.steps += 1;
         self.unpack(&next, servo_angle);
@@ -542,7 +549,7 @@ impl Plant {
     /// One step of the 19 states with `h` held: the actuators exactly, the
     /// body by RK4 with the actuators' values at its stage times.
     #[inline(always)]
-    fn rk4(&self, x: &X, h: &Hold, dt: f64) -> X {
+    fn rk4<const DRAG: bool>(&self, x: &X, h: &Hold, dt: f64) -> X {
         let mut next = *x;
         let w0 = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
         let (l0, ld0) = (x[ARM], x[ARM_RATE]);
@@ -562,11 +569,14 @@ impl Plant {
         let u_mid = self.stage_input(l_mid, ld_mid, w_mid);
         let u_end = self.stage_input(l_end, ld_end, w_end);
         let b0: Body = std::array::from_fn(|i| x[i]);
-        let stage = |k: &Body, c: f64| -> Body { std::array::from_fn(|i| b0[i] + k[i] * c) };
-        let k1 = self.body_deriv(&b0, &u0, &h.wind);
-        let k2 = self.body_deriv(&stage(&k1, 0.5 * dt), &u_mid, &h.wind);
-        let k3 = self.body_deriv(&stage(&k2, 0.5 * dt), &u_mid, &h.wind);
-        let k4 = self.body_deriv(&stage(&k3, dt), &u_end, &h.wind);
+        // The position feeds no derivative: its stage values are not formed.
+        let stage = |k: &Body, c: f64| -> Body {
+            std::array::from_fn(|i| if i < VEL { b0[i] } else { b0[i] + k[i] * c })
+        };
+        let k1 = self.body_deriv::<DRAG>(&b0, &u0, &h.wind);
+        let k2 = self.body_deriv::<DRAG>(&stage(&k1, 0.5 * dt), &u_mid, &h.wind);
+        let k3 = self.body_deriv::<DRAG>(&stage(&k2, 0.5 * dt), &u_mid, &h.wind);
+        let k4 = self.body_deriv::<DRAG>(&stage(&k3, dt), &u_end, &h.wind);
         let h6 = dt / 6.0;
         for i in 0..BODY {
             next[i] = b0[i] + (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) * h6;
@@ -606,7 +616,7 @@ impl Plant {
     /// ω̇ = I⁻¹·(τ − ω × I·ω − İ·ω (+ drag moment))
     /// ```
     #[inline(always)]
-    fn body_deriv(&self, b: &Body, u: &StageInput, wind: &Vector3<f64>) -> Body {
+    fn body_deriv<const DRAG: bool>(&self, b: &Body, u: &StageInput, wind: &Vector3<f64>) -> Body {
         let (qw, qi, qj, qk) = (b[QUAT], b[QUAT + 1], b[QUAT + 2], b[QUAT + 3]);
         let (wx, wy, wz) = (b[RATE], b[RATE + 1], b[RATE + 2]);
         // R·e3 straight from the (not quite unit, mid-step) quaternion,
@@ -627,7 +637,7 @@ impl Plant {
             ty - gy * (wz * wx) - dy * wy,
             tz - gz * (wx * wy) - dz * wz,
         ];
-        if self.cfg.drag.enabled {
+        if DRAG {
             let q = Quaternion::new(qw, qi, qj, qk);
             let vel = Vector3::new(b[VEL], b[VEL + 1], b[VEL + 2]);
             let mut moment = Vector3::zeros();
