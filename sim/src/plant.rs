@@ -20,12 +20,14 @@
 //! outputs are): the motor speed commands, the servo angle (after its
 //! slew-rate limit), the wind.
 //!
-//! The motors and the arm are linear, do not depend on the body, and see
-//! held inputs, so over a step they are solved exactly (e^(−h/τ) for the
-//! motor lag, the 2×2 matrix exponential for eq. 8, both fixed once the step
-//! is); RK4 integrates the body, taking the actuators' exact values at its
-//! stage times t, t + h/2 and t + h. The stages at t + h/2 share one
-//! thrust, torque and I(l).
+//! The arm is linear, does not depend on the body and sees a held servo
+//! angle, so over a step it is solved exactly (the 2×2 matrix exponential of
+//! eq. 8, fixed once the step is); RK4 integrates the body and the motor lag
+//! together, taking the arm's exact values at its stage times t, t + h/2 and
+//! t + h (the two stages at t + h/2 share one I(l)). The motors stay in the
+//! RK4 stages: with their exact solution instead, a motor transient costs
+//! the body an order of magnitude more accuracy (Simpson's rule on the
+//! thrust's fast exponential), which the consistent RK4 stages cancel.
 
 use crate::config::{PlantConfig, PlantConfigError};
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
@@ -122,20 +124,18 @@ const MOTOR: usize = 15;
 const BODY: usize = 13;
 type Body = [f64; BODY];
 
-/// The exact solution over a fraction of the step of the actuators' linear
-/// dynamics with the input held.
+/// The exact solution of the arm's linear dynamics (seed eq. 8) over a
+/// fraction of the step with the servo angle held.
 #[derive(Debug, Clone, Copy)]
-struct ActuatorFlow {
-    /// Motor lag: ω(t) = ω_cmd + (ω(0) − ω_cmd)·`motor_decay`.
-    motor_decay: f64,
-    /// Arm, eq. 8: (l, l̇)(t) = `arm_phi`·(l, l̇)(0) + `arm_gamma`·α.
-    arm_phi: Matrix2<f64>,
-    arm_gamma: Vector2<f64>,
+struct ArmFlow {
+    /// (l, l̇)(t) = `phi`·(l, l̇)(0) + `gamma`·α.
+    phi: Matrix2<f64>,
+    gamma: Vector2<f64>,
 }
 
-impl ActuatorFlow {
+impl ArmFlow {
     /// Over `t` seconds.
-    fn new(vehicle: &Vehicle, servo: &ArmServo, t: f64) -> Self {
+    fn new(servo: &ArmServo, t: f64) -> Self {
         // e^(M t) of the augmented system d/dt (l, l̇, α) = M·(l, l̇, α) with
         // α held gives Φ and Γ at once.
         #[rustfmt::skip]
@@ -146,19 +146,38 @@ impl ActuatorFlow {
         );
         let e = (m * t).exp();
         Self {
-            motor_decay: (-t / vehicle.motor.time_constant).exp(),
-            arm_phi: e.fixed_view::<2, 2>(0, 0).into_owned(),
-            arm_gamma: e.fixed_view::<2, 1>(0, 2).into_owned(),
+            phi: e.fixed_view::<2, 2>(0, 0).into_owned(),
+            gamma: e.fixed_view::<2, 1>(0, 2).into_owned(),
         }
     }
 
-    fn motors(&self, w0: &[f64; 4], cmd: &[f64; 4]) -> [f64; 4] {
-        std::array::from_fn(|i| cmd[i] + (w0[i] - cmd[i]) * self.motor_decay)
-    }
-
     fn arm(&self, l: f64, l_dot: f64, angle: f64) -> (f64, f64) {
-        let y = self.arm_phi * Vector2::new(l, l_dot) + self.arm_gamma * angle;
+        let y = self.phi * Vector2::new(l, l_dot) + self.gamma * angle;
         (y.x, y.y)
+    }
+}
+
+/// RK4 on the motor lag τ_m·ω̇ = ω_cmd − ω with the command held, in closed
+/// form: with e = ω − ω_cmd at the start of the step and z = h/τ_m, stage s
+/// is at ω_cmd + e·`stage[s − 2]` and the step ends at ω_cmd + e·`step`
+/// (1 − z + z²/2 − z³/6 + z⁴/24, RK4's polynomial for e^(−z)). The same
+/// numbers as RK4's stages, without their per-stage arithmetic.
+#[derive(Debug, Clone, Copy)]
+struct MotorStages {
+    stage: [f64; 3],
+    step: f64,
+}
+
+impl MotorStages {
+    fn new(dt: f64, time_constant: f64) -> Self {
+        let z = dt / time_constant;
+        let r2 = 1.0 - 0.5 * z;
+        let r3 = 1.0 - 0.5 * z * r2;
+        let r4 = 1.0 - z * r3;
+        Self {
+            stage: [r2, r3, r4],
+            step: 1.0 - z / 6.0 * (1.0 + 2.0 * (r2 + r3) + r4),
+        }
     }
 }
 
@@ -230,9 +249,10 @@ pub struct Plant {
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
     hover_speed: f64,
-    /// The actuators' exact flow over half a step and a whole one.
-    half_step: ActuatorFlow,
-    full_step: ActuatorFlow,
+    /// The arm's exact flow over half a step and a whole one.
+    half_step: ArmFlow,
+    full_step: ArmFlow,
+    motor_stages: MotorStages,
 }
 
 impl Plant {
@@ -312,8 +332,9 @@ impl Plant {
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let steps = (s.t / cfg.dt).round() as u64;
         let hover_speed = vehicle.hover_speed();
-        let half_step = ActuatorFlow::new(&vehicle, &servo, 0.5 * cfg.dt);
-        let full_step = ActuatorFlow::new(&vehicle, &servo, cfg.dt);
+        let half_step = ArmFlow::new(&servo, 0.5 * cfg.dt);
+        let full_step = ArmFlow::new(&servo, cfg.dt);
+        let motor_stages = MotorStages::new(cfg.dt, vehicle.motor.time_constant);
         Ok(Self {
             servo,
             motor_cmd: s.motor_speed,
@@ -331,6 +352,7 @@ impl Plant {
             hover_speed,
             half_step,
             full_step,
+            motor_stages,
         })
     }
 
@@ -546,37 +568,46 @@ impl Plant {
         s.servo_angle = servo_angle;
     }
 
-    /// One step of the 19 states with `h` held: the actuators exactly, the
-    /// body by RK4 with the actuators' values at its stage times.
+    /// One step of the 19 states with `h` held: the arm exactly, the body
+    /// and the motors by RK4 with the arm's values at the stage times.
     #[inline(always)]
     fn rk4<const DRAG: bool>(&self, x: &X, h: &Hold, dt: f64) -> X {
         let mut next = *x;
-        let w0 = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
         let (l0, ld0) = (x[ARM], x[ARM_RATE]);
-        let w_mid = self.half_step.motors(&w0, &h.motor_cmd);
-        let w_end = self.full_step.motors(&w0, &h.motor_cmd);
         let (l_mid, ld_mid) = self.half_step.arm(l0, ld0, h.servo_angle);
         let (l_end, ld_end) = self.full_step.arm(l0, ld0, h.servo_angle);
-        next[MOTOR..MOTOR + 4].copy_from_slice(&w_end);
         next[ARM] = l_end;
         next[ARM_RATE] = ld_end;
+
+        // Motor lag, τ_m·ω̇ = ω_cmd − ω: RK4's stage speeds, each the command
+        // plus the current offset from it times a fixed factor.
+        let r = &self.motor_stages;
+        let cmd = &h.motor_cmd;
+        let w1 = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
+        let e: [f64; 4] = std::array::from_fn(|i| w1[i] - cmd[i]);
+        let at = |f: f64| -> [f64; 4] { std::array::from_fn(|i| cmd[i] + e[i] * f) };
+        let (w2, w3, w4) = (at(r.stage[0]), at(r.stage[1]), at(r.stage[2]));
+        next[MOTOR..MOTOR + 4].copy_from_slice(&at(r.step));
         if self.state.on_ground {
             // Held by the ground: no translation or rotation this step.
             return next;
         }
 
-        let u0 = self.stage_input(l0, ld0, w0);
-        let u_mid = self.stage_input(l_mid, ld_mid, w_mid);
-        let u_end = self.stage_input(l_end, ld_end, w_end);
+        // (The I(l) parts of the two mid stages are the same computation,
+        // which the compiler does once.)
+        let u1 = self.stage_input(l0, ld0, w1);
+        let u2 = self.stage_input(l_mid, ld_mid, w2);
+        let u3 = self.stage_input(l_mid, ld_mid, w3);
+        let u4 = self.stage_input(l_end, ld_end, w4);
         let b0: Body = std::array::from_fn(|i| x[i]);
         // The position feeds no derivative: its stage values are not formed.
         let stage = |k: &Body, c: f64| -> Body {
             std::array::from_fn(|i| if i < VEL { b0[i] } else { b0[i] + k[i] * c })
         };
-        let k1 = self.body_deriv::<DRAG>(&b0, &u0, &h.wind);
-        let k2 = self.body_deriv::<DRAG>(&stage(&k1, 0.5 * dt), &u_mid, &h.wind);
-        let k3 = self.body_deriv::<DRAG>(&stage(&k2, 0.5 * dt), &u_mid, &h.wind);
-        let k4 = self.body_deriv::<DRAG>(&stage(&k3, dt), &u_end, &h.wind);
+        let k1 = self.body_deriv::<DRAG>(&b0, &u1, &h.wind);
+        let k2 = self.body_deriv::<DRAG>(&stage(&k1, 0.5 * dt), &u2, &h.wind);
+        let k3 = self.body_deriv::<DRAG>(&stage(&k2, 0.5 * dt), &u3, &h.wind);
+        let k4 = self.body_deriv::<DRAG>(&stage(&k3, dt), &u4, &h.wind);
         let h6 = dt / 6.0;
         for i in 0..BODY {
             next[i] = b0[i] + (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) * h6;
