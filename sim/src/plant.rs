@@ -1,5 +1,5 @@
-//! The nonlinear 6-DOF plant of the morphing quadrotor, integrated with RK4 at
-//! a fixed step.
+//! The nonlinear 6-DOF plant of the morphing quadrotor, integrated at a fixed
+//! step: RK4 for the body and motors, the arm's linear servo solved exactly.
 //!
 //! Equations (NED world, FRD body, thrust along −z_body), seed eqs. 1, 4 and 8
 //! without the small-angle shortcuts:
@@ -181,8 +181,9 @@ impl MotorStages {
     }
 }
 
-/// What the body's derivative takes from the actuators at one stage time,
-/// Euler's equations divided through by I(l) once rather than at each use.
+/// What the body's derivative takes from the actuators at one stage time.
+/// Euler's equations are divided through by I(l) here, once, rather than at
+/// each use: per body axis ω̇_x = τ_x/I_x − (I_z − I_y)/I_x·ω_y·ω_z − İ_x/I_x·ω_x.
 #[derive(Clone, Copy)]
 struct StageInput {
     /// Arm length within the stops, for the drag model.
@@ -190,11 +191,13 @@ struct StageInput {
     motor_speed: [f64; 4],
     /// T/m, m/s².
     thrust_per_mass: f64,
-    /// τ/I, (I_z − I_y)/I_x, (I_x − I_z)/I_y, (I_y − I_x)/I_z, İ/I and 1/I
-    /// per body axis: ω̇_x = τ_x/I_x − (I_z − I_y)/I_x·ω_y·ω_z − İ_x/I_x·ω_x.
+    /// τ/I per axis.
     torque_per_inertia: [f64; 3],
+    /// (I_z − I_y)/I_x, (I_x − I_z)/I_y, (I_y − I_x)/I_z.
     gyro: [f64; 3],
+    /// İ/I per axis.
     inertia_rate_per_inertia: [f64; 3],
+    /// 1/I per axis, for the drag moment.
     inv_inertia: [f64; 3],
 }
 
@@ -803,6 +806,52 @@ impl Plant {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn motor_stages_are_rk4s_stages_on_the_lag() {
+        let v = Vehicle::paper();
+        let tau = v.motor.time_constant;
+        for dt in [1e-3, 4e-3, 1e-2] {
+            let r = MotorStages::new(dt, tau);
+            for (w0, cmd) in [(0.0, 2000.0), (1500.0, 0.0), (1234.5, 1300.0)] {
+                // RK4 written out on τ·ω̇ = cmd − ω.
+                let f = |w: f64| (cmd - w) / tau;
+                let k1 = f(w0);
+                let w2 = w0 + 0.5 * dt * k1;
+                let k2 = f(w2);
+                let w3 = w0 + 0.5 * dt * k2;
+                let k3 = f(w3);
+                let w4 = w0 + dt * k3;
+                let k4 = f(w4);
+                let end = w0 + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+                let e = w0 - cmd;
+                let got = [r.stage[0], r.stage[1], r.stage[2], r.step].map(|f| cmd + e * f);
+                for (g, want) in got.iter().zip([w2, w3, w4, end]) {
+                    assert!((g - want).abs() < 1e-12 * 2000.0, "dt {dt}: {g} vs {want}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn arm_flow_is_the_servo_step_response() {
+        let v = Vehicle::paper();
+        let servo = ArmServo::new(&v);
+        let (l0, l1) = (0.18, 0.12);
+        for t in [5e-4, 1e-3, 0.05, 0.3] {
+            let (l, l_dot) = ArmFlow::new(&servo, t).arm(l0, 0.0, servo.static_angle(l1));
+            let want = servo.step_response(l0, l1, t);
+            assert!((l - want).abs() < 1e-13, "t {t}: {l} vs {want}");
+            // The rate by a central difference of the closed form.
+            let h = 1e-7;
+            let rate = (servo.step_response(l0, l1, t + h) - servo.step_response(l0, l1, t - h))
+                / (2.0 * h);
+            assert!((l_dot - rate).abs() < 1e-6, "t {t}: {l_dot} vs {rate}");
+        }
+        // Held at its static angle, an arm at rest stays put.
+        let (l, l_dot) = ArmFlow::new(&servo, 1e-3).arm(0.15, 0.0, servo.static_angle(0.15));
+        assert!((l - 0.15).abs() < 1e-15 && l_dot.abs() < 1e-12);
+    }
 
     #[test]
     fn wrench_is_the_effectiveness_matrix() {
