@@ -1,5 +1,5 @@
-//! The nonlinear 6-DOF plant of the morphing quadrotor, integrated with RK4 at
-//! a fixed step.
+//! The nonlinear 6-DOF plant of the morphing quadrotor, integrated at a fixed
+//! step: RK4 for the body and motors, the arm's linear servo solved exactly.
 //!
 //! Equations (NED world, FRD body, thrust along −z_body), seed eqs. 1, 4 and 8
 //! without the small-angle shortcuts:
@@ -19,10 +19,19 @@
 //! Held constant over one step (zero-order hold, as a flight controller's
 //! outputs are): the motor speed commands, the servo angle (after its
 //! slew-rate limit), the wind.
+//!
+//! The arm is linear, does not depend on the body and sees a held servo
+//! angle, so over a step it is solved exactly (the 2×2 matrix exponential of
+//! eq. 8, fixed once the step is); RK4 integrates the body and the motor lag
+//! together, taking the arm's exact values at its stage times t, t + h/2 and
+//! t + h (the two stages at t + h/2 share one I(l)). The motors stay in the
+//! RK4 stages: with their exact solution instead, a motor transient costs
+//! the body an order of magnitude more accuracy (Simpson's rule on the
+//! thrust's fast exponential), which the consistent RK4 stages cancel.
 
 use crate::config::{PlantConfig, PlantConfigError};
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
-use nalgebra::{Quaternion, SVector, UnitQuaternion, Vector3, Vector4};
+use nalgebra::{Matrix2, Matrix3, Quaternion, UnitQuaternion, Vector2, Vector3, Vector4};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -98,8 +107,11 @@ pub enum PlantError {
 }
 
 // Integrated state: pos 0..3, vel 3..6, quaternion (w, i, j, k) 6..10,
-// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19.
-type X = SVector<f64, 19>;
+// body rate 10..13, arm 13, arm rate 14, motor speeds 15..19. Plain arrays:
+// RK4's stage sums are then loops the compiler vectorises, with no
+// temporaries to zero.
+const N: usize = 19;
+type X = [f64; N];
 const POS: usize = 0;
 const VEL: usize = 3;
 const QUAT: usize = 6;
@@ -107,13 +119,108 @@ const RATE: usize = 10;
 const ARM: usize = 13;
 const ARM_RATE: usize = 14;
 const MOTOR: usize = 15;
+/// The body's part of the state, x[0..13]: position, velocity, attitude,
+/// rates (same indices).
+const BODY: usize = 13;
+type Body = [f64; BODY];
+
+/// The exact solution of the arm's linear dynamics (seed eq. 8) over a
+/// fraction of the step with the servo angle held.
+#[derive(Debug, Clone, Copy)]
+struct ArmFlow {
+    /// (l, l̇)(t) = `phi`·(l, l̇)(0) + `gamma`·α.
+    phi: Matrix2<f64>,
+    gamma: Vector2<f64>,
+}
+
+impl ArmFlow {
+    /// Over `t` seconds.
+    fn new(servo: &ArmServo, t: f64) -> Self {
+        // e^(M t) of the augmented system d/dt (l, l̇, α) = M·(l, l̇, α) with
+        // α held gives Φ and Γ at once.
+        #[rustfmt::skip]
+        let m = Matrix3::new(
+            0.0,     1.0,     0.0,
+            servo.b, servo.a, servo.c,
+            0.0,     0.0,     0.0,
+        );
+        let e = (m * t).exp();
+        Self {
+            phi: e.fixed_view::<2, 2>(0, 0).into_owned(),
+            gamma: e.fixed_view::<2, 1>(0, 2).into_owned(),
+        }
+    }
+
+    fn arm(&self, l: f64, l_dot: f64, angle: f64) -> (f64, f64) {
+        let y = self.phi * Vector2::new(l, l_dot) + self.gamma * angle;
+        (y.x, y.y)
+    }
+}
+
+/// RK4 on the motor lag τ_m·ω̇ = ω_cmd − ω with the command held, in closed
+/// form: with e = ω − ω_cmd at the start of the step and z = h/τ_m, stage s
+/// is at ω_cmd + e·`stage[s − 2]` and the step ends at ω_cmd + e·`step`
+/// (1 − z + z²/2 − z³/6 + z⁴/24, RK4's polynomial for e^(−z)). The same
+/// numbers as RK4's stages, without their per-stage arithmetic.
+#[derive(Debug, Clone, Copy)]
+struct MotorStages {
+    stage: [f64; 3],
+    step: f64,
+}
+
+impl MotorStages {
+    fn new(dt: f64, time_constant: f64) -> Self {
+        let z = dt / time_constant;
+        let r2 = 1.0 - 0.5 * z;
+        let r3 = 1.0 - 0.5 * z * r2;
+        let r4 = 1.0 - z * r3;
+        Self {
+            stage: [r2, r3, r4],
+            step: 1.0 - z / 6.0 * (1.0 + 2.0 * (r2 + r3) + r4),
+        }
+    }
+}
+
+/// What the body's derivative takes from the actuators at one stage time.
+/// Euler's equations are divided through by I(l) here, once, rather than at
+/// each use: per body axis ω̇_x = τ_x/I_x − (I_z − I_y)/I_x·ω_y·ω_z − İ_x/I_x·ω_x.
+#[derive(Clone, Copy)]
+struct StageInput {
+    /// Arm length within the stops, for the drag model.
+    arm: f64,
+    motor_speed: [f64; 4],
+    /// T/m, m/s².
+    thrust_per_mass: f64,
+    /// τ/I per axis.
+    torque_per_inertia: [f64; 3],
+    /// (I_z − I_y)/I_x, (I_x − I_z)/I_y, (I_y − I_x)/I_z.
+    gyro: [f64; 3],
+    /// İ/I per axis.
+    inertia_rate_per_inertia: [f64; 3],
+    /// 1/I per axis, for the drag moment.
+    inv_inertia: [f64; 3],
+}
 
 /// Inputs held over one step.
 #[derive(Clone, Copy)]
 struct Hold {
-    motor_cmd: Vector4<f64>,
+    motor_cmd: [f64; 4],
     servo_angle: f64,
     wind: Vector3<f64>,
+}
+
+/// B(l)·[ω₁², …, ω₄²] = [T, τx, τy, τz], the rows of
+/// `Effectiveness::matrix` without its zero entries (the unit test
+/// `wrench_is_the_effectiveness_matrix` holds it to the vehicle crate's).
+#[inline(always)]
+fn wrench(k_f: f64, k_m: f64, l: f64, w: &[f64; 4]) -> (f64, Vector3<f64>) {
+    let [a, b, c, d] = w.map(|s| s * s);
+    let fl = k_f * l;
+    let thrust = k_f * ((a + b) + (c + d));
+    (
+        thrust,
+        Vector3::new(fl * (d - b), fl * (a - c), k_m * ((a + c) - (b + d))),
+    )
 }
 
 /// Rotor positions in the body frame at arm length `l` ("+" frame: 1 front,
@@ -145,6 +252,10 @@ pub struct Plant {
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
     hover_speed: f64,
+    /// The arm's exact flow over half a step and a whole one.
+    half_step: ArmFlow,
+    full_step: ArmFlow,
+    motor_stages: MotorStages,
 }
 
 impl Plant {
@@ -224,6 +335,9 @@ impl Plant {
         let rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let steps = (s.t / cfg.dt).round() as u64;
         let hover_speed = vehicle.hover_speed();
+        let half_step = ArmFlow::new(&servo, 0.5 * cfg.dt);
+        let full_step = ArmFlow::new(&servo, cfg.dt);
+        let motor_stages = MotorStages::new(cfg.dt, vehicle.motor.time_constant);
         Ok(Self {
             servo,
             motor_cmd: s.motor_speed,
@@ -239,6 +353,9 @@ impl Plant {
             disturbance_offset: Vector3::zeros(),
             disturbance_stage: 0,
             hover_speed,
+            half_step,
+            full_step,
+            motor_stages,
         })
     }
 
@@ -356,18 +473,18 @@ impl Plant {
                 .servo_angle
                 .clamp(self.servo.angle_min, self.servo.angle_max);
         }
-        let mut motor_cmd = Vector4::from(self.motor_cmd);
+        let mut motor_cmd = self.motor_cmd;
         if self.cfg.motor_noise.enabled && self.cfg.motor_noise.std > 0.0 {
-            for i in 0..4 {
-                if motor_cmd[i] > 0.0 {
+            for c in motor_cmd.iter_mut() {
+                if *c > 0.0 {
                     let n = self.gaussian() * self.cfg.motor_noise.std;
-                    motor_cmd[i] = (motor_cmd[i] + n).clamp(w_lo, w_hi);
+                    *c = (*c + n).clamp(w_lo, w_hi);
                 }
             }
         }
-        for i in 0..4 {
-            if self.failed[i] {
-                motor_cmd[i] = 0.0;
+        for (c, failed) in motor_cmd.iter_mut().zip(self.failed) {
+            if failed {
+                *c = 0.0;
             }
         }
         let servo_angle = self.servo.slew(self.state.servo_angle, self.servo_cmd, dt);
@@ -378,12 +495,14 @@ impl Plant {
             wind,
         };
 
+        // Two copies of the step: the drag-free one has no call in its
+        // stages, so nothing is spilled around one.
         let x = self.pack();
-        let k1 = self.deriv(&x, &hold);
-        let k2 = self.deriv(&(x + k1 * (0.5 * dt)), &hold);
-        let k3 = self.deriv(&(x + k2 * (0.5 * dt)), &hold);
-        let k4 = self.deriv(&(x + k3 * dt), &hold);
-        let next = x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0);
+        let next = if self.cfg.drag.enabled {
+            self.rk4::<true>(&x, &hold, dt)
+        } else {
+            self.rk4::<false>(&x, &hold, dt)
+        };
 
         self.steps += 1;
         self.unpack(&next, servo_angle);
@@ -416,34 +535,25 @@ impl Plant {
 
     fn pack(&self) -> X {
         let s = &self.state;
-        let mut x = X::zeros();
-        x.fixed_rows_mut::<3>(POS).copy_from(&s.pos);
-        x.fixed_rows_mut::<3>(VEL).copy_from(&s.vel);
         let q = s.attitude.quaternion();
-        x[QUAT] = q.w;
-        x[QUAT + 1] = q.i;
-        x[QUAT + 2] = q.j;
-        x[QUAT + 3] = q.k;
-        x.fixed_rows_mut::<3>(RATE).copy_from(&s.body_rate);
-        x[ARM] = s.arm;
-        x[ARM_RATE] = s.arm_rate;
-        for i in 0..4 {
-            x[MOTOR + i] = s.motor_speed[i];
-        }
-        x
+        let (p, v, w, m) = (&s.pos, &s.vel, &s.body_rate, &s.motor_speed);
+        [
+            p.x, p.y, p.z, v.x, v.y, v.z, q.w, q.i, q.j, q.k, w.x, w.y, w.z, s.arm, s.arm_rate,
+            m[0], m[1], m[2], m[3],
+        ]
     }
 
     fn unpack(&mut self, x: &X, servo_angle: f64) {
         let s = &mut self.state;
-        s.pos = x.fixed_rows::<3>(POS).into_owned();
-        s.vel = x.fixed_rows::<3>(VEL).into_owned();
+        s.pos = Vector3::new(x[POS], x[POS + 1], x[POS + 2]);
+        s.vel = Vector3::new(x[VEL], x[VEL + 1], x[VEL + 2]);
         s.attitude = UnitQuaternion::from_quaternion(Quaternion::new(
             x[QUAT],
             x[QUAT + 1],
             x[QUAT + 2],
             x[QUAT + 3],
         ));
-        s.body_rate = x.fixed_rows::<3>(RATE).into_owned();
+        s.body_rate = Vector3::new(x[RATE], x[RATE + 1], x[RATE + 2]);
         s.arm = x[ARM];
         s.arm_rate = x[ARM_RATE];
         // Hard stops: inelastic, the arm stops at the stop.
@@ -461,73 +571,170 @@ impl Plant {
         s.servo_angle = servo_angle;
     }
 
-    /// The state derivative for held inputs `h`.
-    fn deriv(&self, x: &X, h: &Hold) -> X {
-        let v = &self.vehicle;
-        let mut d = X::zeros();
-        let l = x[ARM].clamp(v.arm.min, v.arm.max);
-        let l_dot = x[ARM_RATE];
-        let w = x.fixed_rows::<4>(MOTOR);
-        let w2 = w.map(|s| s * s);
-        let wrench = v.effectiveness(l).wrench(&w2);
-        let thrust = wrench[0];
-        let mut torque = Vector3::new(wrench[1], wrench[2], wrench[3]);
+    /// One step of the 19 states with `h` held: the arm exactly, the body
+    /// and the motors by RK4 with the arm's values at the stage times.
+    #[inline(always)]
+    fn rk4<const DRAG: bool>(&self, x: &X, h: &Hold, dt: f64) -> X {
+        let mut next = *x;
+        let (l0, ld0) = (x[ARM], x[ARM_RATE]);
+        let (l_mid, ld_mid) = self.half_step.arm(l0, ld0, h.servo_angle);
+        let (l_end, ld_end) = self.full_step.arm(l0, ld0, h.servo_angle);
+        next[ARM] = l_end;
+        next[ARM_RATE] = ld_end;
 
-        // Motor lag and servo run whether flying or resting.
-        for i in 0..4 {
-            d[MOTOR + i] = (h.motor_cmd[i] - w[i]) / v.motor.time_constant;
-        }
-        d[ARM] = l_dot;
-        d[ARM_RATE] = self.servo.acceleration(x[ARM], l_dot, h.servo_angle);
+        // Motor lag, τ_m·ω̇ = ω_cmd − ω: RK4's stage speeds, each the command
+        // plus the current offset from it times a fixed factor.
+        let r = &self.motor_stages;
+        let cmd = &h.motor_cmd;
+        let w1 = [x[MOTOR], x[MOTOR + 1], x[MOTOR + 2], x[MOTOR + 3]];
+        let e: [f64; 4] = std::array::from_fn(|i| w1[i] - cmd[i]);
+        let at = |f: f64| -> [f64; 4] { std::array::from_fn(|i| cmd[i] + e[i] * f) };
+        let (w2, w3, w4) = (at(r.stage[0]), at(r.stage[1]), at(r.stage[2]));
+        next[MOTOR..MOTOR + 4].copy_from_slice(&at(r.step));
         if self.state.on_ground {
             // Held by the ground: no translation or rotation this step.
-            return d;
+            return next;
         }
 
-        let q = Quaternion::new(x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]);
-        let omega = x.fixed_rows::<3>(RATE).into_owned();
-        let vel = x.fixed_rows::<3>(VEL).into_owned();
-        let m = v.body.mass;
-        // Body z in NED, R·e3, straight from the (not quite unit, mid-step)
-        // quaternion: cheaper than normalising and rotating.
-        let (qw, qi, qj, qk) = (q.w, q.i, q.j, q.k);
-        let n2 = qw * qw + qi * qi + qj * qj + qk * qk;
-        let z_body = Vector3::new(
-            2.0 * (qi * qk + qw * qj),
-            2.0 * (qj * qk - qw * qi),
-            qw * qw - qi * qi - qj * qj + qk * qk,
-        ) / n2;
-        let mut force = m * v.body.gravity * frames::down() - z_body * thrust;
+        // (The I(l) parts of the two mid stages are the same computation,
+        // which the compiler does once.)
+        let u1 = self.stage_input(l0, ld0, w1);
+        let u2 = self.stage_input(l_mid, ld_mid, w2);
+        let u3 = self.stage_input(l_mid, ld_mid, w3);
+        let u4 = self.stage_input(l_end, ld_end, w4);
+        let b0: Body = std::array::from_fn(|i| x[i]);
+        // The position feeds no derivative: its stage values are not formed.
+        let stage = |k: &Body, c: f64| -> Body {
+            std::array::from_fn(|i| if i < VEL { b0[i] } else { b0[i] + k[i] * c })
+        };
+        let k1 = self.body_deriv::<DRAG>(&b0, &u1, &h.wind);
+        let k2 = self.body_deriv::<DRAG>(&stage(&k1, 0.5 * dt), &u2, &h.wind);
+        let k3 = self.body_deriv::<DRAG>(&stage(&k2, 0.5 * dt), &u3, &h.wind);
+        let k4 = self.body_deriv::<DRAG>(&stage(&k3, dt), &u4, &h.wind);
+        let h6 = dt / 6.0;
+        for i in 0..BODY {
+            next[i] = b0[i] + (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) * h6;
+        }
+        next
+    }
 
-        if self.cfg.drag.enabled {
-            let rot = UnitQuaternion::from_quaternion(q);
-            let air_b = rot.inverse() * (vel - h.wind);
-            let c = &self.cfg.drag.body;
-            let mut f_b = -Vector3::new(c[0] * air_b.x, c[1] * air_b.y, c[2] * air_b.z);
-            for (i, r) in rotor_positions(l).iter().enumerate() {
-                let vr = air_b + omega.cross(r);
-                let k = self.cfg.drag.rotor * w[i] / self.hover_speed;
-                let f = -k * Vector3::new(vr.x, vr.y, 0.0);
-                f_b += f;
-                torque += r.cross(&f);
+    /// The actuators' part of the derivative at arm `l` (stops applied
+    /// here), arm rate `l_dot`, rotor speeds `w`.
+    #[inline(always)]
+    fn stage_input(&self, l: f64, l_dot: f64, w: [f64; 4]) -> StageInput {
+        let v = &self.vehicle;
+        let l = l.clamp(v.arm.min, v.arm.max);
+        let (thrust, torque) = wrench(v.motor.k_f, v.motor.k_m, l, &w);
+        let i = v.inertia_diag(l);
+        let i_dot = v.inertia_rate_diag(l, l_dot);
+        let inv = [1.0 / i.x, 1.0 / i.y, 1.0 / i.z];
+        StageInput {
+            arm: l,
+            motor_speed: w,
+            thrust_per_mass: thrust / v.body.mass,
+            torque_per_inertia: [torque.x * inv[0], torque.y * inv[1], torque.z * inv[2]],
+            gyro: [
+                (i.z - i.y) * inv[0],
+                (i.x - i.z) * inv[1],
+                (i.y - i.x) * inv[2],
+            ],
+            inertia_rate_per_inertia: [i_dot.x * inv[0], i_dot.y * inv[1], i_dot.z * inv[2]],
+            inv_inertia: inv,
+        }
+    }
+
+    /// The body's state derivative with the actuators at `u`:
+    ///
+    /// ```text
+    /// v̇ = g·e3 − (T/m)·R·e3 (+ drag/m),  q̇ = ½ q ⊗ (0, ω),
+    /// ω̇ = I⁻¹·(τ − ω × I·ω − İ·ω (+ drag moment))
+    /// ```
+    #[inline(always)]
+    fn body_deriv<const DRAG: bool>(&self, b: &Body, u: &StageInput, wind: &Vector3<f64>) -> Body {
+        let (qw, qi, qj, qk) = (b[QUAT], b[QUAT + 1], b[QUAT + 2], b[QUAT + 3]);
+        let (wx, wy, wz) = (b[RATE], b[RATE + 1], b[RATE + 2]);
+        // R·e3 straight from the (not quite unit, mid-step) quaternion,
+        // divided by its squared norm: cheaper than normalising and rotating.
+        let (ww, ii, jj, kk) = (qw * qw, qi * qi, qj * qj, qk * qk);
+        let s = u.thrust_per_mass / (ww + ii + jj + kk);
+        let s2 = -2.0 * s;
+        let mut acc = [
+            s2 * (qi * qk + qw * qj),
+            s2 * (qj * qk - qw * qi),
+            self.vehicle.body.gravity - s * ((ww + kk) - (ii + jj)),
+        ];
+        let [tx, ty, tz] = u.torque_per_inertia;
+        let [gx, gy, gz] = u.gyro;
+        let [dx, dy, dz] = u.inertia_rate_per_inertia;
+        let mut omega_dot = [
+            tx - gx * (wy * wz) - dx * wx,
+            ty - gy * (wz * wx) - dy * wy,
+            tz - gz * (wx * wy) - dz * wz,
+        ];
+        if DRAG {
+            let q = Quaternion::new(qw, qi, qj, qk);
+            let vel = Vector3::new(b[VEL], b[VEL + 1], b[VEL + 2]);
+            let mut moment = Vector3::zeros();
+            let f = self.drag(
+                q,
+                vel,
+                Vector3::new(wx, wy, wz),
+                u.arm,
+                &u.motor_speed,
+                wind,
+                &mut moment,
+            ) / self.vehicle.body.mass;
+            for i in 0..3 {
+                acc[i] += f[i];
+                omega_dot[i] += moment[i] * u.inv_inertia[i];
             }
-            force += rot * f_b;
         }
+        let (hx, hy, hz) = (0.5 * wx, 0.5 * wy, 0.5 * wz);
+        [
+            b[VEL],
+            b[VEL + 1],
+            b[VEL + 2],
+            acc[0],
+            acc[1],
+            acc[2],
+            -(qi * hx + qj * hy + qk * hz),
+            qw * hx + qj * hz - qk * hy,
+            qw * hy - qi * hz + qk * hx,
+            qw * hz + qi * hy - qj * hx,
+            omega_dot[0],
+            omega_dot[1],
+            omega_dot[2],
+        ]
+    }
 
-        d.fixed_rows_mut::<3>(POS).copy_from(&vel);
-        d.fixed_rows_mut::<3>(VEL).copy_from(&(force / m));
-        let q_dot = q * Quaternion::from_imag(omega) * 0.5;
-        d[QUAT] = q_dot.w;
-        d[QUAT + 1] = q_dot.i;
-        d[QUAT + 2] = q_dot.j;
-        d[QUAT + 3] = q_dot.k;
-        let inertia = v.inertia_diag(l);
-        let inertia_rate = v.inertia_rate_diag(l, l_dot);
-        let i_omega = inertia.component_mul(&omega);
-        let omega_dot = (torque - omega.cross(&i_omega) - inertia_rate.component_mul(&omega))
-            .component_div(&inertia);
-        d.fixed_rows_mut::<3>(RATE).copy_from(&omega_dot);
-        d
+    /// Drag force (world) at attitude `q` (not quite unit mid-step),
+    /// velocity `vel`, rates `omega`, arm `l`, rotor speeds `w`; the rotors'
+    /// drag moments are added to `torque` (body). Out of line so the
+    /// drag-free derivative stays lean.
+    #[inline(never)]
+    #[allow(clippy::too_many_arguments)]
+    fn drag(
+        &self,
+        q: Quaternion<f64>,
+        vel: Vector3<f64>,
+        omega: Vector3<f64>,
+        l: f64,
+        w: &[f64; 4],
+        wind: &Vector3<f64>,
+        torque: &mut Vector3<f64>,
+    ) -> Vector3<f64> {
+        let rot = UnitQuaternion::from_quaternion(q);
+        let air_b = rot.inverse() * (vel - wind);
+        let c = &self.cfg.drag.body;
+        let mut f_b = -Vector3::new(c[0] * air_b.x, c[1] * air_b.y, c[2] * air_b.z);
+        for (i, r) in rotor_positions(l).iter().enumerate() {
+            let vr = air_b + omega.cross(r);
+            let k = self.cfg.drag.rotor * w[i] / self.hover_speed;
+            let f = -k * Vector3::new(vr.x, vr.y, 0.0);
+            f_b += f;
+            *torque += r.cross(&f);
+        }
+        rot * f_b
     }
 
     /// Ground contact after a step: touch-down is inelastic and leaves the
@@ -593,5 +800,91 @@ impl Plant {
         let u1: f64 = 1.0 - self.rng.random::<f64>();
         let u2: f64 = self.rng.random();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn motor_stages_are_rk4s_stages_on_the_lag() {
+        let v = Vehicle::paper();
+        let tau = v.motor.time_constant;
+        for dt in [1e-3, 4e-3, 1e-2] {
+            let r = MotorStages::new(dt, tau);
+            for (w0, cmd) in [(0.0, 2000.0), (1500.0, 0.0), (1234.5, 1300.0)] {
+                // RK4 written out on τ·ω̇ = cmd − ω.
+                let f = |w: f64| (cmd - w) / tau;
+                let k1 = f(w0);
+                let w2 = w0 + 0.5 * dt * k1;
+                let k2 = f(w2);
+                let w3 = w0 + 0.5 * dt * k2;
+                let k3 = f(w3);
+                let w4 = w0 + dt * k3;
+                let k4 = f(w4);
+                let end = w0 + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+                let e = w0 - cmd;
+                let got = [r.stage[0], r.stage[1], r.stage[2], r.step].map(|f| cmd + e * f);
+                for (g, want) in got.iter().zip([w2, w3, w4, end]) {
+                    assert!((g - want).abs() < 1e-12 * 2000.0, "dt {dt}: {g} vs {want}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn arm_flow_is_the_servo_step_response() {
+        let v = Vehicle::paper();
+        let servo = ArmServo::new(&v);
+        let (l0, l1) = (0.18, 0.12);
+        for t in [5e-4, 1e-3, 0.05, 0.3] {
+            let (l, l_dot) = ArmFlow::new(&servo, t).arm(l0, 0.0, servo.static_angle(l1));
+            let want = servo.step_response(l0, l1, t);
+            assert!((l - want).abs() < 1e-13, "t {t}: {l} vs {want}");
+            // The rate by a central difference of the closed form.
+            let h = 1e-7;
+            let rate = (servo.step_response(l0, l1, t + h) - servo.step_response(l0, l1, t - h))
+                / (2.0 * h);
+            assert!((l_dot - rate).abs() < 1e-6, "t {t}: {l_dot} vs {rate}");
+        }
+        // Held at its static angle, an arm at rest stays put.
+        let (l, l_dot) = ArmFlow::new(&servo, 1e-3).arm(0.15, 0.0, servo.static_angle(0.15));
+        assert!((l - 0.15).abs() < 1e-15 && l_dot.abs() < 1e-12);
+    }
+
+    #[test]
+    fn wrench_is_the_effectiveness_matrix() {
+        let v = Vehicle::paper();
+        let (lo, hi) = v.speed_range();
+        let speeds = [
+            [0.0; 4],
+            [lo, hi, 0.5 * (lo + hi), v.hover_speed()],
+            [hi, 0.0, lo, 1234.567],
+            [v.hover_speed(); 4],
+        ];
+        for l in [v.arm.min, 0.1234, v.arm.max] {
+            for w in &speeds {
+                let w2 = Vector4::from(*w).map(|s| s * s);
+                let want = v.effectiveness(l).wrench(&w2);
+                let (thrust, torque) = wrench(v.motor.k_f, v.motor.k_m, l, w);
+                let got = [thrust, torque.x, torque.y, torque.z];
+                // Summed in another order: equal to rounding of the largest term.
+                let scale = [v.motor.k_f, v.motor.k_f * l, v.motor.k_f * l, v.motor.k_m]
+                    .map(|k| k * hi * hi);
+                for i in 0..4 {
+                    assert!(
+                        (got[i] - want[i]).abs() <= 4.0 * f64::EPSILON * scale[i],
+                        "l {l}, w {w:?}, row {i}: {} vs {}",
+                        got[i],
+                        want[i]
+                    );
+                }
+                // A hover is torque-free exactly, not just to rounding.
+                if w.iter().all(|s| *s == w[0]) {
+                    assert_eq!([got[1], got[2], got[3]], [0.0; 3]);
+                }
+            }
+        }
     }
 }
