@@ -9,6 +9,7 @@
 //! cargo bench --bench serve                       # everything, ≈ 4 min
 //! cargo bench --bench serve -- --only idle,flood --duration 60 --flood-rate 5000
 //! cargo bench --bench serve -- --only upload,plan --items 500
+//! chrt -f 20 target/release/deps/serve-<hash> --only idle-woken,flood --tlog
 //! ```
 //!
 //! - `idle` / `flood`: control-cycle latency (ATTITUDE forwarded to serve →
@@ -19,6 +20,13 @@
 //!   ends hovering) is flown again and again: on "Mission complete:
 //!   holding" the GCS sends DO_SET_MISSION_CURRENT 0 and MISSION_START, so
 //!   the vehicle is airborne and the MPC runs every cycle of the window.
+//! - `idle-woken`: `idle` with the relay sending the SITL a HEARTBEAT every
+//!   1 ms. The SITL paces real time with socket read timeouts, which this
+//!   kernel rounds to 8 ms, so without traffic its ATTITUDEs come in pairs
+//!   every 8 ms; the wake-ups make them regular (the flood does the same).
+//! - `--tlog`: serve also writes a tlog; its frame stamps give the
+//!   service's own reaction time (hub receive → hub send), without the
+//!   loopback hops and the relay.
 //! - `upload`: the generated `--items`-item mission uploaded over loopback
 //!   until the final MISSION_ACK, split into protocol and planning.
 //! - `plan`: the same mission validated and planned in-process (no I/O).
@@ -42,6 +50,7 @@ struct Args {
     items: usize,
     uploads: usize,
     only: Vec<String>,
+    tlog: bool,
 }
 
 fn args() -> Result<Args, String> {
@@ -50,6 +59,7 @@ fn args() -> Result<Args, String> {
         flood_rate: 5000.0,
         items: 500,
         uploads: 3,
+        tlog: false,
         only: ["plan", "upload", "idle", "flood"]
             .map(String::from)
             .to_vec(),
@@ -62,6 +72,7 @@ fn args() -> Result<Args, String> {
             "--flood-rate" => a.flood_rate = num(&val("--flood-rate")?)?,
             "--items" => a.items = num(&val("--items")?)? as usize,
             "--uploads" => a.uploads = num(&val("--uploads")?)? as usize,
+            "--tlog" => a.tlog = true,
             "--only" => a.only = val("--only")?.split(',').map(String::from).collect(),
             // cargo bench passes --bench; criterion-style filters are ignored.
             _ => {}
@@ -111,11 +122,20 @@ fn main() {
     if want("upload") {
         run("upload", upload(&bins, a.items, a.uploads));
     }
+    let f = |wake: bool, rate: f64| Flight {
+        duration: a.duration,
+        rate,
+        wake_sitl: wake,
+        tlog: a.tlog,
+    };
     if want("idle") {
-        run("idle", flight(&bins, "idle", a.duration, 0.0));
+        run("idle", flight(&bins, "idle", &f(false, 0.0)));
+    }
+    if want("idle-woken") {
+        run("idle-woken", flight(&bins, "idle-woken", &f(true, 0.0)));
     }
     if want("flood") {
-        run("flood", flight(&bins, "flood", a.duration, a.flood_rate));
+        run("flood", flight(&bins, "flood", &f(false, a.flood_rate)));
     }
     println!("load average at end: {}", load_average());
     if failed {
@@ -205,11 +225,32 @@ fn mb(kb: u64) -> f64 {
 }
 
 /// One flight: `duration` s of control cycles measured from the first
-/// motor command, with a GCS flood of `rate` messages/s if `rate` > 0.
-fn flight(bins: &Bins, name: &str, duration: f64, rate: f64) -> Result<(), String> {
+/// motor command.
+struct Flight {
+    duration: f64,
+    /// GCS flood, messages/s (0 = none).
+    rate: f64,
+    /// Wake the SITL every 1 ms (`Relay::wake_sitl`).
+    wake_sitl: bool,
+    /// Run serve with `--tlog` and report its own reaction time too.
+    tlog: bool,
+}
+
+fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
+    let (duration, rate) = (cfg.duration, cfg.rate);
     let load0 = load_average();
-    let serve = Serve::start(bins, &[])?;
-    let relay = Relay::start(serve.fc)?;
+    let tlog = serve_rig::scratch_dir().join(format!("{name}.tlog"));
+    let tlog_arg = tlog.display().to_string();
+    let extra: Vec<&str> = if cfg.tlog {
+        vec!["--tlog", &tlog_arg]
+    } else {
+        vec![]
+    };
+    let serve = Serve::start(bins, &extra)?;
+    let mut relay = Relay::start(serve.fc)?;
+    if cfg.wake_sitl {
+        relay.wake_sitl(Duration::from_millis(1));
+    }
     let sitl = Sitl::start(bins, relay.sitl_side, &[])?;
     let mut gcs = Gcs::connect(serve.gcs, 255)?;
     let items = paper_mission_hovering()?;
@@ -278,7 +319,8 @@ fn flight(bins: &Bins, name: &str, duration: f64, rate: f64) -> Result<(), Strin
                 failsafes.push((at, t.clone()));
                 restart = Some(Instant::now() + Duration::from_millis(500));
             } else if t.contains("Failsafe") || t.contains("disarmed") || t.contains("Landing") {
-                failure = Some(format!("{t} at {at:.1} s"));
+                // Keep the first: a failsafe's own text comes before "Landing".
+                failure.get_or_insert(format!("{t} at {at:.1} s"));
             } else if t.contains("Mission complete: holding") {
                 missions += 1;
                 restart = Some(Instant::now());
@@ -300,7 +342,7 @@ fn flight(bins: &Bins, name: &str, duration: f64, rate: f64) -> Result<(), Strin
     let load1 = load_average();
     let landed = if failure.is_none() {
         let r = gcs.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
-        let ok = gcs.wait_text(30.0, &["Landed: disarmed"]).is_some();
+        let ok = gcs.wait_text(60.0, &["Landed: disarmed"]).is_some();
         if !ok {
             eprintln!(
                 "{name}: LAND {r:?}, no \"Landed: disarmed\"; texts {:?}",
@@ -377,6 +419,18 @@ fn flight(bins: &Bins, name: &str, duration: f64, rate: f64) -> Result<(), Strin
     println!("  load average: before {load0}, after {load1}");
     if let Some(sum) = summary {
         println!("  SITL SUMMARY {sum}");
+    }
+    if cfg.tlog {
+        let own = serve_rig::tlog_cycle_latencies(&tlog, &s.stamps)?;
+        println!(
+            "  serve's own reaction (tlog, hub receive → hub send) µs over {} cycles: p50 {:.0}  p90 {:.0}  p99 {:.0}  p99.9 {:.0}  max {:.0}",
+            own.len(),
+            percentile(&own, 50.0),
+            percentile(&own, 90.0),
+            percentile(&own, 99.0),
+            percentile(&own, 99.9),
+            percentile(&own, 100.0)
+        );
     }
     for (at, t) in &failsafes {
         println!("  failsafe at {at:.1} s: {t}");

@@ -670,6 +670,33 @@ impl Relay {
         let _ = self.up_sock.send_to(&encode_v2(h, &msg), to);
     }
 
+    /// Send the SITL a HEARTBEAT every `period` from a thread of its own
+    /// (see `benches/serve.rs`: works around the SITL's jiffy-granular
+    /// real-time pacing by waking it, as GCS traffic does in the flood).
+    pub fn wake_sitl(&mut self, period: Duration) {
+        let (sock, peer, stop) = (
+            self.up_sock.clone(),
+            self.sitl_peer.clone(),
+            self.stop.clone(),
+        );
+        self.threads.push(std::thread::spawn(move || {
+            let h = MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence: 0,
+            };
+            let frame = encode_v2(h, &gcs_heartbeat());
+            while !stop.load(Ordering::Relaxed) {
+                if let Some(to) = *peer.lock().unwrap() {
+                    let _ = sock.send_to(&frame, to);
+                }
+                // thread::sleep is an hrtimer (≈ 30 µs late here), unlike
+                // a socket read timeout.
+                std::thread::sleep(period);
+            }
+        }));
+    }
+
     pub fn stop(mut self) -> RelayLog {
         self.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
@@ -697,6 +724,8 @@ pub struct CycleStats {
     pub after_next_state: usize,
     /// Gaps between consecutive ATTITUDEs at the relay, µs, sorted.
     pub gap_us: Vec<f64>,
+    /// `time_boot_ms` of the states in the window.
+    pub stamps: Vec<u32>,
     /// Never answered at all.
     pub unanswered: usize,
     /// Motor-command latencies, µs, sorted.
@@ -722,6 +751,7 @@ impl CycleStats {
                 continue;
             }
             s.states += 1;
+            s.stamps.push(ms);
             let next = log.attitude.get(i + 1).map(|&(_, t)| t);
             if let Some(n) = next {
                 s.gap_us
@@ -767,6 +797,41 @@ impl CycleStats {
     pub fn over(&self, us: f64) -> usize {
         self.latency_us.iter().filter(|&&l| l > us).count()
     }
+}
+
+/// The service's own reaction time from its `--tlog` (each frame stamped
+/// by the hub as it is received, and as it is handed to the link task to
+/// send): first record of each ATTITUDE `time_boot_ms` in `stamps` (the
+/// later copies are the GCS telemetry stream) → the first
+/// SET_ACTUATOR_CONTROL_TARGET group 0 answering it. µs, sorted.
+pub fn tlog_cycle_latencies(path: &Path, stamps: &[u32]) -> Result<Vec<f64>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let records = morphlink::link::tlog::read_tlog(&bytes).map_err(|e| e.to_string())?;
+    let wanted: std::collections::HashSet<u32> = stamps.iter().copied().collect();
+    let mut state: HashMap<u32, u64> = HashMap::new();
+    let mut answer: HashMap<u32, u64> = HashMap::new();
+    for r in &records {
+        for p in parse_datagram(&r.frame) {
+            let Parsed::Frame(f) = p else { continue };
+            match f.msg {
+                Ok(MavMessage::ATTITUDE(a)) if wanted.contains(&a.time_boot_ms) => {
+                    state.entry(a.time_boot_ms).or_insert(r.time_us);
+                }
+                Ok(MavMessage::SET_ACTUATOR_CONTROL_TARGET(c)) if c.group_mlx == 0 => {
+                    answer
+                        .entry((c.time_usec / 1000) as u32)
+                        .or_insert(r.time_us);
+                }
+                _ => {}
+            }
+        }
+    }
+    let mut out: Vec<f64> = state
+        .iter()
+        .filter_map(|(ms, t)| answer.get(ms).map(|a| a.saturating_sub(*t) as f64))
+        .collect();
+    out.sort_by(f64::total_cmp);
+    Ok(out)
 }
 
 /// The `p`-th percentile of sorted values (nearest rank), NaN if empty.
