@@ -10,6 +10,7 @@
 //! cargo bench --bench serve -- --only idle,flood --duration 60 --flood-rate 5000
 //! cargo bench --bench serve -- --only upload,plan --items 500
 //! chrt -f 20 target/release/deps/serve-<hash> --only idle-woken,flood --tlog
+//! cargo bench --bench serve -- --write-mission mission/bench_500.waypoints
 //! ```
 //!
 //! - `idle` / `flood`: control-cycle latency (ATTITUDE forwarded to serve →
@@ -51,6 +52,8 @@ struct Args {
     uploads: usize,
     only: Vec<String>,
     tlog: bool,
+    /// Write the generated mission here (.plan or .waypoints) and exit.
+    write_mission: Option<std::path::PathBuf>,
 }
 
 fn args() -> Result<Args, String> {
@@ -60,6 +63,7 @@ fn args() -> Result<Args, String> {
         items: 500,
         uploads: 3,
         tlog: false,
+        write_mission: None,
         only: ["plan", "upload", "idle", "flood"]
             .map(String::from)
             .to_vec(),
@@ -73,6 +77,7 @@ fn args() -> Result<Args, String> {
             "--items" => a.items = num(&val("--items")?)? as usize,
             "--uploads" => a.uploads = num(&val("--uploads")?)? as usize,
             "--tlog" => a.tlog = true,
+            "--write-mission" => a.write_mission = Some(val("--write-mission")?.into()),
             "--only" => a.only = val("--only")?.split(',').map(String::from).collect(),
             // cargo bench passes --bench; criterion-style filters are ignored.
             _ => {}
@@ -99,6 +104,16 @@ fn main() {
             std::process::exit(2);
         }
     };
+    if let Some(path) = &a.write_mission {
+        match morphlink::mission::save_mission_file(path, &zigzag_mission(a.items)) {
+            Ok(()) => println!("wrote {} items to {}", a.items, path.display()),
+            Err(e) => {
+                eprintln!("serve bench: {}: {e}", path.display());
+                std::process::exit(1);
+            }
+        }
+        return;
+    }
     println!("machine: {}", machine());
     println!("load average at start: {}", load_average());
     let want = |s: &str| a.only.iter().any(|o| o == s);
