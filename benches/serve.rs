@@ -344,7 +344,15 @@ fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
         if restart.is_some_and(|r| Instant::now() >= r) {
             restart = None;
             // Fly the mission again from its first leg, without landing.
-            gcs.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, [0.0; 7]);
+            // A bare MISSION_START would resume at the last leg (see
+            // docs/benchmarks.md), so this one must have been taken.
+            let r = gcs.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, [0.0; 7]);
+            if r != Some(MavResult::MAV_RESULT_ACCEPTED) {
+                return Err(format!(
+                    "DO_SET_MISSION_CURRENT 0: {r:?}; {:?}",
+                    gcs.texts.last()
+                ));
+            }
             start(&mut gcs)?;
             seen = gcs.texts.len();
         }
