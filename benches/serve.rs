@@ -379,12 +379,6 @@ fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
     relay.shutdown_sitl();
     let summary = sitl.finish(Duration::from_secs(3));
     let log = relay.stop();
-    if let Some(f) = failure {
-        return Err(format!(
-            "{name}: flight failed: {f}; serve log {}",
-            serve.log.display()
-        ));
-    }
     let s = CycleStats::compute(&log, w0, window);
     let rss_max = mem.iter().map(|m| m.rss_kb).max().unwrap_or(0);
     let hwm = mem.last().map_or(0, |m| m.hwm_kb);
@@ -435,6 +429,8 @@ fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
             sent / 3
         );
     }
+    // Compare with the SITL's own link counters below: a difference is
+    // datagrams lost in a socket buffer while a process was stalled.
     println!(
         "  relay datagrams: SITL→serve {}, serve→SITL {}",
         log.datagrams_up, log.datagrams_down
@@ -459,10 +455,13 @@ fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
         println!("  failsafe at {at:.1} s: {t}");
     }
     match failure {
-        Some(f) => Err(format!(
-            "flight ended early: {f}; serve log {}",
-            serve.log.display()
-        )),
+        Some(f) => {
+            let n = gcs.texts.len();
+            Err(format!(
+                "flight ended early: {f}; last texts {:?}",
+                &gcs.texts[n.saturating_sub(8)..]
+            ))
+        }
         None => Ok(()),
     }
 }
