@@ -32,6 +32,8 @@ pub struct PlantConfig {
     pub wind: WindConfig,
     pub motor_noise: MotorNoiseConfig,
     pub measurement_noise: MeasurementNoiseConfig,
+    /// Noise added to the true state itself (off by default).
+    pub state_noise: StateNoiseConfig,
     /// Position disturbance of seed §4.3 (none by default).
     pub disturbance: Option<DisturbanceConfig>,
     /// A motor that stops at a given time (none by default).
@@ -48,6 +50,7 @@ impl Default for PlantConfig {
             wind: WindConfig::default(),
             motor_noise: MotorNoiseConfig::default(),
             measurement_noise: MeasurementNoiseConfig::default(),
+            state_noise: StateNoiseConfig::default(),
             disturbance: None,
             motor_failure: None,
         }
@@ -132,6 +135,35 @@ pub struct MeasurementNoiseConfig {
     pub centered: bool,
 }
 
+/// The seed's "random noise of 0.01×rand(1) added to the morphing
+/// quadrotor" read as process noise: every `interval` seconds the TRUE
+/// position (m) and roll, pitch, yaw (rad) are each displaced by
+/// `amplitude·u`, u uniform in [0, 1) (or [−½, ½) when `centered`), and the
+/// dynamics go on from the displaced state. Unlike
+/// [`MeasurementNoiseConfig`] the vehicle really is where the noise puts it,
+/// so what it reports (and a controller feeds back) is the truth.
+/// Velocities and body rates are not displaced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StateNoiseConfig {
+    /// 0 (default) disables it.
+    pub amplitude: f64,
+    pub centered: bool,
+    /// Seconds between draws, a whole number of plant steps (rounded, at
+    /// least one).
+    pub interval: f64,
+}
+
+impl Default for StateNoiseConfig {
+    fn default() -> Self {
+        Self {
+            amplitude: 0.0,
+            centered: false,
+            interval: 0.004,
+        }
+    }
+}
+
 /// A position disturbance (seed §4.3): the true position is displaced by
 /// `offset` at `time`; a burst (`duration` set) displaces it back by
 /// −`offset` after `duration` (the seed's "bidirectional burst").
@@ -214,6 +246,13 @@ impl PlantConfig {
         nonneg(
             "measurement_noise.amplitude",
             self.measurement_noise.amplitude,
+        )?;
+        nonneg("state_noise.amplitude", self.state_noise.amplitude)?;
+        check(
+            "state_noise.interval",
+            self.state_noise.interval,
+            self.state_noise.interval.is_finite() && self.state_noise.interval > 0.0,
+            "must be a finite number > 0",
         )?;
         if let Some(d) = &self.disturbance {
             nonneg("disturbance.time", d.time)?;

@@ -21,6 +21,6 @@ pub mod sitl;
 pub use attitude::{AttitudeController, AttitudeGains};
 pub use config::{
     DisturbanceConfig, DragConfig, MeasurementNoiseConfig, MotorFailure, MotorNoiseConfig,
-    PlantConfig, PlantConfigError, WindConfig,
+    PlantConfig, PlantConfigError, StateNoiseConfig, WindConfig,
 };
 pub use plant::{rotor_positions, ActuatorCommand, Plant, PlantError, PlantState};

@@ -388,6 +388,7 @@ impl Plant {
         self.steps += 1;
         self.unpack(&next, servo_angle);
         self.state.t = self.steps as f64 * dt;
+        self.state_noise_step();
         self.contact();
         self.draw_measurement_noise();
     }
@@ -574,6 +575,28 @@ impl Plant {
             }
         }
         Vector3::from(w.velocity) + self.gust
+    }
+
+    /// Process noise: displace the true position and attitude every
+    /// `state_noise.interval` (see [`crate::StateNoiseConfig`]).
+    fn state_noise_step(&mut self) {
+        let cfg = self.cfg.state_noise.clone();
+        if cfg.amplitude <= 0.0 {
+            return;
+        }
+        let every = ((cfg.interval / self.cfg.dt).round() as u64).max(1);
+        if self.steps % every != 0 {
+            return;
+        }
+        let shift = if cfg.centered { 0.5 } else { 0.0 };
+        let mut n = [0.0; 6];
+        for v in n.iter_mut() {
+            let u: f64 = self.rng.random();
+            *v = cfg.amplitude * (u - shift);
+        }
+        self.state.pos += Vector3::new(n[0], n[1], n[2]);
+        let (r, p, y) = self.state.euler();
+        self.state.attitude = UnitQuaternion::from_euler_angles(r + n[3], p + n[4], y + n[5]);
     }
 
     fn draw_measurement_noise(&mut self) {
