@@ -68,11 +68,13 @@
 //! closed-loop time constant of the ~3 rad/s position loop. The position loop
 //! has to run at an integer fraction of the attitude rate.
 
+pub mod governor;
 pub mod median;
 pub mod mpc;
 pub mod qp;
 
 use crate::planner::trajectory::Trajectory;
+pub use governor::{GovernorConfig, GovernorError, PlanClock, ReferenceGovernor};
 use median::MedianFilter;
 use morphlink_vehicle::{frames, ArmServo, FlatState, Vehicle};
 use mpc::{AugmentedMpc, MoveBounds, MpcError};
@@ -462,6 +464,8 @@ pub struct Controller {
     ff_lead: [f64; 2],
     /// `measured_lag_state` resolved for the mode.
     measured_lag: bool,
+    /// Plan clock of the current step (on time unless a governor scales it).
+    clock: PlanClock,
 }
 
 /// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
@@ -624,6 +628,7 @@ impl Controller {
             last_output: None,
             ff_lead,
             measured_lag,
+            clock: PlanClock::on_time(0.0),
             cfg,
         })
     }
@@ -685,8 +690,18 @@ impl Controller {
         f
     }
 
+    /// The reference's flat output at plan-time-base instant `t` of the
+    /// current step's horizon, through the step's plan clock (`t` is the
+    /// clock's τ plus flight seconds ahead).
+    fn flat_at(&self, reference: &Trajectory, t: f64) -> morphlink_vehicle::FlatOutput {
+        if self.clock.is_on_time() {
+            return reference.flat_output(t);
+        }
+        self.clock.flat_output(reference, t - self.clock.tau)
+    }
+
     fn feedforward_at(&self, reference: &Trajectory, t: f64) -> Feedforward {
-        let flat = reference.flat_output(t);
+        let flat = self.flat_at(reference, t);
         match FlatState::from_flat(&self.vehicle, &flat) {
             Ok(s) => Feedforward {
                 pos: flat.pos[0],
@@ -955,7 +970,22 @@ impl Controller {
     /// rate; the position loop runs on every `attitude_rate/position_rate`-th
     /// call, starting with the first.
     pub fn step(&mut self, est: &Estimate, reference: &Trajectory, t: f64) -> ControlOutput {
-        if !est.is_finite() || !t.is_finite() {
+        self.step_governed(est, reference, &PlanClock::on_time(t))
+    }
+
+    /// [`Controller::step`] along the reference flown at a scaled plan
+    /// clock (a [`ReferenceGovernor`]'s): the reference is p(τ(t)) and every
+    /// feed-forward derivative follows the chain rule, so a slowed or held
+    /// reference asks for the velocity and acceleration it really has.
+    pub fn step_governed(
+        &mut self,
+        est: &Estimate,
+        reference: &Trajectory,
+        clock: &PlanClock,
+    ) -> ControlOutput {
+        let t = clock.tau;
+        if !est.is_finite() || !t.is_finite() || !clock.rate.is_finite() || !clock.accel.is_finite()
+        {
             // Hold what was commanded last (or hover at the nominal arm).
             let mut out = self.last_output.unwrap_or_else(|| self.hover_output());
             out.diagnostics.bad_estimate = true;
@@ -964,6 +994,7 @@ impl Controller {
             self.last_output = Some(out);
             return out;
         }
+        self.clock = *clock;
         let ff = self.feedforward(reference, t);
         let position_updated = self.calls % self.steps_per_position as u64 == 0;
         if position_updated {
@@ -971,6 +1002,10 @@ impl Controller {
         }
         self.calls += 1;
         let (roll, pitch, yaw, thrust) = self.target(&ff);
+        let thrust = match self.cfg.mode {
+            OutputMode::Direct => self.torque_feasible_thrust(est, thrust),
+            OutputMode::Attitude => thrust,
+        };
         let r_target = frames::rotation_from_euler(roll, pitch, yaw);
         let r_est = est.attitude.to_rotation_matrix().into_inner();
         let attitude_error = vee_log(&(r_target.transpose() * r_est)).norm();
@@ -989,7 +1024,7 @@ impl Controller {
         let (wmin, wmax) = self.vehicle.speed_range();
         let motor_speed: [f64; 4] = std::array::from_fn(|i| alloc.w2[i].sqrt().clamp(wmin, wmax));
         // Arm: the servo inverse of the plan's l, l̇, l̈, then the slew limit.
-        let flat_arm = reference.flat_output(t).arm;
+        let flat_arm = self.flat_at(reference, t).arm;
         let cmd = self
             .servo
             .command(flat_arm[0], flat_arm[1], flat_arm[2])
@@ -1019,6 +1054,37 @@ impl Controller {
         };
         self.last_output = Some(out);
         out
+    }
+
+    /// The thrust closest to `want` at which the torques in flight can still
+    /// be brought inside the torque bounds `torque_limits(T)` within one Δτ
+    /// move (`torque_step_fraction`). The bounds shrink toward either end of
+    /// the thrust range; a large thrust step (a burst) could otherwise pull
+    /// them in faster than Δτ may follow, and the torque would have to jump.
+    fn torque_feasible_thrust(&self, est: &Estimate, want: f64) -> f64 {
+        let Some(prev) = self.last_output.map(|o| o.thrust) else {
+            return want;
+        };
+        let l = est.arm.clamp(self.vehicle.arm.min, self.vehicle.arm.max);
+        let eff = self.vehicle.effectiveness(l);
+        let grow = 1.0 + self.cfg.torque_step_fraction;
+        let ok = |t: f64| {
+            let lim = eff.torque_limits(t);
+            (0..3).all(|k| lim[k] * grow >= self.att_applied[k].abs() - 1e-12)
+        };
+        if ok(want) || !ok(prev) {
+            return want;
+        }
+        let (mut good, mut bad) = (prev, want);
+        for _ in 0..40 {
+            let mid = 0.5 * (good + bad);
+            if ok(mid) {
+                good = mid;
+            } else {
+                bad = mid;
+            }
+        }
+        good
     }
 
     fn hover_output(&self) -> ControlOutput {
