@@ -97,3 +97,41 @@ fn a_malformed_disturbance_is_refused() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("AMP@T"));
 }
+
+/// A burst of 3× the paper's 0.1 m, up, just before the
+/// corridor (the CLI's bursts are vertical): the reference governor holds
+/// the plan's clock, the corridor is kept and the mission completes later;
+/// `--no-governor` flies on time; `--noise-model state` is accepted.
+#[test]
+fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
+    let plan = sim(&out_dir("gov-probe"), &["--noise", "0"]);
+    let corridor = plan["legs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| !l["corridor"].is_null())
+        .expect("a corridor leg")
+        .clone();
+    let t_start = corridor["t_start"].as_f64().unwrap();
+    let burst = format!("0.3@{:.3}", t_start - 0.2);
+    let f = &sim(&out_dir("gov"), &["--disturbance", &burst])["flight"];
+    assert_eq!(f["completed"].as_bool(), Some(true), "{f}");
+    assert!(f["plan_delay_s"].as_f64().unwrap() > 0.5, "{f}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+    assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
+    let f = &sim(
+        &out_dir("nogov"),
+        &["--disturbance", &burst, "--no-governor"],
+    )["flight"];
+    assert_eq!(f["plan_delay_s"].as_f64(), Some(0.0), "{f}");
+    let f = &sim(
+        &out_dir("state"),
+        &["--noise-model", "state", "--noise", "0.001"],
+    )["flight"];
+    assert_eq!(
+        f["max_attitude_error_rad"].as_f64(),
+        f["max_attitude_error_reported_rad"].as_f64(),
+        "{f}"
+    );
+}

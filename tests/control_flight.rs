@@ -97,6 +97,13 @@ fn direct_mode_tracks_the_paper_scenario_with_the_paper_noise() {
     assert_eq!(s.fallbacks, 0);
     let c = s.min_clearance_m.expect("the corridor leg is flown");
     assert!(c > 0.0 && c < 0.09 + 1e-9, "clearance {c}");
+    // Undisturbed, the reference governor never touches the plan's clock.
+    assert!(s.completed);
+    assert_eq!(s.plan_delay_s, 0.0);
+    assert!(log
+        .rows
+        .iter()
+        .all(|r| r.plan_t == r.t && r.plan_rate == 1.0));
     // The torque bounds moved with the arm (seed Fig. 7b).
     let first = log.rows.first().unwrap().tau_max[0];
     let last = log.rows.last().unwrap().tau_max[0];
@@ -164,6 +171,26 @@ fn bad_flight_configs_are_errors() {
     assert!(parse_disturbance("0.1").is_err());
     assert!(parse_disturbance("x@3").is_err());
     assert_eq!(parse_disturbance("0.1@3").unwrap().offset, [0.0, 0.0, -0.1]);
+    let cfg = FlightConfig {
+        governor: Some(morphlink::control::GovernorConfig {
+            hold_error_m: 0.01,
+            resume_error_m: 0.02,
+            ..Default::default()
+        }),
+        ..FlightConfig::default()
+    };
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("resume_error_m"));
+    let cfg = FlightConfig {
+        max_delay_s: f64::NAN,
+        ..FlightConfig::default()
+    };
+    assert!(fly(&v, &tr, &cfg)
+        .unwrap_err()
+        .to_string()
+        .contains("max_delay_s"));
 }
 
 /// Attitude mode: the position MPC's attitude target and thrust go to the
@@ -303,30 +330,101 @@ fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
 }
 
 /// Just before the corridor the margin is what the corridor leaves
-/// (D − l = 0.09 m at the centre line): a burst of the paper's 0.1 m
-/// upward 0.2 s before it must still clear; 0.3 m cannot.
+/// (D − l = 0.09 m at the centre line): without the reference governor a
+/// 0.3 m sideways burst 0.2 s before the entrance cannot be recovered in
+/// time and the corridor is hit. With it (the default) the plan's clock is
+/// held short of the entrance until the vehicle is back on its reference:
+/// 3× the paper's 0.1 m, up or sideways, keeps the corridor with no u/Δu
+/// violation, and the mission still completes, later.
 #[test]
-fn a_paper_burst_just_before_the_corridor_keeps_it_and_a_triple_one_does_not() {
+fn triple_paper_bursts_just_before_the_corridor_are_held_off_by_the_governor() {
     let v = Vehicle::paper();
     let (tr, legs) = planned_paper_scenario(&v);
-    let t_burst = legs[0].t_start - tr.start_time() - 0.2;
-    let flight = |amp: f64| {
-        let cfg = FlightConfig {
+    let c = legs[0];
+    let t_burst = c.t_start - tr.start_time() - 0.2;
+    let side = (c.to - c.from).normalize().cross(&Vector3::z()).normalize();
+    let flight = |offset: Vector3<f64>, governed: bool| {
+        let mut cfg = FlightConfig {
             legs: legs.clone(),
             disturbance: Some(morphlink_sim::DisturbanceConfig {
                 time: t_burst,
-                offset: [0.0, 0.0, -amp],
+                offset: [offset.x, offset.y, offset.z],
                 duration: None,
             }),
             ..FlightConfig::default()
         };
-        fly(&v, &tr, &cfg).unwrap().summary
+        if !governed {
+            cfg.governor = None;
+        }
+        fly(&v, &tr, &cfg).unwrap()
     };
-    let paper = flight(0.1);
-    assert!(paper.min_clearance_m.unwrap() >= 0.0, "{paper:#?}");
-    assert_eq!(paper.u_violations.count + paper.du_violations.count, 0);
-    let triple = flight(0.3);
-    assert!(triple.min_clearance_m.unwrap() < 0.0, "{triple:#?}");
+    for offset in [side * 0.3, Vector3::new(0.0, 0.0, -0.3)] {
+        let log = flight(offset, true);
+        let s = &log.summary;
+        eprintln!("{offset:?}: {s:#?}");
+        assert!(s.completed, "{s:#?}");
+        let e = s.max_xy_error_m.max(s.max_z_error_m);
+        assert!(e >= 0.29, "the burst must show: {e}");
+        let clearance = s.min_clearance_m.expect("corridor flown");
+        assert!(clearance >= 0.0, "clearance {clearance}");
+        assert_eq!(s.u_violations.count, 0, "{:?}", s.u_violations);
+        assert_eq!(s.du_violations.count, 0, "{:?}", s.du_violations);
+        assert_eq!(s.fallbacks, 0);
+        // The clock was held (not just slowed), before the entrance, and
+        // never ran backwards or faster than the plan.
+        assert!(s.plan_delay_s > 0.5, "delay {}", s.plan_delay_s);
+        assert!(log.rows.iter().any(|r| r.plan_rate == 0.0));
+        assert!(log
+            .rows
+            .iter()
+            .all(|r| r.plan_t <= c.t_start || r.plan_rate > 0.0 || r.plan_t >= c.t_end));
+        assert!(log.rows.windows(2).all(|w| w[1].plan_t >= w[0].plan_t));
+        assert!(log.rows.iter().all(|r| (0.0..=1.0).contains(&r.plan_rate)));
+        // Back on the plan's figures once it has caught up: the corridor is
+        // flown on a recovered vehicle.
+        let in_corridor = log
+            .rows
+            .iter()
+            .filter(|r| r.plan_t >= c.t_start && r.plan_t <= c.t_end);
+        for r in in_corridor {
+            let e = (0..3)
+                .map(|i| (r.state[i] - r.reference[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            assert!(e < 0.05, "error {e} in the corridor at {}", r.t);
+        }
+    }
+    let ungoverned = flight(side * 0.3, false).summary;
+    assert!(ungoverned.min_clearance_m.unwrap() < 0.0, "{ungoverned:#?}");
+    assert_eq!(ungoverned.plan_delay_s, 0.0);
+}
+
+/// The two readings of the seed's noise: on the sensors the vehicle reports
+/// its truth plus the noise; as process noise the truth itself moves and
+/// the report is the truth.
+#[test]
+fn noise_models_put_the_noise_on_the_report_or_on_the_truth() {
+    use morphlink::flight::NoiseModel;
+    let flight = |model: NoiseModel| {
+        let mut cfg = FlightConfig {
+            noise_model: model,
+            ..FlightConfig::default()
+        };
+        cfg.plant.measurement_noise.centered = true;
+        cfg.plant.state_noise.centered = true;
+        cfg.plant.state_noise.interval = 0.02;
+        run(cfg).summary
+    };
+    let sensor = flight(NoiseModel::Measurement);
+    assert!(sensor.max_attitude_error_reported_rad > sensor.max_attitude_error_rad + 0.002);
+    let process = flight(NoiseModel::State);
+    assert_eq!(
+        process.max_attitude_error_reported_rad,
+        process.max_attitude_error_rad
+    );
+    // Kicks the loop must fly back from cost far more tracking than noise
+    // it only sees.
+    assert!(process.max_xy_error_m > 5.0 * sensor.max_xy_error_m);
 }
 
 /// Issue 4 item 3: with CENTRED noise of the seed's amplitude (no 0.005 rad

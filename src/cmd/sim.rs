@@ -19,6 +19,15 @@ pub enum ModeArg {
     Attitude,
 }
 
+/// Where `--noise` acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum NoiseModelArg {
+    /// On what the vehicle reports (position, attitude): a sensor noise.
+    Measurement,
+    /// On the true position and attitude, every 4 ms: process noise.
+    State,
+}
+
 /// Options of `morphlink sim`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
@@ -33,9 +42,16 @@ pub struct SimArgs {
     /// Seed of the plant's random draws.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Measurement noise amplitude (the seed's 0.01·rand).
+    /// Noise amplitude (the seed's 0.01·rand).
     #[arg(long, default_value_t = 0.01)]
     pub noise: f64,
+    /// Where the noise acts (docs/benchmarks.md, Control: why measurement).
+    #[arg(long, value_enum, default_value_t = NoiseModelArg::Measurement)]
+    pub noise_model: NoiseModelArg,
+    /// Fly the plan on time whatever the error: no reference governor
+    /// holding the plan's clock before a corridor entrance.
+    #[arg(long)]
+    pub no_governor: bool,
     /// Position burst AMP@T: AMP metres up at T seconds (seed §4.3), e.g. 0.1@3.
     #[arg(long)]
     pub disturbance: Option<String>,
@@ -100,9 +116,16 @@ pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmd
         },
         seed: args.seed,
         noise: args.noise,
+        noise_model: match args.noise_model {
+            NoiseModelArg::Measurement => flight::NoiseModel::Measurement,
+            NoiseModelArg::State => flight::NoiseModel::State,
+        },
         legs: corridor_legs(plan),
         ..FlightConfig::default()
     };
+    if args.no_governor {
+        cfg.governor = None;
+    }
     if let Some(spec) = &args.disturbance {
         cfg.disturbance = Some(flight::parse_disturbance(spec)?);
     }
@@ -198,7 +221,19 @@ fn print_summary(s: &FlightSummary, plan: &Plan, out: &Path) {
         "  z error         max {:.4} m   rms {:.4} m",
         s.max_z_error_m, s.rms_z_error_m
     );
-    println!("  attitude error  max {:.4} rad", s.max_attitude_error_rad);
+    println!(
+        "  attitude error  max {:.4} rad (true state)   {:.4} rad (reported state)",
+        s.max_attitude_error_rad, s.max_attitude_error_reported_rad
+    );
+    if !s.completed {
+        println!("  NOT COMPLETED   the governor held the plan longer than allowed");
+    }
+    if s.plan_delay_s > 0.0 {
+        println!(
+            "  plan delayed    {:.3} s by the reference governor",
+            s.plan_delay_s
+        );
+    }
     match s.min_clearance_m {
         Some(c) => println!("  corridor clearance (true state, D − |offset| − l)  min {c:.4} m"),
         None => println!("  corridor clearance  no corridor"),

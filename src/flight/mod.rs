@@ -13,7 +13,8 @@
 //! TRUE state, not the noisy one the controller sees.
 
 use crate::control::{
-    ControlConfig, ControlError, ControlOutput, Controller, Estimate, OutputMode,
+    ControlConfig, ControlError, ControlOutput, Controller, Estimate, GovernorConfig,
+    GovernorError, OutputMode, PlanClock, ReferenceGovernor,
 };
 use crate::mission::Corridor;
 use crate::planner::trajectory::Trajectory;
@@ -44,9 +45,13 @@ pub struct FlightConfig {
     pub control: ControlConfig,
     /// Seed of the plant's random draws (overrides `plant.seed`).
     pub seed: u64,
-    /// Measurement noise amplitude (the seed's 0.01·rand(1); overrides
-    /// `plant.measurement_noise.amplitude`).
+    /// Noise amplitude (the seed's 0.01·rand(1)); `noise_model` says where
+    /// it goes (overrides that model's `plant.*.amplitude`; `centered` is
+    /// taken from the plant config).
     pub noise: f64,
+    /// Where the noise acts: on the true state (default) or on what the
+    /// vehicle reports.
+    pub noise_model: NoiseModel,
     /// Position burst (seed §4.3; overrides `plant.disturbance` when set).
     pub disturbance: Option<DisturbanceConfig>,
     /// Everything else about the plant.
@@ -57,6 +62,13 @@ pub struct FlightConfig {
     pub legs: Vec<CorridorLeg>,
     /// Seconds flown after the plan's end (holding its last point).
     pub extra_time: f64,
+    /// Reference governor ([`ReferenceGovernor`]): holds the plan's clock
+    /// before a corridor entrance (of `legs`) while the tracking error is
+    /// large. `None`: the plan is flown on time whatever happens.
+    pub governor: Option<GovernorConfig>,
+    /// Flight seconds the governor may add to the plan before the flight
+    /// is stopped as not completed.
+    pub max_delay_s: f64,
     /// Time constant (s) of the state estimator between the plant's noisy
     /// measurements and the controller, as a flight controller's EKF sits
     /// there: a complementary filter that integrates the (noise-free) body
@@ -73,14 +85,45 @@ impl Default for FlightConfig {
             control: ControlConfig::default(),
             seed: 0,
             noise: 0.01,
+            noise_model: NoiseModel::default(),
             disturbance: None,
             plant: PlantConfig::default(),
             fc_gains: AttitudeGains::default(),
             legs: Vec::new(),
             extra_time: 0.5,
+            governor: Some(GovernorConfig::default()),
+            max_delay_s: 20.0,
             estimator_time_constant: Some(0.2),
         }
     }
+}
+
+/// Where the seed's "0.01×rand(1) added to the morphing quadrotor" acts.
+///
+/// The seed (§4.2.1) adds the noise "to the morphing quadrotor" and calls it
+/// a disturbance, but its simulation has a single state that its controller
+/// feeds back and its figures plot; read literally as process noise
+/// (`State`) the seed's one-sided amplitude at the control rate is a
+/// 1.25 m/s and 1.25 rad/s drift on every axis and the flight diverges
+/// (`examples/control_noise_models.rs`, docs/benchmarks.md), which the
+/// seed's own 0.02 m / 0.006 rad results rule out. Its figures fit a noise
+/// that does not accumulate in the dynamics: `Measurement`, the default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseModel {
+    /// Noise on what the vehicle reports (`plant.measurement_noise`):
+    /// position and attitude. One-sided, its 0.005 mean is a sensor bias
+    /// the loop cannot see, so it stays in the TRUE attitude error
+    /// ([`FlightSummary::max_attitude_error_rad`]); on the reported state
+    /// ([`FlightSummary::max_attitude_error_reported_rad`]) the integrator
+    /// centres it.
+    #[default]
+    Measurement,
+    /// Process noise (`plant.state_noise`): the true position and attitude
+    /// are displaced every `plant.state_noise.interval` (default 4 ms, the
+    /// default attitude period) and the vehicle flies on from there; the
+    /// controller sees the truth.
+    State,
 }
 
 /// Why a flight could not start.
@@ -90,6 +133,10 @@ pub enum FlightError {
     Control(#[from] ControlError),
     #[error(transparent)]
     Plant(#[from] PlantError),
+    #[error(transparent)]
+    Governor(#[from] GovernorError),
+    #[error("max_delay_s must be finite and ≥ 0 (got {0})")]
+    MaxDelay(f64),
     #[error("the trajectory has no segments")]
     EmptyTrajectory,
     #[error("extra_time must be finite and ≥ 0 (got {0})")]
@@ -127,13 +174,20 @@ pub fn parse_disturbance(spec: &str) -> Result<DisturbanceConfig, FlightError> {
 /// One control step of the log (true state, reference, commands, QP).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FlightRow {
+    /// Flight time in the plan's time base (plant time + plan start).
     pub t: f64,
+    /// Plan time τ flown at this step (= `t` unless the governor held it).
+    pub plan_t: f64,
+    /// τ̇ of the governor's clock (1 on time).
+    pub plan_rate: f64,
     /// True state: x, y, z, vx, vy, vz, roll, pitch, yaw, arm.
     pub state: [f64; 10],
     /// Plan: the same ten, attitude from the flatness map.
     pub reference: [f64; 10],
     /// Attitude target flown (plan + position correction), roll, pitch, yaw.
     pub target_rpy: [f64; 3],
+    /// Attitude as the vehicle reports it (true + measurement noise).
+    pub reported_rpy: [f64; 3],
     /// Position loop totals φ, θ, T and their moves.
     pub u_pos: [f64; 3],
     pub du_pos: [f64; 3],
@@ -215,6 +269,10 @@ pub struct FlightSummary {
     pub max_attitude_error_rad: f64,
     /// The same outside the disturbance's recovery window (if any).
     pub max_attitude_error_undisturbed_rad: f64,
+    /// The same on the REPORTED attitude (true + measurement noise) instead
+    /// of the true one: the seed's simulation has one state, noise
+    /// included, which its controller feeds back and its Fig. 7a plots.
+    pub max_attitude_error_reported_rad: f64,
     pub u_violations: Violations,
     pub du_violations: Violations,
     pub qp_position: Timing,
@@ -227,6 +285,11 @@ pub struct FlightSummary {
     pub disturbance_recovery_s: Option<f64>,
     /// Largest xy error outside the first 0.5 s after the disturbance.
     pub max_xy_error_undisturbed_m: f64,
+    /// The plan was flown to its end (the governor's holds fit into
+    /// `max_delay_s`).
+    pub completed: bool,
+    /// Flight seconds the governor added to the plan (0: flown on time).
+    pub plan_delay_s: f64,
     pub wall_time_s: f64,
     /// Simulated seconds per wall-clock second.
     pub real_time_factor: f64,
@@ -316,10 +379,27 @@ pub fn fly_with_progress(
             return Err(FlightError::Estimator(tc));
         }
     }
+    if !(cfg.max_delay_s.is_finite() && cfg.max_delay_s >= 0.0) {
+        return Err(FlightError::MaxDelay(cfg.max_delay_s));
+    }
     let mut ctrl = Controller::new(vehicle, cfg.control.clone())?;
+    let entrances: Vec<f64> = cfg.legs.iter().map(|l| l.t_start).collect();
+    let mut governor = match cfg.governor {
+        Some(g) => Some(ReferenceGovernor::new(g, &entrances)?),
+        None => None,
+    };
     let mut pcfg = cfg.plant.clone();
     pcfg.seed = cfg.seed;
-    pcfg.measurement_noise.amplitude = cfg.noise;
+    match cfg.noise_model {
+        NoiseModel::State => {
+            pcfg.measurement_noise.amplitude = 0.0;
+            pcfg.state_noise.amplitude = cfg.noise;
+        }
+        NoiseModel::Measurement => {
+            pcfg.measurement_noise.amplitude = cfg.noise;
+            pcfg.state_noise.amplitude = 0.0;
+        }
+    }
     if cfg.disturbance.is_some() {
         pcfg.disturbance = cfg.disturbance.clone();
     }
@@ -342,6 +422,11 @@ pub fn fly_with_progress(
 
     let total = trajectory.duration() + cfg.extra_time;
     let n_steps = (total / dt_c).floor() as usize + 1;
+    // The plan time of the last step, and how many steps the governor may add.
+    let tau_end = t0 + (n_steps - 1) as f64 * dt_c;
+    let max_steps = n_steps + (cfg.max_delay_s / dt_c).ceil() as usize;
+    let mut completed = false;
+    let mut clock = PlanClock::on_time(t0);
     let mut rows = Vec::with_capacity(n_steps);
     let disturbance_t = pcfg.disturbance.as_ref().map(|d| d.time);
     let mut position_qp = None;
@@ -350,7 +435,7 @@ pub fn fly_with_progress(
         .estimator_time_constant
         .map(|tc| Complementary::new(&plant.measured(), plant_dt / tc));
     let wall = Instant::now();
-    for k in 0..n_steps {
+    for k in 0..max_steps {
         // Plant time runs from 0; the plan's time base starts at t0.
         let tp = plant.time();
         let t = t0 + tp;
@@ -359,8 +444,18 @@ pub fn fly_with_progress(
             Some(f) => (f.pos, f.attitude),
             None => (m.pos, m.attitude),
         };
+        if let Some(g) = governor.as_mut() {
+            // Errors to the reference of the previous clock, as estimated.
+            let f = clock.flat_output(trajectory, 0.0);
+            let (ep, ev) = ((pos - f.pos[0]).norm(), (m.vel - f.pos[1]).norm());
+            clock = g.clock(t, ep, ev);
+        } else {
+            clock = PlanClock::on_time(t);
+        }
+        // τ = t − delay: exactly t while the governor never held.
+        let tau = clock.tau;
         let est = Estimate {
-            t,
+            t: tau,
             pos,
             vel: m.vel,
             attitude,
@@ -368,15 +463,23 @@ pub fn fly_with_progress(
             arm: m.arm,
             arm_rate: m.arm_rate,
         };
-        let out: ControlOutput = ctrl.step(&est, trajectory, t);
+        let out: ControlOutput = ctrl.step_governed(&est, trajectory, &clock);
         let truth = *plant.state();
         let d = out.diagnostics;
         let att = d.attitude;
+        let (mr, mp, my) = m.euler();
+        let mut reference = plan_row(vehicle, trajectory, tau);
+        for v in &mut reference[3..6] {
+            *v *= clock.rate;
+        }
         rows.push(FlightRow {
             t,
+            plan_t: tau,
+            plan_rate: clock.rate,
             state: state_row(&truth),
-            reference: plan_row(vehicle, trajectory, t),
+            reference,
             target_rpy: d.target_rpy,
+            reported_rpy: [mr, mp, my],
             u_pos: d.position.u,
             du_pos: d.position.du,
             u_pos_min: d.position.u_min,
@@ -410,11 +513,15 @@ pub fn fly_with_progress(
         if keep {
             attitude_qp = ctrl.export_qp(crate::control::Loop::Attitude);
         }
-        if k + 1 == n_steps {
+        if tau >= tau_end - 1e-9 * dt_c.max(tau_end.abs()) {
+            completed = true;
             progress(total, total);
             break;
         }
-        progress(tp, total);
+        if k + 1 == max_steps {
+            break;
+        }
+        progress(tau - t0, total);
         match mode {
             OutputMode::Direct => {
                 let cmd = ActuatorCommand {
@@ -446,9 +553,12 @@ pub fn fly_with_progress(
                 }
             }
         }
+        if let Some(g) = governor.as_mut() {
+            g.advance(dt_c);
+        }
     }
     let wall_time = wall.elapsed().as_secs_f64();
-    let summary = summarize(
+    let mut summary = summarize(
         &rows,
         cfg,
         mode,
@@ -457,6 +567,8 @@ pub fn fly_with_progress(
         disturbance_t,
         wall_time,
     );
+    summary.completed = completed;
+    summary.plan_delay_s = governor.as_ref().map_or(0.0, |g| g.delay());
     Ok(FlightLog {
         rows,
         summary,
@@ -512,6 +624,7 @@ fn summarize(
         rms_z_error_m: 0.0,
         max_attitude_error_rad: 0.0,
         max_attitude_error_undisturbed_rad: 0.0,
+        max_attitude_error_reported_rad: 0.0,
         u_violations: Violations::default(),
         du_violations: Violations::default(),
         qp_position: Timing::default(),
@@ -520,6 +633,8 @@ fn summarize(
         min_clearance_m: None,
         disturbance_recovery_s: None,
         max_xy_error_undisturbed_m: 0.0,
+        completed: false,
+        plan_delay_s: 0.0,
         wall_time_s: wall_time,
         real_time_factor: 0.0,
     };
@@ -540,6 +655,10 @@ fn summarize(
             .map(|i| frames::wrap_pi(r.state[6 + i] - r.target_rpy[i]).abs())
             .fold(0.0, f64::max);
         s.max_attitude_error_rad = s.max_attitude_error_rad.max(eatt);
+        let erep = (0..3)
+            .map(|i| frames::wrap_pi(r.reported_rpy[i] - r.target_rpy[i]).abs())
+            .fold(0.0, f64::max);
+        s.max_attitude_error_reported_rad = s.max_attitude_error_reported_rad.max(erep);
         if !in_window(r.t) {
             s.max_attitude_error_undisturbed_rad = s.max_attitude_error_undisturbed_rad.max(eatt);
             s.max_xy_error_undisturbed_m = s.max_xy_error_undisturbed_m.max(exy);
@@ -566,7 +685,11 @@ fn summarize(
             }
         }
         for leg in &cfg.legs {
-            if r.t >= leg.t_start && r.t <= leg.t_end {
+            // In the corridor while the plan's clock is inside the leg (the
+            // planner's corridor constraint holds on that time interval; the
+            // paper mission's hairpin at P2 flies its approach beside the
+            // corridor, so a geometric slab test would not do).
+            if r.plan_t >= leg.t_start && r.plan_t <= leg.t_end {
                 let p = Vector3::new(r.state[0], r.state[1], r.state[2]);
                 let big_d = if leg.corridor.physical_half_width > 0.0 {
                     leg.corridor.physical_half_width
