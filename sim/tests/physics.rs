@@ -482,3 +482,43 @@ fn attitude_controller_holds_hover_and_settles_a_roll_step_in_its_stated_time() 
         "entered the band at {entered}, stated {ts}"
     );
 }
+
+/// Process noise: the TRUE position and attitude take the draws, every
+/// `interval` only, and the vehicle reports its truth.
+#[test]
+fn state_noise_displaces_the_truth_at_its_interval() {
+    let v = Vehicle::paper();
+    let mut cfg = free_space();
+    cfg.state_noise.amplitude = 0.01;
+    cfg.state_noise.interval = 0.004;
+    let s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -1.0), 0.18);
+    let mut p = Plant::with_state(v.clone(), cfg, s);
+    let hover = ActuatorCommand::hover(&v, 0.18);
+    let mut jumps = 0;
+    let (mut prev, mut prev_vel) = (p.state().pos, p.state().vel);
+    for k in 1..=400 {
+        p.step(&hover);
+        // Displacement beyond what the velocity carried the vehicle.
+        let d = p.state().pos - prev - (p.state().vel + prev_vel) * (0.5 * 1e-3);
+        (prev, prev_vel) = (p.state().pos, p.state().vel);
+        assert_eq!(p.measured().pos, p.state().pos);
+        if k % 4 == 0 {
+            // One-sided: every draw pushes each axis by [0, 0.01).
+            assert!(d.min() > -1e-8 && d.max() < 0.01 + 1e-8, "step {k}: {d:?}");
+            jumps += 1;
+        } else {
+            assert!(d.norm() < 1e-8, "step {k}: {d:?}");
+        }
+    }
+    assert_eq!(jumps, 100);
+    // 100 draws of mean 0.005 rad per angle: about 0.5 rad.
+    let (r, pi, y) = p.state().euler();
+    assert!(r > 0.3 && pi > 0.3 && y > 0.3, "{r} {pi} {y}");
+    let mut bad = PlantConfig::default();
+    bad.state_noise.interval = 0.0;
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("state_noise.interval"));
+}
