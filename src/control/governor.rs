@@ -22,6 +22,7 @@
 
 use crate::planner::trajectory::Trajectory;
 use morphlink_vehicle::FlatOutput;
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Thresholds and clock limits of the [`ReferenceGovernor`].
@@ -308,6 +309,25 @@ impl ReferenceGovernor {
         }
     }
 
+    /// [`ReferenceGovernor::clock`] with the errors measured here: the
+    /// estimated position `pos` and velocity `vel` against the reference
+    /// p(τ), ṗ(τ)·τ̇ of the previous clock (on time at the first call).
+    pub fn clock_for(
+        &mut self,
+        t: f64,
+        pos: &Vector3<f64>,
+        vel: &Vector3<f64>,
+        trajectory: &Trajectory,
+    ) -> PlanClock {
+        let prev = PlanClock {
+            tau: (t - self.lag).max(self.last_tau),
+            rate: self.rate,
+            accel: 0.0,
+        };
+        let f = prev.flat_output(trajectory, 0.0);
+        self.clock(t, (pos - f.pos[0]).norm(), (vel - f.pos[1]).norm())
+    }
+
     /// Advance the clock by `dt` flight-seconds with the τ̈ chosen by the
     /// last [`ReferenceGovernor::clock`].
     pub fn advance(&mut self, dt: f64) {
@@ -453,6 +473,33 @@ mod tests {
         }
         // A burst 0.2 s before the entrance still stops short of it.
         assert!(prev_tau < 1.0, "{prev_tau}");
+    }
+
+    #[test]
+    fn clock_for_measures_the_error_to_the_reference_now() {
+        let tr = line();
+        let mut g = ReferenceGovernor::new(GovernorConfig::default(), &[2.0]).unwrap();
+        let (mut t, dt) = (1.0, 0.004);
+        // On the reference: on time.
+        for _ in 0..50 {
+            let f = tr.flat_output(t);
+            let c = g.clock_for(t, &f.pos[0], &f.pos[1], &tr);
+            assert!(c.is_on_time() && c.tau == t);
+            g.advance(dt);
+            t += dt;
+        }
+        // 0.3 m off it, an entrance 0.8 s ahead: braked to a stop short of it.
+        for _ in 0..500 {
+            let f = tr.flat_output(t - g.delay());
+            let off = f.pos[0] + Vector3::new(0.0, 0.3, 0.0);
+            g.clock_for(t, &off, &f.pos[1], &tr);
+            g.advance(dt);
+            t += dt;
+        }
+        let f = tr.flat_output(t - g.delay());
+        let c = g.clock_for(t, &(f.pos[0] + Vector3::new(0.0, 0.3, 0.0)), &f.pos[1], &tr);
+        assert_eq!(c.rate, 0.0);
+        assert!(c.tau < 2.0 && g.holding());
     }
 
     #[test]

@@ -426,7 +426,6 @@ pub fn fly_with_progress(
     let tau_end = t0 + (n_steps - 1) as f64 * dt_c;
     let max_steps = n_steps + (cfg.max_delay_s / dt_c).ceil() as usize;
     let mut completed = false;
-    let mut clock = PlanClock::on_time(t0);
     let mut rows = Vec::with_capacity(n_steps);
     let disturbance_t = pcfg.disturbance.as_ref().map(|d| d.time);
     let mut position_qp = None;
@@ -444,14 +443,11 @@ pub fn fly_with_progress(
             Some(f) => (f.pos, f.attitude),
             None => (m.pos, m.attitude),
         };
-        if let Some(g) = governor.as_mut() {
-            // Errors to the reference of the previous clock, as estimated.
-            let f = clock.flat_output(trajectory, 0.0);
-            let (ep, ev) = ((pos - f.pos[0]).norm(), (m.vel - f.pos[1]).norm());
-            clock = g.clock(t, ep, ev);
-        } else {
-            clock = PlanClock::on_time(t);
-        }
+        let clock = match governor.as_mut() {
+            // Errors to the reference now, as estimated.
+            Some(g) => g.clock_for(t, &pos, &m.vel, trajectory),
+            None => PlanClock::on_time(t),
+        };
         // τ = t − delay: exactly t while the governor never held.
         let tau = clock.tau;
         let est = Estimate {
