@@ -324,6 +324,14 @@ impl ReferenceGovernor {
             rate: self.rate,
             accel: 0.0,
         };
+        if self.rate == 1.0 && !self.entrances.iter().any(|&e| e > prev.tau) {
+            // No entrance ahead and on time: nothing to decide, skip the
+            // reference evaluation (the error would not be used).
+            self.holding = false;
+            self.accel = 0.0;
+            self.last_tau = prev.tau;
+            return PlanClock::on_time(prev.tau);
+        }
         let f = prev.flat_output(trajectory, 0.0);
         self.clock(t, (pos - f.pos[0]).norm(), (vel - f.pos[1]).norm())
     }
