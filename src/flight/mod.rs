@@ -16,6 +16,7 @@ use crate::control::{
     ControlConfig, ControlError, ControlOutput, Controller, Estimate, GovernorConfig,
     GovernorError, OutputMode, PlanClock, ReferenceGovernor,
 };
+use crate::control::estimator::Complementary;
 use crate::mission::Corridor;
 use crate::planner::trajectory::Trajectory;
 use morphlink_sim::{
@@ -432,7 +433,10 @@ pub fn fly_with_progress(
     let mut attitude_qp = None;
     let mut filter = cfg
         .estimator_time_constant
-        .map(|tc| Complementary::new(&plant.measured(), plant_dt / tc));
+        .map(|tc| {
+            let m = plant.measured();
+            Complementary::new(m.pos, m.attitude, tc)
+        });
     let wall = Instant::now();
     for k in 0..max_steps {
         // Plant time runs from 0; the plan's time base starts at t0.
@@ -527,7 +531,7 @@ pub fn fly_with_progress(
                 for _ in 0..sub {
                     plant.step(&cmd);
                     if let Some(f) = filter.as_mut() {
-                        f.update(&plant.measured(), plant_dt);
+                        filter_update(f, &plant.measured(), plant_dt);
                     }
                 }
             }
@@ -544,7 +548,7 @@ pub fn fly_with_progress(
                         servo_angle: out.servo_angle,
                     });
                     if let Some(f) = filter.as_mut() {
-                        f.update(&plant.measured(), plant_dt);
+                        filter_update(f, &plant.measured(), plant_dt);
                     }
                 }
             }
@@ -573,33 +577,11 @@ pub fn fly_with_progress(
     })
 }
 
-/// Complementary filter: rates and velocity integrated, pulled toward the
-/// measured attitude and position by `gain` per plant step.
-#[derive(Debug, Clone)]
-struct Complementary {
-    pos: Vector3<f64>,
-    attitude: nalgebra::UnitQuaternion<f64>,
-    gain: f64,
-}
-
-impl Complementary {
-    fn new(m: &PlantState, gain: f64) -> Self {
-        Self {
-            pos: m.pos,
-            attitude: m.attitude,
-            gain: gain.clamp(0.0, 1.0),
-        }
-    }
-
-    fn update(&mut self, m: &PlantState, dt: f64) {
-        self.pos += m.vel * dt;
-        self.pos += (m.pos - self.pos) * self.gain;
-        let spin = nalgebra::UnitQuaternion::from_scaled_axis(m.body_rate * dt);
-        let predicted = self.attitude * spin;
-        self.attitude = predicted
-            .try_slerp(&m.attitude, self.gain, 1e-9)
-            .unwrap_or(m.attitude);
-    }
+/// One plant step of the estimator on the plant's measurement.
+fn filter_update(f: &mut Complementary, m: &PlantState, dt: f64) {
+    f.predict(&m.vel, &m.body_rate, dt);
+    f.correct_position(&m.pos, dt);
+    f.correct_attitude(&m.attitude, dt);
 }
 
 fn summarize(
