@@ -486,14 +486,29 @@ impl Sitl {
 
     /// Real time: take what arrives until `deadline`.
     fn poll_until(&mut self, deadline: Instant, t: f64) -> Result<(), SitlError> {
+        // Socket read timeouts are rounded up to the kernel tick (a 1–3 ms
+        // timeout returns after 8 ms on this kernel), too coarse for a 4 ms
+        // state period: block on the socket only while the deadline is far
+        // off, then drain without blocking and sleep (high-resolution
+        // timer) in short slices.
+        const COARSE: Duration = Duration::from_millis(10);
+        const SLICE: Duration = Duration::from_micros(200);
         loop {
             let now = Instant::now();
             if now >= deadline {
                 return self.poll(Duration::ZERO, t);
             }
-            if let Some(d) = self.link.recv(deadline - now)? {
+            let left = deadline - now;
+            if left > COARSE {
+                if let Some(d) = self.link.recv(left - COARSE)? {
+                    self.datagram(&d, t, None);
+                }
+                continue;
+            }
+            while let Some(d) = self.link.recv(Duration::ZERO)? {
                 self.datagram(&d, t, None);
             }
+            std::thread::sleep(SLICE.min(left));
         }
     }
 
