@@ -1157,6 +1157,69 @@ mod tests {
     }
 
     #[test]
+    fn repeats_of_the_last_item_wait_for_the_plan_then_get_the_same_ack() {
+        // On a lossy link the ground station re-sends its last item while
+        // it hears no ACK: silence while the plan is made, then the ACK,
+        // and the same ACK again for a repeat after it (it was lost).
+        let mut p = proto();
+        let g = gcs(1);
+        p.handle(Duration::ZERO, g, &mission_count(2));
+        p.handle(Duration::ZERO, g, &item_msg(0));
+        let out = p.handle(Duration::ZERO, g, &item_msg(1));
+        assert_eq!(out.events.len(), 1, "{out:?}");
+        for k in 1..4 {
+            let out = p.handle(k * 1500 * MS, g, &item_msg(1));
+            assert!(out.send.is_empty() && out.events.is_empty(), "{out:?}");
+            assert!(
+                p.poll(k * 1500 * MS).send.is_empty(),
+                "no timeout while deciding"
+            );
+        }
+        let out = p.finish_upload(Ok(())).unwrap();
+        let id = p.mission_id();
+        let ack_of = |out: &Out| -> Vec<(MavMissionResult, u32)> {
+            out.send
+                .iter()
+                .filter_map(|o| match &o.msg {
+                    MavMessage::MISSION_ACK(a) => Some((a.mavtype, a.opaque_id)),
+                    _ => None,
+                })
+                .collect()
+        };
+        let accepted = vec![(MavMissionResult::MAV_MISSION_ACCEPTED, id)];
+        assert_eq!(ack_of(&out), accepted);
+        for _ in 0..2 {
+            let out = p.handle(7000 * MS, g, &item_msg(1));
+            assert_eq!(ack_of(&out), accepted);
+            assert!(out.events.is_empty(), "a repeat is not a new upload");
+        }
+        // An older item, or another sender's, gets nothing.
+        assert!(p.handle(7000 * MS, g, &item_msg(0)).send.is_empty());
+        assert!(p.handle(7000 * MS, gcs(2), &item_msg(1)).send.is_empty());
+        assert_eq!(p.mission().len(), 2);
+        // A refusal is repeated the same way, and the old mission stays.
+        p.handle(8000 * MS, g, &mission_count(3));
+        for s in 0..3 {
+            p.handle(8000 * MS, g, &item_msg(s));
+        }
+        let refused = |out: &Out| {
+            out.send.iter().any(|o| {
+                matches!(&o.msg, MavMessage::MISSION_ACK(a)
+                    if a.mavtype == MavMissionResult::MAV_MISSION_INVALID_PARAM1)
+            })
+        };
+        let out = p
+            .finish_upload(Err((
+                MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                "corridor too narrow".into(),
+            )))
+            .unwrap();
+        assert!(refused(&out));
+        assert!(refused(&p.handle(9000 * MS, g, &item_msg(2))));
+        assert_eq!(p.mission().len(), 2);
+    }
+
+    #[test]
     fn timeouts_re_request_then_cancel_after_five_retries() {
         let mut p = proto();
         let g = gcs(1);

@@ -64,3 +64,14 @@ def wait(m, types, timeout, cond=lambda msg: True):
         if msg is not None and cond(msg):
             return msg
     raise AssertionError(f"no {types} within {timeout} s")
+
+
+def drain(m):
+    """Read and drop everything already queued on `m`'s socket.
+
+    A connection not read for a while has a full kernel receive buffer (the
+    service streams telemetry at 50 Hz): a reply arriving then is dropped by
+    the kernel before the script ever sees it. Drain before a request whose
+    single reply matters."""
+    while m.recv_msg() is not None:
+        pass

@@ -5,7 +5,7 @@ import os
 
 from pymavlink import mavutil
 
-from conftest import REPO, wait
+from conftest import REPO, drain, wait
 
 L = mavutil.mavlink
 
@@ -84,6 +84,7 @@ def upload(m, items, timeout=300):
 
 
 def download(m):
+    drain(m)
     m.mav.mission_request_list_send(1, 1, L.MAV_MISSION_TYPE_MISSION)
     n = wait(m, "MISSION_COUNT", 5).count
     out = []
@@ -164,8 +165,10 @@ def test_out_of_sequence_item_is_asked_again(vehicle):
 
 def read_param(m, name, tries=3):
     # Ground stations re-ask a parameter that did not come back (QGC, MAVProxy
-    # do); a reply lost on the loopback under load was seen once in a while.
+    # do). A connection left unread overflows its socket buffer with
+    # telemetry and the kernel drops a reply arriving then: drain first.
     for _ in range(tries):
+        drain(m)
         m.mav.param_request_read_send(1, 1, name.encode(), -1)
         msg = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=2)
         while msg is not None and msg.param_id != name:
