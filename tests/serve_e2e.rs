@@ -478,3 +478,131 @@ fn truth_rows(path: &Path) -> Vec<Vec<f64>> {
         .filter_map(|r| r.ok().filter(|r| r.len() == header.len()))
         .collect()
 }
+
+/// A local-NED item (frame 1), seq as given.
+fn local(seq: u16, command: u16, x: f64, y: f64, z: f64) -> MissionItem {
+    MissionItem {
+        seq,
+        frame: 1,
+        command,
+        current: seq == 0,
+        autocontinue: true,
+        params: [0.0, 0.0, 0.0, f64::NAN],
+        x,
+        y,
+        z,
+    }
+}
+
+#[test]
+fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
+    let mut r = rig("replan", &[]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (ack, texts) = g.upload(&mission("paper_corridor.plan"));
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let reached = |g: &mut Gcs, secs: f64| {
+        g.wait(secs, |m| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) => Some(r.seq),
+            _ => None,
+        })
+    };
+    assert_eq!(reached(g, 300.0), 2);
+
+    // Refused mid-flight (corridor narrower than the arms): the old
+    // mission goes on, its next waypoint reached.
+    let (ack, texts) = g.upload(&mission("too_narrow.plan"));
+    assert_eq!(
+        ack,
+        MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+        "{texts:?}"
+    );
+    assert!(texts.iter().any(|t| t.contains("refused")), "{texts:?}");
+    assert_eq!(reached(g, 300.0), 3);
+
+    // Accepted mid-flight: a take-off (not flown again), two waypoints,
+    // land. It takes over on the corridor leg, from the moving reference.
+    let new = vec![
+        local(0, 22, 0.0, 0.0, -1.0),
+        local(1, 16, 2.0, 3.0, -2.5),
+        local(2, 16, 0.5, 0.5, -1.5),
+        local(3, 21, 0.5, 0.5, 0.0),
+    ];
+    let (ack, texts) = g.upload(&new);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    let mut seen = Vec::new();
+    let mut texts = Vec::new();
+    g.wait(600.0, |m| match m {
+        MavMessage::MISSION_ITEM_REACHED(r) => {
+            seen.push(r.seq);
+            None
+        }
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            let done = t.contains("Landed: disarmed") || t.contains("Failsafe");
+            texts.push(t);
+            done.then_some(())
+        }
+        _ => None,
+    });
+    assert_eq!(
+        texts.last().map(String::as_str),
+        Some("Landed: disarmed"),
+        "{texts:?}"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("New mission takes over in")),
+        "{texts:?}"
+    );
+    assert_eq!(seen, vec![1, 2], "the new mission's waypoints, in order");
+    // The download is the new mission.
+    let back = g.download();
+    assert_eq!(back.len(), new.len());
+    assert!(back.iter().zip(&new).all(|(a, b)| same(a, b)), "{back:?}");
+
+    // Truth: both new waypoints passed closely, no tilt spike at the seam,
+    // landed under the last waypoint. (Where the take-over happens depends
+    // on how fast the lockstep SITL runs against the planning time; the
+    // seam's continuity is the unit test's.)
+    let rows = truth_rows(&r.truth);
+    let dist = |r: &[f64], w: [f64; 3]| {
+        ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt()
+    };
+    let near = |w: [f64; 3]| {
+        rows.iter()
+            .map(|r| dist(r, w))
+            .fold(f64::INFINITY, f64::min)
+    };
+    for w in [[2.0, 3.0, -2.5], [0.5, 0.5, -1.5]] {
+        assert!(
+            near(w) < 0.15,
+            "new waypoint {w:?} missed by {:.3} m",
+            near(w)
+        );
+    }
+    let tilt = rows
+        .iter()
+        .map(|r| r[7].abs().max(r[8].abs()))
+        .fold(0.0, f64::max);
+    assert!(tilt < 0.6, "max tilt {tilt:.3} rad");
+    let last = rows.last().unwrap();
+    assert!(
+        last[3].abs() < 0.02 && (last[1] - 0.5).hypot(last[2] - 0.5) < 0.2,
+        "ended at {last:?}"
+    );
+}

@@ -14,6 +14,7 @@
 
 pub mod commander;
 pub mod params;
+pub mod replan;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -134,6 +135,37 @@ struct Planned {
 
 type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
 
+/// Where a planning job starts.
+#[derive(Debug, Clone)]
+enum PlanStart {
+    /// The mission's own start, in hover (on the ground, or not in mission).
+    Hover,
+    /// In mission: from the reference `traj` (FC time = its time +
+    /// `offset`) at FC time `at`, where the new plan takes over.
+    InFlight {
+        traj: Arc<Trajectory>,
+        at: f64,
+        state: StartState,
+    },
+}
+
+/// One upload being planned.
+#[derive(Debug, Clone)]
+struct PlanJob {
+    items: Vec<MissionItem>,
+    start: PlanStart,
+    /// Planning attempts made for this upload (in-flight ones that came too
+    /// late are retried).
+    attempt: u32,
+}
+
+/// A finished planning job.
+#[derive(Debug)]
+struct PlanDone {
+    job: PlanJob,
+    res: PlanResult,
+}
+
 /// A telemetry stream to the ground stations.
 #[derive(Debug, Clone, Copy)]
 struct Stream {
@@ -159,7 +191,14 @@ struct Service {
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,
-    plan_tx: mpsc::Sender<PlanResult>,
+    plan_tx: mpsc::Sender<PlanDone>,
+    /// Wall time of the last plan, s: the take-over margin of the next
+    /// in-flight plan is sized from it.
+    plan_wall_s: f64,
+    /// FC time against wall time (a lockstep SITL runs faster than real
+    /// time), from `fc_clock`, an (FC s, wall) anchor renewed each second.
+    fc_rate: f64,
+    fc_clock: Option<(f64, Instant)>,
     mode: FlightMode,
     reference: Option<Reference>,
     controller: Option<Controller>,
@@ -240,6 +279,9 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         active: None,
         next_leg: 0,
         plan_tx,
+        plan_wall_s: 2.0,
+        fc_rate: 1.0,
+        fc_clock: None,
         mode: FlightMode::Standby,
         reference: None,
         controller: None,
@@ -272,7 +314,7 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
                     svc.on_gcs(ev);
                 }
             }
-            Some(res) = plan_rx.recv() => svc.on_planned(res),
+            Some(done) = plan_rx.recv() => svc.on_planned(done),
             _ = tick.tick() => svc.on_tick(),
             _ = &mut shutdown => break,
         }
@@ -1042,7 +1084,7 @@ impl Service {
     fn mission_events(&mut self, events: Vec<MissionEvent>) {
         for e in events {
             match e {
-                MissionEvent::UploadComplete { items, .. } => self.validate_and_plan(items),
+                MissionEvent::UploadComplete { items, .. } => self.plan_upload(items, 0),
                 MissionEvent::MissionCleared { .. } => {
                     self.planned = None;
                     self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission cleared");
@@ -1055,7 +1097,26 @@ impl Service {
         }
     }
 
-    fn validate_and_plan(&mut self, items: Vec<MissionItem>) {
+    /// Plan an upload for the flight as it is now: in mission, from the
+    /// reference state a margin ahead (where the new plan will take over);
+    /// otherwise from the mission's own start in hover.
+    fn plan_upload(&mut self, items: Vec<MissionItem>, attempt: u32) {
+        let start = match (&self.reference, self.mode) {
+            (Some(r), FlightMode::Mission) if self.active.is_some() => {
+                let at = self.fc_time() + replan::margin(self.plan_wall_s, self.fc_rate, attempt);
+                PlanStart::InFlight {
+                    traj: r.traj.clone(),
+                    at,
+                    state: replan::state_at(&r.traj, at - r.offset),
+                }
+            }
+            _ => PlanStart::Hover,
+        };
+        let job = PlanJob {
+            items,
+            start,
+            attempt,
+        };
         let vehicle = self.vehicle.clone();
         let home = self.home;
         let cfg = PlannerConfig {
@@ -1066,12 +1127,65 @@ impl Service {
         };
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
-            let res = validate_and_plan(&vehicle, &items, home, &cfg);
-            let _ = tx.blocking_send(res);
+            let from = match &job.start {
+                PlanStart::Hover => None,
+                PlanStart::InFlight { state, .. } => Some(*state),
+            };
+            let res = validate_and_plan(&vehicle, &job.items, home, &cfg, from.as_ref());
+            let _ = tx.blocking_send(PlanDone { job, res });
         });
     }
 
-    fn on_planned(&mut self, res: PlanResult) {
+    fn on_planned(&mut self, done: PlanDone) {
+        let PlanDone { job, res } = done;
+        if let Ok(p) = &res {
+            self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
+        }
+        // Does the result still fit the flight? A hover plan does unless a
+        // mission started meanwhile; an in-flight one only while the same
+        // reference is flown and its take-over time is still ahead.
+        let in_mission = self.mode == FlightMode::Mission && self.active.is_some();
+        let fits = match &job.start {
+            PlanStart::Hover => !in_mission,
+            PlanStart::InFlight { traj, at, .. } => {
+                in_mission
+                    && self
+                        .reference
+                        .as_ref()
+                        .is_some_and(|r| Arc::ptr_eq(&r.traj, traj))
+                    && self.fc_time() < *at
+            }
+        };
+        // A refusal stands whatever the flight does; a plan that no longer
+        // fits is made again for the flight as it is now.
+        if res.is_ok() && !fits {
+            if job.attempt + 1 < replan::MAX_ATTEMPTS {
+                tracing::info!("plan result too late for the flight, planning again");
+                self.plan_upload(job.items, job.attempt + 1);
+                return;
+            }
+            let res = Err((
+                MavMissionResult::MAV_MISSION_ERROR,
+                format!(
+                    "mission refused: not planned in time to take over (after {} tries)",
+                    replan::MAX_ATTEMPTS
+                ),
+            ));
+            self.finish(res);
+            return;
+        }
+        let takeover = match (&res, &job.start) {
+            (Ok(p), PlanStart::InFlight { at, .. }) => Some((p.clone(), *at)),
+            _ => None,
+        };
+        self.finish(res);
+        if let Some((p, at)) = takeover {
+            self.take_over(p, at);
+        }
+    }
+
+    /// Answer the upload (MISSION_ACK, STATUSTEXT) and hold its mission.
+    fn finish(&mut self, res: PlanResult) {
         let decision = res.as_ref().map(|_| ()).map_err(|e| e.clone());
         match self.mp.finish_upload(decision) {
             Ok(out) => {
@@ -1094,6 +1208,34 @@ impl Service {
             self.planned = Some(p);
             self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
         }
+    }
+
+    /// The plan `p` (t = 0 at FC time `at`, started from the reference state
+    /// there) takes over the mission being flown: the reference becomes
+    /// the old one up to `at`, then `p`'s.
+    fn take_over(&mut self, p: Arc<Planned>, at: f64) {
+        let Some(old) = self.reference.clone() else {
+            return;
+        };
+        let now = self.fc_time() - at;
+        let traj = replan::splice(&old.traj, at - old.offset, now, &p.plan.trajectory);
+        self.reference = Some(Reference {
+            traj: Arc::new(traj),
+            offset: at,
+            after: After::Hold,
+        });
+        if let Some(first) = p.plan.legs.first() {
+            if self.mp.set_current(first.item) {
+                let m = self.mp.mission_current();
+                self.to_gcs(&m);
+            }
+        }
+        self.active = Some(p);
+        self.next_leg = 0;
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("New mission takes over in {:.1} s", -now),
+        );
     }
 
     // ---- flight controller --------------------------------------------
@@ -1134,6 +1276,7 @@ impl Service {
             }
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), Instant::now()));
+                self.track_fc_clock(a.time_boot_ms);
                 if self.fc.stale_reported {
                     self.fc.stale_reported = false;
                     if self.mode.flying() {
@@ -1166,6 +1309,23 @@ impl Service {
                     self.forward_to_gcs(&ev.raw);
                 }
             }
+        }
+    }
+
+    /// Measure how fast FC time runs against the wall clock.
+    fn track_fc_clock(&mut self, time_boot_ms: u32) {
+        let (t, now) = (time_boot_ms as f64 / 1000.0, Instant::now());
+        match self.fc_clock {
+            Some((t0, w0)) if now.duration_since(w0) >= Duration::from_secs(1) => {
+                let rate = (t - t0) / now.duration_since(w0).as_secs_f64();
+                if rate.is_finite() && rate > 0.0 {
+                    self.fc_rate = rate;
+                }
+                self.fc_clock = Some((t, now));
+            }
+            Some((t0, _)) if t < t0 => self.fc_clock = Some((t, now)),
+            Some(_) => {}
+            None => self.fc_clock = Some((t, now)),
         }
     }
 
@@ -1395,6 +1555,7 @@ fn validate_and_plan(
     items: &[MissionItem],
     home: GeoPoint,
     cfg: &PlannerConfig,
+    in_flight: Option<&StartState>,
 ) -> PlanResult {
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
@@ -1402,7 +1563,17 @@ fn validate_and_plan(
                 .unwrap_or(MavMissionResult::MAV_MISSION_ERROR);
             (code, format!("mission refused: {}", e.short()))
         })?;
-    let start = StartState::hover(mission.start, vehicle.arm.nominal);
+    // In flight the new mission is flown from where the reference will be
+    // at the take-over, straight to its first waypoint (its take-off, if
+    // any, is not flown again).
+    let mut mission = mission;
+    let start = match in_flight {
+        Some(s) => {
+            mission.start = s.pos;
+            *s
+        }
+        None => StartState::hover(mission.start, vehicle.arm.nominal),
+    };
     let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
         let code = match e {
             PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
