@@ -45,6 +45,11 @@ struct Rig {
 /// Start `serve` on free ports (port 0, learnt from its LISTEN lines),
 /// then the SITL in lockstep sending to the service's FC port.
 fn rig(name: &str, extra: &[&str]) -> Rig {
+    rig_with(name, extra, &[])
+}
+
+/// As [`rig`], with more SITL arguments.
+fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
     let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
@@ -84,6 +89,7 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
                 "--truth-log",
             ])
             .arg(&truth)
+            .args(sitl_extra)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -605,4 +611,92 @@ fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
         last[3].abs() < 0.02 && (last[1] - 0.5).hypot(last[2] - 0.5) < 0.2,
         "ended at {last:?}"
     );
+}
+
+fn home_position(g: &mut Gcs) -> (f64, f64, f64) {
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [242.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.wait(5.0, |m| match m {
+        MavMessage::HOME_POSITION(h) => Some((
+            h.latitude as f64 * 1e-7,
+            h.longitude as f64 * 1e-7,
+            h.altitude as f64 * 1e-3,
+        )),
+        _ => None,
+    })
+}
+
+#[test]
+fn home_is_learnt_from_the_fc_and_global_missions_fly_about_it() {
+    // The SITL far from the default home; serve without --home.
+    let (lat, lon, alt) = (-33.865, 151.209, 30.0);
+    let mut r = rig_with("home", &[], &["--home=-33.865,151.209,30"]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (hl, ho, ha) = home_position(g);
+    assert!(
+        (hl - lat).abs() < 2e-7 && (ho - lon).abs() < 2e-7 && (ha - alt).abs() < 0.01,
+        "home {hl}, {ho}, {ha}"
+    );
+    // A mission in GLOBAL_RELATIVE_ALT without a home item: take off to
+    // 1.5 m, a waypoint 4 m north and 3 m east of home at 2 m, land there.
+    let (dlat, dlon) = (
+        (4.0 / 6_371_000.0f64).to_degrees(),
+        (3.0 / (6_371_000.0 * lat.to_radians().cos())).to_degrees(),
+    );
+    let global = |seq, command, x, y, z| MissionItem {
+        frame: 3,
+        ..local(seq, command, x, y, z)
+    };
+    let items = vec![
+        global(0, 22, lat, lon, 1.5),
+        global(1, 16, lat + dlat, lon + dlon, 2.0),
+        global(2, 21, lat + dlat, lon + dlon, 0.0),
+    ];
+    let (ack, texts) = g.upload(&items);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    for (c, p) in [
+        (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+        (MavCmd::MAV_CMD_MISSION_START, 0.0),
+    ] {
+        assert_eq!(
+            g.command(c, [p, 0., 0., 0., 0., 0., 0.]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+    }
+    let mut seen = Vec::new();
+    g.wait(300.0, |m| match m {
+        MavMessage::MISSION_ITEM_REACHED(r) => {
+            seen.push(r.seq);
+            None
+        }
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            (t.contains("Landed: disarmed") || t.contains("Failsafe")).then_some(t)
+        }
+        _ => None,
+    });
+    assert_eq!(seen, vec![1]);
+    let rows = truth_rows(&r.truth);
+    let near = rows
+        .iter()
+        .map(|r| ((r[1] - 4.0).powi(2) + (r[2] - 3.0).powi(2) + (r[3] + 2.0).powi(2)).sqrt())
+        .fold(f64::INFINITY, f64::min);
+    assert!(near < 0.15, "waypoint (4, 3, -2) missed by {near:.3} m");
+    drop(r);
+
+    // --home overrides what the FC says.
+    let mut r = rig("home-override", &["--home", "10,20,100"]);
+    r.gcs.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (hl, ho, ha) = home_position(&mut r.gcs);
+    assert!((hl - 10.0).abs() < 1e-7 && (ho - 20.0).abs() < 1e-7 && (ha - 100.0).abs() < 1e-3);
 }

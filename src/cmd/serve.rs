@@ -35,8 +35,10 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = 1)]
     pub sysid: u8,
     /// Home (origin of local NED for global-frame missions): LAT,LON,ALT.
-    #[arg(long, default_value = "47.397742,8.545594,488")]
-    pub home: String,
+    /// Default: learnt from the FC (HOME_POSITION, else its first
+    /// GLOBAL_POSITION_INT with LOCAL_POSITION_NED); this overrides it.
+    #[arg(long)]
+    pub home: Option<String>,
 }
 
 #[derive(Debug, Error)]
@@ -83,7 +85,7 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         tlog: args.tlog.clone(),
         signing_key: args.signing_key.clone(),
         system_id: args.sysid,
-        home: parse_home(&args.home)?,
+        home: args.home.as_deref().map(parse_home).transpose()?,
     })
 }
 

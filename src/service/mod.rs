@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod commander;
+pub mod home;
 pub mod params;
 pub mod replan;
 
@@ -26,7 +27,7 @@ use mavlink::dialects::common::{
     MavMissionResult, MavModeFlag, MavProtocolCapability, MavResult, MavSeverity, MavState,
     MavType, MavVtolState, PositionTargetTypemask, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA,
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
+    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
     POSITION_TARGET_LOCAL_NED_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
     SYS_STATUS_DATA,
 };
@@ -69,8 +70,9 @@ pub struct ServeConfig {
     pub tlog: Option<PathBuf>,
     pub signing_key: Option<PathBuf>,
     pub system_id: u8,
-    /// Origin of local NED for missions in global frames.
-    pub home: GeoPoint,
+    /// Origin of local NED for missions in global frames (`--home`);
+    /// `None`: learnt from the FC (see [`home`]).
+    pub home: Option<GeoPoint>,
 }
 
 #[derive(Debug, Error)]
@@ -181,7 +183,7 @@ struct Service {
     vehicle: Vehicle,
     scaling: ActuatorScaling,
     servo: ArmServo,
-    home: GeoPoint,
+    home: home::Home,
     system_id: u8,
     start: Instant,
     mp: MissionProtocol,
@@ -226,6 +228,7 @@ const POSITION_TARGET_ID: u32 = 85;
 const EXTENDED_SYS_STATE_ID: u32 = 245;
 const NAMED_VALUE_FLOAT_ID: u32 = 251;
 const AUTOPILOT_VERSION_ID: u32 = 148;
+const HOME_POSITION_ID: u32 = 242;
 
 /// Run the service until Ctrl-C (or the links fail to open).
 pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
@@ -266,7 +269,7 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         scaling: ActuatorScaling::new(&cfg.vehicle),
         servo: ArmServo::new(&cfg.vehicle),
         vehicle: cfg.vehicle.clone(),
-        home: cfg.home,
+        home: home::Home::new(cfg.home),
         system_id: cfg.system_id,
         start: now,
         mp: MissionProtocol::new(MissionConfig {
@@ -827,6 +830,11 @@ impl Service {
                 let id = p[0] as u32;
                 let msgs = if id == AUTOPILOT_VERSION_ID {
                     vec![self.autopilot_version()]
+                } else if id == HOME_POSITION_ID {
+                    match self.home_position() {
+                        Some(m) => vec![m],
+                        None => return MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    }
                 } else {
                     self.stream_message(id)
                 };
@@ -836,6 +844,13 @@ impl Service {
                 // Sent after the COMMAND_ACK, the order senders expect.
                 self.after_ack
                     .extend(msgs.into_iter().map(|m| (from.peer, m)));
+                Ok(())
+            }
+            MavCmd::MAV_CMD_GET_HOME_POSITION => {
+                let Some(m) = self.home_position() else {
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                };
+                self.after_ack.push((from.peer, m));
                 Ok(())
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
@@ -1117,8 +1132,21 @@ impl Service {
             start,
             attempt,
         };
+        let home = match self.home.get() {
+            Some(h) => h,
+            None if home::needs_home(&job.items) => {
+                self.finish(Err((
+                    MavMissionResult::MAV_MISSION_DENIED,
+                    "mission refused: global frames need home, not known yet \
+                     (no global position from the FC; or give --home)"
+                        .into(),
+                )));
+                return;
+            }
+            // Local frames only: home is not used.
+            None => GeoPoint::DEFAULT_HOME,
+        };
         let vehicle = self.vehicle.clone();
-        let home = self.home;
         let cfg = PlannerConfig {
             mu_r: self.param("PLN_MU_R") as f64,
             mu_l: self.param("PLN_MU_L") as f64,
@@ -1262,6 +1290,18 @@ impl Service {
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 self.fc.position = Some((p.clone(), Instant::now()));
+                let learnt = self.home.on_local(p);
+                self.home_learnt(learnt);
+            }
+            MavMessage::HOME_POSITION(h) => {
+                let learnt = self.home.on_home_position(h);
+                self.home_learnt(learnt);
+                self.forward_to_gcs(&ev.raw);
+            }
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                let learnt = self.home.on_global(g);
+                self.home_learnt(learnt);
+                self.forward_rate_limited(msg, &ev.raw);
             }
             MavMessage::NAMED_VALUE_FLOAT(n) if &n.name[..7] == b"ARM_LEN" => {
                 let l = n.value as f64;
@@ -1294,22 +1334,52 @@ impl Service {
                 }
             }
             MavMessage::STATUSTEXT(_) | MavMessage::COMMAND_ACK(_) => self.forward_to_gcs(&ev.raw),
-            other => {
-                // FC streams are passed on at most at the telemetry rate (a
-                // lockstep SITL runs many times faster than real time).
-                let id = mavlink::Message::message_id(other);
-                let min = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
-                let now = Instant::now();
-                if self
-                    .forwarded
-                    .get(&id)
-                    .is_none_or(|at| now.duration_since(*at) >= min)
-                {
-                    self.forwarded.insert(id, now);
-                    self.forward_to_gcs(&ev.raw);
-                }
-            }
+            other => self.forward_rate_limited(other, &ev.raw),
         }
+    }
+
+    /// FC streams are passed on at most at the telemetry rate (a lockstep
+    /// SITL runs many times faster than real time).
+    fn forward_rate_limited(&mut self, msg: &MavMessage, raw: &[u8]) {
+        let id = mavlink::Message::message_id(msg);
+        let min = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
+        let now = Instant::now();
+        if self
+            .forwarded
+            .get(&id)
+            .is_none_or(|at| now.duration_since(*at) >= min)
+        {
+            self.forwarded.insert(id, now);
+            self.forward_to_gcs(raw);
+        }
+    }
+
+    /// Tell the ground stations about a home learnt from the FC.
+    fn home_learnt(&mut self, learnt: Option<GeoPoint>) {
+        let Some(h) = learnt else { return };
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!(
+                "Home from the FC: {:.7}, {:.7}, {:.1} m",
+                h.lat, h.lon, h.alt
+            ),
+        );
+        if let Some(m) = self.home_position() {
+            self.to_gcs(&m);
+        }
+    }
+
+    /// HOME_POSITION for the ground stations: home is the local NED origin.
+    fn home_position(&self) -> Option<MavMessage> {
+        let h = self.home.get()?;
+        Some(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: (h.lat * 1e7).round() as i32,
+            longitude: (h.lon * 1e7).round() as i32,
+            altitude: (h.alt * 1e3).round() as i32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            time_usec: self.now().as_micros() as u64,
+            ..Default::default()
+        }))
     }
 
     /// Measure how fast FC time runs against the wall clock.
