@@ -445,3 +445,62 @@ async fn signing_rejects_unsigned_and_signs_what_it_sends() {
     );
     hub.close();
 }
+
+#[tokio::test]
+async fn signing_is_per_link() {
+    use mavlink::{SigningConfig, SigningData};
+    use morphlink::link::signing::{encode_signed, key_from_bytes};
+    use morphlink::link::{LinkId, Signing};
+
+    let key = key_from_bytes(b"ground stations only").unwrap();
+    let (hub, mut rx) = LinkHub::new(64);
+    let ep: Endpoint = "udpin:127.0.0.1:0".parse().unwrap();
+    let (gcs_link, fc_link) = (hub.open(&ep).await.unwrap(), hub.open(&ep).await.unwrap());
+    hub.set_link_signing(gcs_link, Some(Signing::strict(key)))
+        .unwrap();
+    let sock = |l: LinkId| {
+        let to = hub.local_addr(l).unwrap().unwrap();
+        async move {
+            let s = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+            s.connect(to).await.unwrap();
+            s
+        }
+    };
+    let (g, f) = (sock(gcs_link).await, sock(fc_link).await);
+    let signer = SigningData::from_config(SigningConfig::new(key, 3, true, false));
+    let hb = heartbeat(MavType::MAV_TYPE_GCS);
+    // Unsigned: refused on the signed link, taken on the other.
+    g.send(&encode_v2(gcs_header(190, 1), &hb)).await.unwrap();
+    f.send(&encode_v2(gcs_header(191, 2), &hb)).await.unwrap();
+    let ev = next_event(&mut rx).await;
+    assert_eq!((ev.link, ev.header.sequence), (fc_link, 2));
+    g.send(&encode_signed(&signer, gcs_header(190, 3), &hb))
+        .await
+        .unwrap();
+    let evg = next_event(&mut rx).await;
+    assert_eq!((evg.link, evg.header.sequence), (gcs_link, 3));
+    assert_eq!(hub.stats(gcs_link).unwrap().signature_rejects, 1);
+    assert_eq!(hub.stats(fc_link).unwrap().signature_rejects, 0);
+    // What we send is signed on the signed link only.
+    let me = heartbeat(MavType::MAV_TYPE_QUADROTOR);
+    hub.send(Target::Peer(evg.peer), VEHICLE, &me).unwrap();
+    hub.send(Target::Peer(ev.peer), VEHICLE, &me).unwrap();
+    assert!(recv_frame(&g).await.signed);
+    assert!(!recv_frame(&f).await.signed);
+    // A frame passed on from the unsigned link is signed on the signed one.
+    let routed = encode_v2(gcs_header(191, 9), &hb);
+    hub.send_raw(Target::Peer(evg.peer), &routed).unwrap();
+    let got = recv_frame(&g).await;
+    assert!(got.signed);
+    assert_eq!((got.header.system_id, got.header.sequence), (255, 9));
+    hub.send_raw(Target::Peer(ev.peer), &routed).unwrap();
+    assert_eq!(recv_frame(&f).await.raw, routed, "unchanged where unsigned");
+    // The hub-wide setting reaches every link, open ones included.
+    hub.set_signing(Some(Signing::strict(key)));
+    f.send(&encode_v2(gcs_header(191, 4), &hb)).await.unwrap();
+    f.send(&encode_signed(&signer, gcs_header(191, 5), &hb))
+        .await
+        .unwrap();
+    assert_eq!(next_event(&mut rx).await.header.sequence, 5);
+    hub.close();
+}

@@ -107,6 +107,8 @@ fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
 struct Gcs {
     sock: UdpSocket,
     seq: u8,
+    /// Sign what we send (a service started with --signing-key).
+    signer: Option<mavlink::SigningData>,
 }
 
 impl Gcs {
@@ -115,7 +117,11 @@ impl Gcs {
         sock.connect(to).unwrap();
         sock.set_read_timeout(Some(Duration::from_millis(200)))
             .unwrap();
-        let mut g = Gcs { sock, seq: 0 };
+        let mut g = Gcs {
+            sock,
+            seq: 0,
+            signer: None,
+        };
         g.heartbeat();
         g
     }
@@ -127,7 +133,11 @@ impl Gcs {
             component_id: 190,
             sequence: self.seq,
         };
-        self.sock.send(&encode_v2(h, msg)).unwrap();
+        let bytes = match &self.signer {
+            Some(d) => morphlink::link::signing::encode_signed(d, h, msg),
+            None => encode_v2(h, msg),
+        };
+        self.sock.send(&bytes).unwrap();
     }
 
     fn heartbeat(&mut self) {
@@ -699,4 +709,65 @@ fn home_is_learnt_from_the_fc_and_global_missions_fly_about_it() {
     });
     let (hl, ho, ha) = home_position(&mut r.gcs);
     assert!((hl - 10.0).abs() < 1e-7 && (ho - 20.0).abs() < 1e-7 && (ha - 100.0).abs() < 1e-3);
+}
+
+#[test]
+fn signing_key_signs_the_ground_station_link_only() {
+    use mavlink::{SigningConfig, SigningData};
+    let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-key", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_file = dir.join("key.txt");
+    std::fs::write(&key_file, "ground station passphrase").unwrap();
+    let key = morphlink::link::signing::load_key(&key_file).unwrap();
+    // The SITL does not sign: the FC link must take it unsigned.
+    let mut r = rig("signed", &["--signing-key", key_file.to_str().unwrap()]);
+    let g = &mut r.gcs;
+    let ack = |g: &mut Gcs, cmd: MavCmd, p1: f32| {
+        g.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            command: cmd,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }));
+        g.wait_opt(2.0, |m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+            _ => None,
+        })
+    };
+    // Unsigned from the ground station: ignored.
+    assert_eq!(ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0), None);
+    g.signer = Some(SigningData::from_config(SigningConfig::new(
+        key, 1, true, false,
+    )));
+    assert_eq!(
+        ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    // Arming needs fresh FC state: the unsigned SITL's telemetry got in.
+    assert_eq!(
+        ack(g, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    // Everything to the ground station is signed, the FC's relayed
+    // GLOBAL_POSITION_INT (passed on, not the service's own) included.
+    let mut buf = [0u8; 4096];
+    let (mut own, mut relayed) = (0, 0);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < deadline && (own < 5 || relayed < 5) {
+        let Ok(n) = g.sock.recv(&mut buf) else {
+            continue;
+        };
+        for p in parse_datagram(&buf[..n]) {
+            if let Parsed::Frame(f) = p {
+                assert!(f.signed, "unsigned frame {} to the GCS", f.msg_id);
+                if f.msg_id == 33 {
+                    relayed += 1;
+                } else {
+                    own += 1;
+                }
+            }
+        }
+    }
+    assert!(own >= 5 && relayed >= 5, "{own} {relayed}");
 }

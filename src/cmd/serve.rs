@@ -28,9 +28,12 @@ pub struct ServeArgs {
     #[arg(long)]
     pub tlog: Option<PathBuf>,
     /// MAVLink 2 signing key file (hex, 32 raw bytes or a passphrase): sign
-    /// everything, accept only signed frames on every link.
+    /// everything, accept only signed frames on the ground-station links.
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
+    /// The same for the flight-controller link (unsigned without it).
+    #[arg(long)]
+    pub fc_signing_key: Option<PathBuf>,
     /// MAVLink system id of the vehicle.
     #[arg(long, default_value_t = 1)]
     pub sysid: u8,
@@ -84,6 +87,7 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         params_file: args.params.clone(),
         tlog: args.tlog.clone(),
         signing_key: args.signing_key.clone(),
+        fc_signing_key: args.fc_signing_key.clone(),
         system_id: args.sysid,
         home: args.home.as_deref().map(parse_home).transpose()?,
     })

@@ -79,9 +79,15 @@ impl<E> Output<E> {
 
 /// STATUSTEXT messages carrying `text`: one if it fits 50 bytes, else
 /// MAVLink 2 chunks sharing `id` (non-zero) with rising `chunk_seq`.
+///
+/// Receivers (QGC, pymavlink) decode each chunk as UTF-8 on its own and take
+/// a chunk shorter than 50 bytes as the last, so a chunk never ends inside a
+/// multi-byte character: it is cut before it (after a space within the
+/// last few bytes, if any) and padded with spaces to the full 50 bytes.
 pub fn status_text(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage> {
     const N: usize = 50;
-    let bytes = text.as_bytes();
+    // Look this far back for a space to cut at instead of mid-word.
+    const WORD: usize = 8;
     let mk = |chunk: &[u8], id: u16, seq: u8| {
         let mut data = [0u8; N];
         data[..chunk.len()].copy_from_slice(chunk);
@@ -92,18 +98,35 @@ pub fn status_text(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage
             chunk_seq: seq,
         })
     };
-    if bytes.len() <= N {
-        return vec![mk(bytes, 0, 0)];
+    if text.len() <= N {
+        return vec![mk(text.as_bytes(), 0, 0)];
     }
     let id = id.max(1);
+    let mut out = Vec::new();
+    let mut rest = text;
     // A text ending exactly on a chunk boundary needs no terminator chunk:
     // the receiver stops at the first chunk shorter than 50 or at the NUL.
-    bytes
-        .chunks(N)
-        .take(256)
-        .enumerate()
-        .map(|(i, c)| mk(c, id, i as u8))
-        .collect()
+    while !rest.is_empty() && out.len() < 256 {
+        let seq = out.len() as u8;
+        if rest.len() <= N {
+            out.push(mk(rest.as_bytes(), id, seq));
+            break;
+        }
+        let mut cut = N;
+        while !rest.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        if cut < N {
+            if let Some(sp) = rest[..cut].rfind(' ').filter(|sp| cut - sp <= WORD) {
+                cut = sp + 1;
+            }
+        }
+        let mut chunk = rest.as_bytes()[..cut].to_vec();
+        chunk.resize(N, b' ');
+        out.push(mk(&chunk, id, seq));
+        rest = &rest[cut..];
+    }
+    out
 }
 
 /// Text of a NUL-padded MAVLink char array (lossy on bad UTF-8).
@@ -140,5 +163,54 @@ mod tests {
             joined.push_str(&char_array_text(&s.text[..]));
         }
         assert_eq!(joined, text);
+    }
+
+    fn chunks(text: &str) -> Vec<Vec<u8>> {
+        status_text(MavSeverity::MAV_SEVERITY_INFO, text, 3)
+            .iter()
+            .map(|m| match m {
+                MavMessage::STATUSTEXT(s) => {
+                    let b = &s.text[..];
+                    b[..b.iter().position(|c| *c == 0).unwrap_or(b.len())].to_vec()
+                }
+                m => panic!("{m:?}"),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn chunks_never_split_a_multi_byte_character() {
+        // 49 ASCII bytes, then 'é' (2 bytes) straddling byte 50.
+        let text = format!(
+            "{}é and more: ±0.02 m, 5 µs, ✓{}",
+            "a".repeat(49),
+            "z".repeat(40)
+        );
+        let c = chunks(&text);
+        assert!(c.len() >= 2);
+        for (i, b) in c.iter().enumerate() {
+            let s = std::str::from_utf8(b).unwrap_or_else(|e| panic!("chunk {i}: {e}"));
+            if i + 1 < c.len() {
+                assert_eq!(b.len(), 50, "only the last chunk is short: {s:?}");
+            }
+        }
+        assert_eq!(c[0], format!("{} ", "a".repeat(49)).into_bytes());
+        assert!(c[1].starts_with("é and more".as_bytes()));
+        // Rejoined, the text is whole; padding only adds spaces.
+        let joined: String = c.iter().map(|b| std::str::from_utf8(b).unwrap()).collect();
+        assert_eq!(joined.replace(' ', ""), text.replace(' ', ""));
+        // A 3-byte character at the boundary with a space just before it:
+        // cut at the space.
+        let text = format!("{} ✓✓✓ done{}", "b".repeat(47), ".".repeat(60));
+        let c = chunks(&text);
+        assert_eq!(c[0], format!("{}   ", "b".repeat(47)).into_bytes());
+        assert!(c[1].starts_with("✓✓✓ done".as_bytes()));
+        // Every byte position of a 4-byte character across the boundary.
+        for pad in 46..=50 {
+            let text = format!("{}😀{}", "c".repeat(pad), "d".repeat(60));
+            for b in chunks(&text) {
+                assert!(std::str::from_utf8(&b).is_ok(), "pad {pad}");
+            }
+        }
     }
 }

@@ -236,6 +236,10 @@ impl LinkShared {
     }
 }
 
+fn set_shared(slot: &SharedSigning, signing: Option<Signing>) {
+    *slot.write().unwrap_or_else(|e| e.into_inner()) = signing.map(|s| (s, Arc::new(s.data())));
+}
+
 fn log_frame(tlog: &SharedTlog, frame: &[u8]) {
     let mut guard = tlog.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(w) = guard.as_mut() {
@@ -314,11 +318,22 @@ impl LinkHub {
         *self.tlog.lock().unwrap_or_else(|e| e.into_inner()) = Some(writer);
     }
 
-    /// Sign outgoing frames and check incoming ones on every link (or
-    /// stop, with `None`).
+    /// Sign outgoing frames and check incoming ones on every link, open
+    /// now or later (or stop, with `None`). Each link keeps its own signing
+    /// state (timestamps); [`LinkHub::set_link_signing`] sets one link.
     pub fn set_signing(&self, signing: Option<Signing>) {
         *self.signing.write().unwrap_or_else(|e| e.into_inner()) =
             signing.map(|s| (s, Arc::new(s.data())));
+        for l in self.all_links() {
+            set_shared(&l.shared.signing, signing);
+        }
+    }
+
+    /// Sign and check frames on one link only (or stop there, with `None`):
+    /// e.g. the ground-station links signed, the flight controller not.
+    pub fn set_link_signing(&self, id: LinkId, signing: Option<Signing>) -> Result<(), LinkError> {
+        set_shared(&self.link(id)?.shared.signing, signing);
+        Ok(())
     }
 
     /// Stop logging; returns the writer (to read its record count).
@@ -338,7 +353,14 @@ impl LinkHub {
             next_peer: AtomicU32::new(0),
             events: self.events.clone(),
             tlog: self.tlog.clone(),
-            signing: self.signing.clone(),
+            // The hub's default, with this link's own signing state.
+            signing: Arc::new(RwLock::new(
+                self.signing
+                    .read()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .as_ref()
+                    .map(|(s, _)| (*s, Arc::new(s.data()))),
+            )),
         });
         let (tx, rx) = mpsc::channel(QUEUE);
         let name = endpoint.to_string();
@@ -463,14 +485,15 @@ impl LinkHub {
     /// Send `msg` as MAVLink 2 from `header`'s system/component; the
     /// sequence number is the link's own (one counter per link).
     pub fn send(&self, to: Target, header: MavHeader, msg: &MavMessage) -> Result<(), LinkError> {
-        let signer = self
-            .signing
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .as_ref()
-            .filter(|(s, _)| s.sign_outgoing)
-            .map(|(_, d)| d.clone());
         for (link, dest) in self.route(to)? {
+            let signer = link
+                .shared
+                .signing
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .as_ref()
+                .filter(|(s, _)| s.sign_outgoing)
+                .map(|(_, d)| d.clone());
             let seq = link.seq.fetch_add(1, Ordering::Relaxed);
             let h = MavHeader {
                 sequence: seq,
@@ -488,11 +511,29 @@ impl LinkHub {
 
     /// Send a frame's bytes unchanged (routing a frame the service does not
     /// consume, or one it built with [`super::frame::encode_v2_raw`]).
+    /// On a link that signs, a frame the dialect knows is re-encoded with
+    /// its original header and signed (a strict receiver would drop it
+    /// unsigned); one it does not know goes out as it came.
     pub fn send_raw(&self, to: Target, frame: &[u8]) -> Result<(), LinkError> {
         let bytes = Arc::new(frame.to_vec());
         for (link, dest) in self.route(to)? {
-            log_frame(&self.tlog, &bytes);
-            enqueue(&link, dest, bytes.clone());
+            let signer = link
+                .shared
+                .signing
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .as_ref()
+                .filter(|(s, _)| s.sign_outgoing)
+                .map(|(_, d)| d.clone());
+            let resigned = signer.and_then(|d| match parse_datagram(frame).first() {
+                Some(Parsed::Frame(f)) if !f.signed => {
+                    f.msg.as_ref().ok().map(|m| encode_signed(&d, f.header, m))
+                }
+                _ => None,
+            });
+            let out = resigned.map_or_else(|| bytes.clone(), Arc::new);
+            log_frame(&self.tlog, &out);
+            enqueue(&link, dest, out);
         }
         Ok(())
     }

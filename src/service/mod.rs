@@ -68,7 +68,10 @@ pub struct ServeConfig {
     pub vehicle: Vehicle,
     pub params_file: Option<PathBuf>,
     pub tlog: Option<PathBuf>,
+    /// Signs and checks the ground-station links.
     pub signing_key: Option<PathBuf>,
+    /// Signs and checks the FC link (may be the same key file).
+    pub fc_signing_key: Option<PathBuf>,
     pub system_id: u8,
     /// Origin of local NED for missions in global frames (`--home`);
     /// `None`: learnt from the FC (see [`home`]).
@@ -236,19 +239,22 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         return Err(ServeError::SystemId);
     }
     let (hub, mut rx) = LinkHub::new(4096);
-    if let Some(path) = &cfg.signing_key {
-        hub.set_signing(Some(Signing::strict(load_key(path)?)));
-    }
+    // Signing is per link: a flight controller on a wire usually does not
+    // sign, the ground stations' radio link should.
+    let gcs_signing = cfg.signing_key.as_deref().map(load_key).transpose()?;
+    let fc_signing = cfg.fc_signing_key.as_deref().map(load_key).transpose()?;
     if let Some(path) = &cfg.tlog {
         hub.set_tlog(TlogWriter::create(path)?.boxed());
     }
     let mut gcs_links = Vec::new();
     for ep in &cfg.gcs {
         let id = hub.open(ep).await?;
+        hub.set_link_signing(id, gcs_signing.map(Signing::strict))?;
         announce("gcs", ep, hub.local_addr(id)?);
         gcs_links.push(id);
     }
     let fc_link = hub.open(&cfg.fc).await?;
+    hub.set_link_signing(fc_link, fc_signing.map(Signing::strict))?;
     announce("fc", &cfg.fc, hub.local_addr(fc_link)?);
 
     let proto = ParamProtocol::new(params::table()?, cfg.system_id, 1);
