@@ -204,6 +204,9 @@ struct Service {
     /// time), from `fc_clock`, an (FC s, wall) anchor renewed each second.
     fc_rate: f64,
     fc_clock: Option<(f64, Instant)>,
+    /// An in-flight plan is being made: the mission flown does not end
+    /// (it holds its last point) until the result is in.
+    replan_pending: bool,
     mode: FlightMode,
     reference: Option<Reference>,
     controller: Option<Controller>,
@@ -291,6 +294,7 @@ pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
         plan_wall_s: 2.0,
         fc_rate: 1.0,
         fc_clock: None,
+        replan_pending: false,
         mode: FlightMode::Standby,
         reference: None,
         controller: None,
@@ -1159,6 +1163,7 @@ impl Service {
             degree: self.param("PLN_DEGREE") as usize,
             ..PlannerConfig::default()
         };
+        self.replan_pending = matches!(job.start, PlanStart::InFlight { .. });
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
             let from = match &job.start {
@@ -1172,6 +1177,7 @@ impl Service {
 
     fn on_planned(&mut self, done: PlanDone) {
         let PlanDone { job, res } = done;
+        self.replan_pending = false;
         if let Ok(p) = &res {
             self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
         }
@@ -1556,7 +1562,7 @@ impl Service {
                         self.to_gcs(&m);
                     }
                 }
-                if tr >= r.traj.end_time() + SETTLE_S {
+                if tr >= r.traj.end_time() + SETTLE_S && !self.replan_pending {
                     use crate::mission::Ending;
                     match p.mission.ending {
                         Ending::Hover => {
