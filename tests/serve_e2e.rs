@@ -45,6 +45,11 @@ struct Rig {
 /// Start `serve` on free ports (port 0, learnt from its LISTEN lines),
 /// then the SITL in lockstep sending to the service's FC port.
 fn rig(name: &str, extra: &[&str]) -> Rig {
+    rig_with(name, extra, &[])
+}
+
+/// As [`rig`], with more SITL arguments.
+fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
     let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
@@ -84,6 +89,7 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
                 "--truth-log",
             ])
             .arg(&truth)
+            .args(sitl_extra)
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -101,6 +107,8 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
 struct Gcs {
     sock: UdpSocket,
     seq: u8,
+    /// Sign what we send (a service started with --signing-key).
+    signer: Option<mavlink::SigningData>,
 }
 
 impl Gcs {
@@ -109,7 +117,11 @@ impl Gcs {
         sock.connect(to).unwrap();
         sock.set_read_timeout(Some(Duration::from_millis(200)))
             .unwrap();
-        let mut g = Gcs { sock, seq: 0 };
+        let mut g = Gcs {
+            sock,
+            seq: 0,
+            signer: None,
+        };
         g.heartbeat();
         g
     }
@@ -121,7 +133,11 @@ impl Gcs {
             component_id: 190,
             sequence: self.seq,
         };
-        self.sock.send(&encode_v2(h, msg)).unwrap();
+        let bytes = match &self.signer {
+            Some(d) => morphlink::link::signing::encode_signed(d, h, msg),
+            None => encode_v2(h, msg),
+        };
+        self.sock.send(&bytes).unwrap();
     }
 
     fn heartbeat(&mut self) {
@@ -477,4 +493,281 @@ fn truth_rows(path: &Path) -> Vec<Vec<f64>> {
         })
         .filter_map(|r| r.ok().filter(|r| r.len() == header.len()))
         .collect()
+}
+
+/// A local-NED item (frame 1), seq as given.
+fn local(seq: u16, command: u16, x: f64, y: f64, z: f64) -> MissionItem {
+    MissionItem {
+        seq,
+        frame: 1,
+        command,
+        current: seq == 0,
+        autocontinue: true,
+        params: [0.0, 0.0, 0.0, f64::NAN],
+        x,
+        y,
+        z,
+    }
+}
+
+#[test]
+fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
+    let mut r = rig("replan", &[]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (ack, texts) = g.upload(&mission("paper_corridor.plan"));
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let reached = |g: &mut Gcs, secs: f64| {
+        g.wait(secs, |m| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) => Some(r.seq),
+            _ => None,
+        })
+    };
+    assert_eq!(reached(g, 300.0), 2);
+
+    // Refused mid-flight (corridor narrower than the arms): the old
+    // mission goes on, its next waypoint reached.
+    let (ack, texts) = g.upload(&mission("too_narrow.plan"));
+    assert_eq!(
+        ack,
+        MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+        "{texts:?}"
+    );
+    assert!(texts.iter().any(|t| t.contains("refused")), "{texts:?}");
+    assert_eq!(reached(g, 300.0), 3);
+
+    // Accepted mid-flight: a take-off (not flown again), two waypoints,
+    // land. It takes over on the corridor leg, from the moving reference.
+    let new = vec![
+        local(0, 22, 0.0, 0.0, -1.0),
+        local(1, 16, 2.0, 3.0, -2.5),
+        local(2, 16, 0.5, 0.5, -1.5),
+        local(3, 21, 0.5, 0.5, 0.0),
+    ];
+    let (ack, texts) = g.upload(&new);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    let mut seen = Vec::new();
+    let mut texts = Vec::new();
+    g.wait(600.0, |m| match m {
+        MavMessage::MISSION_ITEM_REACHED(r) => {
+            seen.push(r.seq);
+            None
+        }
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            let done = t.contains("Landed: disarmed") || t.contains("Failsafe");
+            texts.push(t);
+            done.then_some(())
+        }
+        _ => None,
+    });
+    assert_eq!(
+        texts.last().map(String::as_str),
+        Some("Landed: disarmed"),
+        "{texts:?}"
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("New mission takes over in")),
+        "{texts:?}"
+    );
+    assert_eq!(seen, vec![1, 2], "the new mission's waypoints, in order");
+    // The download is the new mission.
+    let back = g.download();
+    assert_eq!(back.len(), new.len());
+    assert!(back.iter().zip(&new).all(|(a, b)| same(a, b)), "{back:?}");
+
+    // Truth: both new waypoints passed closely, no tilt spike at the seam,
+    // landed under the last waypoint. (Where the take-over happens depends
+    // on how fast the lockstep SITL runs against the planning time; the
+    // seam's continuity is the unit test's.)
+    let rows = truth_rows(&r.truth);
+    let dist = |r: &[f64], w: [f64; 3]| {
+        ((r[1] - w[0]).powi(2) + (r[2] - w[1]).powi(2) + (r[3] - w[2]).powi(2)).sqrt()
+    };
+    let near = |w: [f64; 3]| {
+        rows.iter()
+            .map(|r| dist(r, w))
+            .fold(f64::INFINITY, f64::min)
+    };
+    for w in [[2.0, 3.0, -2.5], [0.5, 0.5, -1.5]] {
+        assert!(
+            near(w) < 0.15,
+            "new waypoint {w:?} missed by {:.3} m",
+            near(w)
+        );
+    }
+    let tilt = rows
+        .iter()
+        .map(|r| r[7].abs().max(r[8].abs()))
+        .fold(0.0, f64::max);
+    assert!(tilt < 0.6, "max tilt {tilt:.3} rad");
+    let last = rows.last().unwrap();
+    assert!(
+        last[3].abs() < 0.02 && (last[1] - 0.5).hypot(last[2] - 0.5) < 0.2,
+        "ended at {last:?}"
+    );
+}
+
+fn home_position(g: &mut Gcs) -> (f64, f64, f64) {
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [242.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.wait(5.0, |m| match m {
+        MavMessage::HOME_POSITION(h) => Some((
+            h.latitude as f64 * 1e-7,
+            h.longitude as f64 * 1e-7,
+            h.altitude as f64 * 1e-3,
+        )),
+        _ => None,
+    })
+}
+
+#[test]
+fn home_is_learnt_from_the_fc_and_global_missions_fly_about_it() {
+    // The SITL far from the default home; serve without --home.
+    let (lat, lon, alt) = (-33.865, 151.209, 30.0);
+    let mut r = rig_with("home", &[], &["--home=-33.865,151.209,30"]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (hl, ho, ha) = home_position(g);
+    assert!(
+        (hl - lat).abs() < 2e-7 && (ho - lon).abs() < 2e-7 && (ha - alt).abs() < 0.01,
+        "home {hl}, {ho}, {ha}"
+    );
+    // A mission in GLOBAL_RELATIVE_ALT without a home item: take off to
+    // 1.5 m, a waypoint 4 m north and 3 m east of home at 2 m, land there.
+    let (dlat, dlon) = (
+        (4.0 / 6_371_000.0f64).to_degrees(),
+        (3.0 / (6_371_000.0 * lat.to_radians().cos())).to_degrees(),
+    );
+    let global = |seq, command, x, y, z| MissionItem {
+        frame: 3,
+        ..local(seq, command, x, y, z)
+    };
+    let items = vec![
+        global(0, 22, lat, lon, 1.5),
+        global(1, 16, lat + dlat, lon + dlon, 2.0),
+        global(2, 21, lat + dlat, lon + dlon, 0.0),
+    ];
+    let (ack, texts) = g.upload(&items);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    for (c, p) in [
+        (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+        (MavCmd::MAV_CMD_MISSION_START, 0.0),
+    ] {
+        assert_eq!(
+            g.command(c, [p, 0., 0., 0., 0., 0., 0.]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+    }
+    let mut seen = Vec::new();
+    g.wait(300.0, |m| match m {
+        MavMessage::MISSION_ITEM_REACHED(r) => {
+            seen.push(r.seq);
+            None
+        }
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            (t.contains("Landed: disarmed") || t.contains("Failsafe")).then_some(t)
+        }
+        _ => None,
+    });
+    assert_eq!(seen, vec![1]);
+    let rows = truth_rows(&r.truth);
+    let near = rows
+        .iter()
+        .map(|r| ((r[1] - 4.0).powi(2) + (r[2] - 3.0).powi(2) + (r[3] + 2.0).powi(2)).sqrt())
+        .fold(f64::INFINITY, f64::min);
+    assert!(near < 0.15, "waypoint (4, 3, -2) missed by {near:.3} m");
+    drop(r);
+
+    // --home overrides what the FC says.
+    let mut r = rig("home-override", &["--home", "10,20,100"]);
+    r.gcs.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let (hl, ho, ha) = home_position(&mut r.gcs);
+    assert!((hl - 10.0).abs() < 1e-7 && (ho - 20.0).abs() < 1e-7 && (ha - 100.0).abs() < 1e-3);
+}
+
+#[test]
+fn signing_key_signs_the_ground_station_link_only() {
+    use mavlink::{SigningConfig, SigningData};
+    let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-key", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_file = dir.join("key.txt");
+    std::fs::write(&key_file, "ground station passphrase").unwrap();
+    let key = morphlink::link::signing::load_key(&key_file).unwrap();
+    // The SITL does not sign: the FC link must take it unsigned.
+    let mut r = rig("signed", &["--signing-key", key_file.to_str().unwrap()]);
+    let g = &mut r.gcs;
+    let ack = |g: &mut Gcs, cmd: MavCmd, p1: f32| {
+        g.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p1,
+            command: cmd,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }));
+        g.wait_opt(2.0, |m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == cmd => Some(a.result),
+            _ => None,
+        })
+    };
+    // Unsigned from the ground station: ignored.
+    assert_eq!(ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0), None);
+    g.signer = Some(SigningData::from_config(SigningConfig::new(
+        key, 1, true, false,
+    )));
+    assert_eq!(
+        ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    // Arming needs fresh FC state: the unsigned SITL's telemetry got in.
+    assert_eq!(
+        ack(g, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    // Everything to the ground station is signed, the FC's relayed
+    // GLOBAL_POSITION_INT (passed on, not the service's own) included.
+    let mut buf = [0u8; 4096];
+    let (mut own, mut relayed) = (0, 0);
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < deadline && (own < 5 || relayed < 5) {
+        let Ok(n) = g.sock.recv(&mut buf) else {
+            continue;
+        };
+        for p in parse_datagram(&buf[..n]) {
+            if let Parsed::Frame(f) = p {
+                assert!(f.signed, "unsigned frame {} to the GCS", f.msg_id);
+                if f.msg_id == 33 {
+                    relayed += 1;
+                } else {
+                    own += 1;
+                }
+            }
+        }
+    }
+    assert!(own >= 5 && relayed >= 5, "{own} {relayed}");
 }

@@ -28,15 +28,20 @@ pub struct ServeArgs {
     #[arg(long)]
     pub tlog: Option<PathBuf>,
     /// MAVLink 2 signing key file (hex, 32 raw bytes or a passphrase): sign
-    /// everything, accept only signed frames on every link.
+    /// everything, accept only signed frames on the ground-station links.
     #[arg(long)]
     pub signing_key: Option<PathBuf>,
+    /// The same for the flight-controller link (unsigned without it).
+    #[arg(long)]
+    pub fc_signing_key: Option<PathBuf>,
     /// MAVLink system id of the vehicle.
     #[arg(long, default_value_t = 1)]
     pub sysid: u8,
     /// Home (origin of local NED for global-frame missions): LAT,LON,ALT.
-    #[arg(long, default_value = "47.397742,8.545594,488")]
-    pub home: String,
+    /// Default: learnt from the FC (HOME_POSITION, else its first
+    /// GLOBAL_POSITION_INT with LOCAL_POSITION_NED); this overrides it.
+    #[arg(long)]
+    pub home: Option<String>,
     /// CSV of every control step while flying: reference, estimate, inputs
     /// with their bounds, motor commands, QP status (docs/serve.md).
     #[arg(long)]
@@ -86,8 +91,9 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         params_file: args.params.clone(),
         tlog: args.tlog.clone(),
         signing_key: args.signing_key.clone(),
+        fc_signing_key: args.fc_signing_key.clone(),
         system_id: args.sysid,
-        home: parse_home(&args.home)?,
+        home: args.home.as_deref().map(parse_home).transpose()?,
         flight_log: args.flight_log.clone(),
     })
 }

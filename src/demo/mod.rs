@@ -182,8 +182,11 @@ async fn fly(
         params_file: None,
         tlog: Some(out.join(files::TLOG)),
         signing_key: None,
+        fc_signing_key: None,
         system_id: 1,
-        home,
+        // The SITL's home, given rather than learnt: the analysis plans the
+        // same mission offline in the same frame.
+        home: Some(home),
         flight_log: Some(out.join(files::FLIGHT_LOG)),
     };
     let (stop_serve, stopped) = tokio::sync::oneshot::channel::<()>();

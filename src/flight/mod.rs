@@ -12,11 +12,11 @@
 //! Every error and clearance in the [`FlightSummary`] is measured on the
 //! TRUE state, not the noisy one the controller sees.
 
+use crate::control::estimator::Complementary;
 use crate::control::{
     ControlConfig, ControlError, ControlOutput, Controller, Estimate, GovernorConfig,
     GovernorError, OutputMode, PlanClock, ReferenceGovernor,
 };
-use crate::control::estimator::Complementary;
 use crate::mission::Corridor;
 use crate::planner::trajectory::Trajectory;
 use morphlink_sim::{
@@ -431,12 +431,10 @@ pub fn fly_with_progress(
     let disturbance_t = pcfg.disturbance.as_ref().map(|d| d.time);
     let mut position_qp = None;
     let mut attitude_qp = None;
-    let mut filter = cfg
-        .estimator_time_constant
-        .map(|tc| {
-            let m = plant.measured();
-            Complementary::new(m.pos, m.attitude, tc)
-        });
+    let mut filter = cfg.estimator_time_constant.map(|tc| {
+        let m = plant.measured();
+        Complementary::new(m.pos, m.attitude, tc)
+    });
     let wall = Instant::now();
     for k in 0..max_steps {
         // Plant time runs from 0; the plan's time base starts at t0.

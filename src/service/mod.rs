@@ -14,7 +14,9 @@
 
 pub mod commander;
 pub mod flight_log;
+pub mod home;
 pub mod params;
+pub mod replan;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -26,7 +28,7 @@ use mavlink::dialects::common::{
     MavMissionResult, MavModeFlag, MavProtocolCapability, MavResult, MavSeverity, MavState,
     MavType, MavVtolState, PositionTargetTypemask, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA,
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
+    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
     POSITION_TARGET_LOCAL_NED_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
     SYS_STATUS_DATA,
 };
@@ -68,10 +70,14 @@ pub struct ServeConfig {
     pub vehicle: Vehicle,
     pub params_file: Option<PathBuf>,
     pub tlog: Option<PathBuf>,
+    /// Signs and checks the ground-station links.
     pub signing_key: Option<PathBuf>,
+    /// Signs and checks the FC link (may be the same key file).
+    pub fc_signing_key: Option<PathBuf>,
     pub system_id: u8,
-    /// Origin of local NED for missions in global frames.
-    pub home: GeoPoint,
+    /// Origin of local NED for missions in global frames (`--home`);
+    /// `None`: learnt from the FC (see [`home`]).
+    pub home: Option<GeoPoint>,
     /// CSV of every control step while flying (`flight_log::COLUMNS`).
     pub flight_log: Option<PathBuf>,
 }
@@ -153,6 +159,37 @@ struct Planned {
 
 type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
 
+/// Where a planning job starts.
+#[derive(Debug, Clone)]
+enum PlanStart {
+    /// The mission's own start, in hover (on the ground, or not in mission).
+    Hover,
+    /// In mission: from the reference `traj` (FC time = its time +
+    /// `offset`) at FC time `at`, where the new plan takes over.
+    InFlight {
+        traj: Arc<Trajectory>,
+        at: f64,
+        state: StartState,
+    },
+}
+
+/// One upload being planned.
+#[derive(Debug, Clone)]
+struct PlanJob {
+    items: Vec<MissionItem>,
+    start: PlanStart,
+    /// Planning attempts made for this upload (in-flight ones that came too
+    /// late are retried).
+    attempt: u32,
+}
+
+/// A finished planning job.
+#[derive(Debug)]
+struct PlanDone {
+    job: PlanJob,
+    res: PlanResult,
+}
+
 /// A telemetry stream to the ground stations.
 #[derive(Debug, Clone, Copy)]
 struct Stream {
@@ -168,7 +205,7 @@ struct Service {
     vehicle: Vehicle,
     scaling: ActuatorScaling,
     servo: ArmServo,
-    home: GeoPoint,
+    home: home::Home,
     system_id: u8,
     start: Instant,
     mp: MissionProtocol,
@@ -178,7 +215,17 @@ struct Service {
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,
-    plan_tx: mpsc::Sender<PlanResult>,
+    plan_tx: mpsc::Sender<PlanDone>,
+    /// Wall time of the last plan, s: the take-over margin of the next
+    /// in-flight plan is sized from it.
+    plan_wall_s: f64,
+    /// FC time against wall time (a lockstep SITL runs faster than real
+    /// time), from `fc_clock`, an (FC s, wall) anchor renewed each second.
+    fc_rate: f64,
+    fc_clock: Option<(f64, Instant)>,
+    /// An in-flight plan is being made: the mission flown does not end
+    /// (it holds its last point) until the result is in.
+    replan_pending: bool,
     mode: FlightMode,
     reference: Option<Reference>,
     controller: Option<Controller>,
@@ -207,6 +254,7 @@ const POSITION_TARGET_ID: u32 = 85;
 const EXTENDED_SYS_STATE_ID: u32 = 245;
 const NAMED_VALUE_FLOAT_ID: u32 = 251;
 const AUTOPILOT_VERSION_ID: u32 = 148;
+const HOME_POSITION_ID: u32 = 242;
 
 /// Run the service until Ctrl-C (or the links fail to open), printing one
 /// `LISTEN` line per link once they are open.
@@ -233,9 +281,10 @@ pub async fn run_until<S: std::future::Future>(
         return Err(ServeError::SystemId);
     }
     let (hub, mut rx) = LinkHub::new(4096);
-    if let Some(path) = &cfg.signing_key {
-        hub.set_signing(Some(Signing::strict(load_key(path)?)));
-    }
+    // Signing is per link: a flight controller on a wire usually does not
+    // sign, the ground stations' radio link should.
+    let gcs_signing = cfg.signing_key.as_deref().map(load_key).transpose()?;
+    let fc_signing = cfg.fc_signing_key.as_deref().map(load_key).transpose()?;
     if let Some(path) = &cfg.tlog {
         hub.set_tlog(TlogWriter::create(path)?.boxed());
     }
@@ -255,10 +304,12 @@ pub async fn run_until<S: std::future::Future>(
     };
     for ep in &cfg.gcs {
         let id = hub.open(ep).await?;
+        hub.set_link_signing(id, gcs_signing.map(Signing::strict))?;
         bound.gcs.push(hub.local_addr(id)?);
         gcs_links.push(id);
     }
     let fc_link = hub.open(&cfg.fc).await?;
+    hub.set_link_signing(fc_link, fc_signing.map(Signing::strict))?;
     bound.fc = hub.local_addr(fc_link)?;
 
     let proto = ParamProtocol::new(params::table()?, cfg.system_id, 1);
@@ -279,7 +330,7 @@ pub async fn run_until<S: std::future::Future>(
         scaling: ActuatorScaling::new(&cfg.vehicle),
         servo: ArmServo::new(&cfg.vehicle),
         vehicle: cfg.vehicle.clone(),
-        home: cfg.home,
+        home: home::Home::new(cfg.home),
         system_id: cfg.system_id,
         start: now,
         mp: MissionProtocol::new(MissionConfig {
@@ -292,6 +343,10 @@ pub async fn run_until<S: std::future::Future>(
         active: None,
         next_leg: 0,
         plan_tx,
+        plan_wall_s: 2.0,
+        fc_rate: 1.0,
+        fc_clock: None,
+        replan_pending: false,
         mode: FlightMode::Standby,
         reference: None,
         controller: None,
@@ -325,7 +380,7 @@ pub async fn run_until<S: std::future::Future>(
                     svc.on_gcs(ev);
                 }
             }
-            Some(res) = plan_rx.recv() => svc.on_planned(res),
+            Some(done) = plan_rx.recv() => svc.on_planned(done),
             _ = tick.tick() => svc.on_tick(),
             _ = &mut shutdown => break,
         }
@@ -841,6 +896,11 @@ impl Service {
                 let id = p[0] as u32;
                 let msgs = if id == AUTOPILOT_VERSION_ID {
                     vec![self.autopilot_version()]
+                } else if id == HOME_POSITION_ID {
+                    match self.home_position() {
+                        Some(m) => vec![m],
+                        None => return MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                    }
                 } else {
                     self.stream_message(id)
                 };
@@ -850,6 +910,13 @@ impl Service {
                 // Sent after the COMMAND_ACK, the order senders expect.
                 self.after_ack
                     .extend(msgs.into_iter().map(|m| (from.peer, m)));
+                Ok(())
+            }
+            MavCmd::MAV_CMD_GET_HOME_POSITION => {
+                let Some(m) = self.home_position() else {
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                };
+                self.after_ack.push((from.peer, m));
                 Ok(())
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
@@ -1098,7 +1165,7 @@ impl Service {
     fn mission_events(&mut self, events: Vec<MissionEvent>) {
         for e in events {
             match e {
-                MissionEvent::UploadComplete { items, .. } => self.validate_and_plan(items),
+                MissionEvent::UploadComplete { items, .. } => self.plan_upload(items, 0),
                 MissionEvent::MissionCleared { .. } => {
                     self.planned = None;
                     self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission cleared");
@@ -1111,23 +1178,110 @@ impl Service {
         }
     }
 
-    fn validate_and_plan(&mut self, items: Vec<MissionItem>) {
+    /// Plan an upload for the flight as it is now: in mission, from the
+    /// reference state a margin ahead (where the new plan will take over);
+    /// otherwise from the mission's own start in hover.
+    fn plan_upload(&mut self, items: Vec<MissionItem>, attempt: u32) {
+        let start = match (&self.reference, self.mode) {
+            (Some(r), FlightMode::Mission) if self.active.is_some() => {
+                let at = self.fc_time() + replan::margin(self.plan_wall_s, self.fc_rate, attempt);
+                PlanStart::InFlight {
+                    traj: r.traj.clone(),
+                    at,
+                    state: replan::state_at(&r.traj, at - r.offset),
+                }
+            }
+            _ => PlanStart::Hover,
+        };
+        let job = PlanJob {
+            items,
+            start,
+            attempt,
+        };
+        let home = match self.home.get() {
+            Some(h) => h,
+            None if home::needs_home(&job.items) => {
+                self.finish(Err((
+                    MavMissionResult::MAV_MISSION_DENIED,
+                    "mission refused: global frames need home, not known yet \
+                     (no global position from the FC; or give --home)"
+                        .into(),
+                )));
+                return;
+            }
+            // Local frames only: home is not used.
+            None => GeoPoint::DEFAULT_HOME,
+        };
         let vehicle = self.vehicle.clone();
-        let home = self.home;
         let cfg = PlannerConfig {
             mu_r: self.param("PLN_MU_R") as f64,
             mu_l: self.param("PLN_MU_L") as f64,
             degree: self.param("PLN_DEGREE") as usize,
             ..PlannerConfig::default()
         };
+        self.replan_pending = matches!(job.start, PlanStart::InFlight { .. });
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
-            let res = validate_and_plan(&vehicle, &items, home, &cfg);
-            let _ = tx.blocking_send(res);
+            let from = match &job.start {
+                PlanStart::Hover => None,
+                PlanStart::InFlight { state, .. } => Some(*state),
+            };
+            let res = validate_and_plan(&vehicle, &job.items, home, &cfg, from.as_ref());
+            let _ = tx.blocking_send(PlanDone { job, res });
         });
     }
 
-    fn on_planned(&mut self, res: PlanResult) {
+    fn on_planned(&mut self, done: PlanDone) {
+        let PlanDone { job, res } = done;
+        self.replan_pending = false;
+        if let Ok(p) = &res {
+            self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
+        }
+        // Does the result still fit the flight? A hover plan does unless a
+        // mission started meanwhile; an in-flight one only while the same
+        // reference is flown and its take-over time is still ahead.
+        let in_mission = self.mode == FlightMode::Mission && self.active.is_some();
+        let fits = match &job.start {
+            PlanStart::Hover => !in_mission,
+            PlanStart::InFlight { traj, at, .. } => {
+                in_mission
+                    && self
+                        .reference
+                        .as_ref()
+                        .is_some_and(|r| Arc::ptr_eq(&r.traj, traj))
+                    && self.fc_time() < *at
+            }
+        };
+        // A refusal stands whatever the flight does; a plan that no longer
+        // fits is made again for the flight as it is now.
+        if res.is_ok() && !fits {
+            if job.attempt + 1 < replan::MAX_ATTEMPTS {
+                tracing::info!("plan result too late for the flight, planning again");
+                self.plan_upload(job.items, job.attempt + 1);
+                return;
+            }
+            let res = Err((
+                MavMissionResult::MAV_MISSION_ERROR,
+                format!(
+                    "mission refused: not planned in time to take over (after {} tries)",
+                    replan::MAX_ATTEMPTS
+                ),
+            ));
+            self.finish(res);
+            return;
+        }
+        let takeover = match (&res, &job.start) {
+            (Ok(p), PlanStart::InFlight { at, .. }) => Some((p.clone(), *at)),
+            _ => None,
+        };
+        self.finish(res);
+        if let Some((p, at)) = takeover {
+            self.take_over(p, at);
+        }
+    }
+
+    /// Answer the upload (MISSION_ACK, STATUSTEXT) and hold its mission.
+    fn finish(&mut self, res: PlanResult) {
         let decision = res.as_ref().map(|_| ()).map_err(|e| e.clone());
         match self.mp.finish_upload(decision) {
             Ok(out) => {
@@ -1150,6 +1304,34 @@ impl Service {
             self.planned = Some(p);
             self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
         }
+    }
+
+    /// The plan `p` (t = 0 at FC time `at`, started from the reference state
+    /// there) takes over the mission being flown: the reference becomes
+    /// the old one up to `at`, then `p`'s.
+    fn take_over(&mut self, p: Arc<Planned>, at: f64) {
+        let Some(old) = self.reference.clone() else {
+            return;
+        };
+        let now = self.fc_time() - at;
+        let traj = replan::splice(&old.traj, at - old.offset, now, &p.plan.trajectory);
+        self.reference = Some(Reference {
+            traj: Arc::new(traj),
+            offset: at,
+            after: After::Hold,
+        });
+        if let Some(first) = p.plan.legs.first() {
+            if self.mp.set_current(first.item) {
+                let m = self.mp.mission_current();
+                self.to_gcs(&m);
+            }
+        }
+        self.active = Some(p);
+        self.next_leg = 0;
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("New mission takes over in {:.1} s", -now),
+        );
     }
 
     // ---- flight controller --------------------------------------------
@@ -1176,6 +1358,18 @@ impl Service {
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 self.fc.position = Some((p.clone(), Instant::now()));
+                let learnt = self.home.on_local(p);
+                self.home_learnt(learnt);
+            }
+            MavMessage::HOME_POSITION(h) => {
+                let learnt = self.home.on_home_position(h);
+                self.home_learnt(learnt);
+                self.forward_to_gcs(&ev.raw);
+            }
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                let learnt = self.home.on_global(g);
+                self.home_learnt(learnt);
+                self.forward_rate_limited(msg, &ev.raw);
             }
             MavMessage::NAMED_VALUE_FLOAT(n) if &n.name[..7] == b"ARM_LEN" => {
                 let l = n.value as f64;
@@ -1191,6 +1385,7 @@ impl Service {
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), Instant::now()));
                 self.filter_step(a);
+                self.track_fc_clock(a.time_boot_ms);
                 if self.fc.stale_reported {
                     self.fc.stale_reported = false;
                     if self.mode.flying() {
@@ -1208,21 +1403,68 @@ impl Service {
                 }
             }
             MavMessage::STATUSTEXT(_) | MavMessage::COMMAND_ACK(_) => self.forward_to_gcs(&ev.raw),
-            other => {
-                // FC streams are passed on at most at the telemetry rate (a
-                // lockstep SITL runs many times faster than real time).
-                let id = mavlink::Message::message_id(other);
-                let min = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
-                let now = Instant::now();
-                if self
-                    .forwarded
-                    .get(&id)
-                    .is_none_or(|at| now.duration_since(*at) >= min)
-                {
-                    self.forwarded.insert(id, now);
-                    self.forward_to_gcs(&ev.raw);
+            other => self.forward_rate_limited(other, &ev.raw),
+        }
+    }
+
+    /// FC streams are passed on at most at the telemetry rate (a lockstep
+    /// SITL runs many times faster than real time).
+    fn forward_rate_limited(&mut self, msg: &MavMessage, raw: &[u8]) {
+        let id = mavlink::Message::message_id(msg);
+        let min = Duration::from_secs_f32(1.0 / self.param("TEL_RATE_HZ"));
+        let now = Instant::now();
+        if self
+            .forwarded
+            .get(&id)
+            .is_none_or(|at| now.duration_since(*at) >= min)
+        {
+            self.forwarded.insert(id, now);
+            self.forward_to_gcs(raw);
+        }
+    }
+
+    /// Tell the ground stations about a home learnt from the FC.
+    fn home_learnt(&mut self, learnt: Option<GeoPoint>) {
+        let Some(h) = learnt else { return };
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!(
+                "Home from the FC: {:.7}, {:.7}, {:.1} m",
+                h.lat, h.lon, h.alt
+            ),
+        );
+        if let Some(m) = self.home_position() {
+            self.to_gcs(&m);
+        }
+    }
+
+    /// HOME_POSITION for the ground stations: home is the local NED origin.
+    fn home_position(&self) -> Option<MavMessage> {
+        let h = self.home.get()?;
+        Some(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: (h.lat * 1e7).round() as i32,
+            longitude: (h.lon * 1e7).round() as i32,
+            altitude: (h.alt * 1e3).round() as i32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            time_usec: self.now().as_micros() as u64,
+            ..Default::default()
+        }))
+    }
+
+    /// Measure how fast FC time runs against the wall clock.
+    fn track_fc_clock(&mut self, time_boot_ms: u32) {
+        let (t, now) = (time_boot_ms as f64 / 1000.0, Instant::now());
+        match self.fc_clock {
+            Some((t0, w0)) if now.duration_since(w0) >= Duration::from_secs(1) => {
+                let rate = (t - t0) / now.duration_since(w0).as_secs_f64();
+                if rate.is_finite() && rate > 0.0 {
+                    self.fc_rate = rate;
                 }
+                self.fc_clock = Some((t, now));
             }
+            Some((t0, _)) if t < t0 => self.fc_clock = Some((t, now)),
+            Some(_) => {}
+            None => self.fc_clock = Some((t, now)),
         }
     }
 
@@ -1427,7 +1669,7 @@ impl Service {
                         self.to_gcs(&m);
                     }
                 }
-                if tr >= r.traj.end_time() + SETTLE_S {
+                if tr >= r.traj.end_time() + SETTLE_S && !self.replan_pending {
                     use crate::mission::Ending;
                     match p.mission.ending {
                         Ending::Hover => {
@@ -1502,6 +1744,7 @@ fn validate_and_plan(
     items: &[MissionItem],
     home: GeoPoint,
     cfg: &PlannerConfig,
+    in_flight: Option<&StartState>,
 ) -> PlanResult {
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
@@ -1509,7 +1752,17 @@ fn validate_and_plan(
                 .unwrap_or(MavMissionResult::MAV_MISSION_ERROR);
             (code, format!("mission refused: {}", e.short()))
         })?;
-    let start = StartState::hover(mission.start, vehicle.arm.nominal);
+    // In flight the new mission is flown from where the reference will be
+    // at the take-over, straight to its first waypoint (its take-off, if
+    // any, is not flown again).
+    let mut mission = mission;
+    let start = match in_flight {
+        Some(s) => {
+            mission.start = s.pos;
+            *s
+        }
+        None => StartState::hover(mission.start, vehicle.arm.nominal),
+    };
     let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
         let code = match e {
             PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
