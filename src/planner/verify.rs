@@ -7,7 +7,7 @@ use super::error::{Limit, Violation};
 use super::qp::Setup;
 use super::{CorridorReport, FeasibilityReport};
 use crate::planner::Trajectory;
-use morphlink_vehicle::{FlatOutput, FlatState};
+use morphlink_vehicle::{FlatInputs, FlatOutput};
 use nalgebra::Vector3;
 
 /// A segment in the power basis of s, with derivative tables up to
@@ -178,6 +178,11 @@ pub(crate) fn verify(
     // point beyond the flatness map's own.
     let mut min_cos_tilt = f64::INFINITY;
     let cos_tilt_max = tilt_max.cos();
+    // Squared motor speed range seen, and the squared bounds with a relative
+    // 1e-9 slack so that √ is taken at every point that may breach.
+    let (mut w2_lo, mut w2_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let w_max_sq_near = w_max * w_max * (1.0 - 1e-9);
+    let w_min_sq_near = w_min * w_min * (1.0 + 1e-9);
     for &t in &times {
         while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
             seg += 1;
@@ -238,10 +243,11 @@ pub(crate) fn verify(
         }
         f = f.max(arm[1].abs() / v.arm.rate_max);
 
-        // Attitude, thrust and motors through the flatness map.
-        match FlatState::from_flat(v, &flat) {
+        // Attitude, thrust and motors through the flatness map's inputs
+        // (no Euler angles: tilt is read as its cosine).
+        match FlatInputs::from_flat(v, &flat) {
             Ok(st) => {
-                let c = st.rotation[(2, 2)].clamp(-1.0, 1.0);
+                let c = st.cos_tilt.clamp(-1.0, 1.0);
                 min_cos_tilt = min_cos_tilt.min(c);
                 if c < cos_tilt_max {
                     let tilt = st.tilt();
@@ -268,17 +274,25 @@ pub(crate) fn verify(
                 } else {
                     (mg - th) / (mg - t_min)
                 });
-                for (w2, w) in st.motor_w2.iter().zip(st.motor_speed.iter()) {
-                    // Below zero there is no speed: report it as 0 rad/s.
-                    let w = if w.is_nan() { 0.0 } else { *w };
-                    rep.motor_speed_range.0 = rep.motor_speed_range.0.min(w);
-                    rep.motor_speed_range.1 = rep.motor_speed_range.1.max(w);
-                    if w > w_max {
-                        note(leg, Limit::MotorSpeed, w, w_max, t);
-                    } else if w < w_min {
-                        note(leg, Limit::MotorSpeed, w, w_min, t);
+                for &w2 in st.motor_w2.iter() {
+                    // Below zero (or NaN) there is no speed: 0 rad/s. The
+                    // range is kept squared (√ is monotone: the same figures)
+                    // and √ taken only near a bound.
+                    let w2c = if w2 >= 0.0 { w2 } else { 0.0 };
+                    w2_lo = w2_lo.min(w2c);
+                    w2_hi = w2_hi.max(w2c);
+                    if w2c > w_max_sq_near {
+                        let w = w2c.sqrt();
+                        if w > w_max {
+                            note(leg, Limit::MotorSpeed, w, w_max, t);
+                        }
+                    } else if w2c < w_min_sq_near {
+                        let w = w2c.sqrt();
+                        if w < w_min {
+                            note(leg, Limit::MotorSpeed, w, w_min, t);
+                        }
                     }
-                    f2 = f2.max(if *w2 >= w2_hover {
+                    f2 = f2.max(if w2 >= w2_hover {
                         (w2 - w2_hover) / (w2_max - w2_hover)
                     } else {
                         (w2_hover - w2) / (w2_hover - w2_min)
@@ -312,6 +326,9 @@ pub(crate) fn verify(
             }
         }
         factor[leg] = factor[leg].max(f).max(f2.sqrt());
+    }
+    if w2_lo <= w2_hi {
+        rep.motor_speed_range = (w2_lo.sqrt(), w2_hi.sqrt());
     }
     if min_cos_tilt.is_finite() {
         rep.max_tilt = rep.max_tilt.max(min_cos_tilt.acos());

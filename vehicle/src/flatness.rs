@@ -153,6 +153,121 @@ impl FlatState {
     }
 }
 
+/// The inputs a flat output needs (thrust, torques, motor speeds) with the
+/// tilt as its cosine: what a limit check on a dense time grid reads,
+/// computed without Euler angles. [`FlatState::from_flat`] goes through
+/// atan2/asin and back through sin/cos of those angles; here the same
+/// sines and cosines are read off the rotation's last row, so the results
+/// agree with it to rounding (tested) at a fraction of the cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlatInputs {
+    /// cos(tilt) = R₃₃, the down component of the body z axis.
+    pub cos_tilt: f64,
+    /// Body rates p, q, r, rad/s.
+    pub body_rate: Vector3<f64>,
+    /// Body angular acceleration, rad/s².
+    pub body_accel: Vector3<f64>,
+    /// Total thrust, N.
+    pub thrust: f64,
+    /// Body torques τx, τy, τz (incl. İ(l)·ω), N·m.
+    pub torque: Vector3<f64>,
+    /// Squared motor speeds from B(l)⁻¹, unsaturated, (rad/s)².
+    pub motor_w2: Vector4<f64>,
+}
+
+impl FlatInputs {
+    /// The inputs `FlatState::from_flat(v, f)` would give, with the same
+    /// errors on the same inputs.
+    pub fn from_flat(v: &Vehicle, f: &FlatOutput) -> Result<Self, FlatnessError> {
+        let finite = f.pos.iter().all(|x| x.iter().all(|c| c.is_finite()))
+            && f.yaw.iter().chain(f.arm.iter()).all(|c| c.is_finite());
+        if !finite {
+            return Err(FlatnessError::NotFinite);
+        }
+        let [_, _, acc, jerk, snap] = f.pos;
+        let [psi, psi_d, psi_dd] = f.yaw;
+        let [l, l_d, _] = f.arm;
+
+        let u = v.body.gravity * frames::down() - acc;
+        let u_d = -jerk;
+        let u_dd = -snap;
+        let s = u.norm();
+        if s < 1e-9 {
+            return Err(FlatnessError::FreeFall);
+        }
+        let z = u / s;
+        let s_d = u_d.dot(&z);
+        let z_d = (u_d - s_d * z) / s;
+        let z_dd = (u_dd - (u_dd.dot(&z) + u_d.dot(&z_d)) * z - 2.0 * s_d * z_d) / s;
+
+        // ψ = 0 (what the planner flies) needs no libm call.
+        let (s_psi, c_psi) = if psi == 0.0 {
+            (0.0, 1.0)
+        } else {
+            psi.sin_cos()
+        };
+        let y_c = Vector3::new(-s_psi, c_psi, 0.0);
+        let xc = y_c.cross(&z);
+        let n = xc.norm();
+        if n < 1e-9 {
+            return Err(FlatnessError::Sideways);
+        }
+        let x = xc / n;
+        let y = z.cross(&x);
+
+        // ZYX: R₃₁ = −sin θ, R₃₂ = cos θ·sin φ, R₃₃ = cos θ·cos φ with
+        // cos θ ≥ 0 (θ from asin), i.e. what sin/cos of atan2 and asin give.
+        let sp = -x.z.clamp(-1.0, 1.0);
+        let cp = (y.z * y.z + z.z * z.z).sqrt();
+        let (sr, cr) = if cp > 0.0 {
+            (y.z / cp, z.z / cp)
+        } else {
+            // atan2(0, 0) = 0.
+            (0.0, 1.0)
+        };
+
+        let p = -z_d.dot(&y);
+        let q = z_d.dot(&x);
+        let r = (psi_d * cp - q * sr) / cr;
+        let omega_b = Vector3::new(p, q, r);
+        let omega_w = x * p + y * q + z * r;
+
+        let k = z_dd - omega_w.cross(&z_d);
+        let p_d = -k.dot(&y);
+        let q_d = k.dot(&x);
+        let roll_d = p + (q * sr + r * cr) * sp / cp;
+        let pitch_d = q * cr - r * sr;
+        let r_d = ((psi_dd * cp - psi_d * sp * pitch_d - q_d * sr - q * cr * roll_d) * cr
+            + (psi_d * cp - q * sr) * sr * roll_d)
+            / (cr * cr);
+        let omega_d = Vector3::new(p_d, q_d, r_d);
+
+        let inertia = v.inertia_diag(l);
+        let inertia_d = v.inertia_rate_diag(l, l_d);
+        let i_omega = inertia.component_mul(&omega_b);
+        let torque = inertia.component_mul(&omega_d)
+            + inertia_d.component_mul(&omega_b)
+            + omega_b.cross(&i_omega);
+        let thrust = v.body.mass * s;
+        let motor_w2 = v
+            .effectiveness(l)
+            .inverse(&Vector4::new(thrust, torque.x, torque.y, torque.z));
+        Ok(Self {
+            cos_tilt: z.z,
+            body_rate: omega_b,
+            body_accel: omega_d,
+            thrust,
+            torque,
+            motor_w2,
+        })
+    }
+
+    /// Tilt from vertical, rad (as [`FlatState::tilt`]).
+    pub fn tilt(&self) -> f64 {
+        self.cos_tilt.clamp(-1.0, 1.0).acos()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,5 +395,56 @@ mod tests {
         assert_eq!(FlatState::from_flat(&v, &f), Err(FlatnessError::FreeFall));
         f.pos[2] = Vector3::new(f64::NAN, 0.0, 0.0);
         assert_eq!(FlatState::from_flat(&v, &f), Err(FlatnessError::NotFinite));
+    }
+
+    #[test]
+    fn flat_inputs_agree_with_the_full_flat_state() {
+        let v = Vehicle::paper();
+        let close = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-12 * scale.max(1.0);
+        let mut checked = 0;
+        for j in 0..400 {
+            let t = j as f64 * 0.0371;
+            let mut f = flat_at(t);
+            // Half of the points at ψ = 0 (the planner's heading) with its
+            // rates, the other half with a turning heading.
+            if j % 2 == 0 {
+                f.yaw = [0.0, 0.0, 0.0];
+            }
+            let (full, fast) = (FlatState::from_flat(&v, &f), FlatInputs::from_flat(&v, &f));
+            let (Ok(full), Ok(fast)) = (full, fast) else {
+                assert_eq!(full.err(), fast.err());
+                continue;
+            };
+            checked += 1;
+            assert_eq!(fast.cos_tilt, full.rotation[(2, 2)]);
+            assert_eq!(fast.tilt(), full.tilt());
+            assert_eq!(fast.thrust, full.thrust);
+            for i in 0..3 {
+                assert!(close(
+                    fast.body_rate[i],
+                    full.body_rate[i],
+                    full.body_rate.norm()
+                ));
+                assert!(close(
+                    fast.body_accel[i],
+                    full.body_accel[i],
+                    full.body_accel.norm()
+                ));
+                assert!(close(fast.torque[i], full.torque[i], full.torque.norm()));
+            }
+            for i in 0..4 {
+                assert!(close(
+                    fast.motor_w2[i],
+                    full.motor_w2[i],
+                    full.motor_w2.norm()
+                ));
+            }
+        }
+        assert!(checked > 350);
+        let mut f = FlatOutput::default();
+        f.pos[2] = Vector3::new(0.0, 0.0, 9.81);
+        assert_eq!(FlatInputs::from_flat(&v, &f), Err(FlatnessError::FreeFall));
+        f.pos[2] = Vector3::new(f64::NAN, 0.0, 0.0);
+        assert_eq!(FlatInputs::from_flat(&v, &f), Err(FlatnessError::NotFinite));
     }
 }

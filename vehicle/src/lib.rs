@@ -31,6 +31,6 @@ pub mod servo;
 
 pub use actuator::ActuatorScaling;
 pub use effectiveness::{Allocation, Effectiveness};
-pub use flatness::{FlatOutput, FlatState};
+pub use flatness::{FlatInputs, FlatOutput, FlatState};
 pub use params::{Vehicle, VehicleError};
 pub use servo::ArmServo;
