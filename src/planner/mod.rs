@@ -239,14 +239,14 @@ fn fixed_timing(setup: &Setup, durations: &[f64]) -> Result<Plan, PlanError> {
             })
         }
     };
-    match evaluate(setup, durations, kinematic, &mut counts) {
+    match evaluate(setup, durations, kinematic, false, &mut counts) {
         Ok((plan, _)) => refuse(plan),
         Err(e @ SolveError::Infeasible { .. }) if kinematic => {
             // No trajectory keeps the velocity/acceleration bounds (with the
             // rest) in this time: say what the plan without them would
             // need instead, or why even that has no solution.
             let err = to_plan_error(setup, e);
-            match evaluate(setup, durations, false, &mut counts) {
+            match evaluate(setup, durations, false, false, &mut counts) {
                 Ok((plan, _)) => refuse(plan).and(Err(err)),
                 Err(e) => Err(to_plan_error(setup, e)),
             }
@@ -263,11 +263,13 @@ pub(crate) struct Counts {
 }
 
 /// Solve, build the trajectory and verify it; also returns, per leg, the
-/// factor by which it would have to be slowed to meet its tightest limit.
+/// factor by which it would have to be slowed to meet its tightest limit
+/// (with `factors`, else zeros).
 pub(crate) fn evaluate(
     setup: &Setup,
     durations: &[f64],
     kinematic: bool,
+    factors: bool,
     counts: &mut Counts,
 ) -> Result<(Plan, Vec<f64>), SolveError> {
     let sol = match qp::solve(setup, durations, kinematic) {
@@ -286,7 +288,13 @@ pub(crate) fn evaluate(
     counts.solves += sol.solves;
     counts.solve_ms += sol.solve_ms;
     let (trajectory, legs, leg_of_segment) = build(setup, durations, &sol.control);
-    let ver = verify::verify(setup, &trajectory, &leg_of_segment, setup.cfg.verify_step);
+    let ver = verify::verify(
+        setup,
+        &trajectory,
+        &leg_of_segment,
+        setup.cfg.verify_step,
+        factors,
+    );
     let plan = Plan {
         trajectory,
         legs,

@@ -150,7 +150,7 @@ fn confirm(
 ) -> Result<Plan, PlanError> {
     let mut reason = String::new();
     for _ in 0..8 {
-        match evaluate(fine, &t, true, counts) {
+        match evaluate(fine, &t, true, false, counts) {
             Ok((mut p, _)) if p.report.violations.is_empty() => {
                 p.stats.qp_solves = counts.solves;
                 p.stats.solve_time_ms = counts.solve_ms;
@@ -202,7 +202,7 @@ impl Search<'_, '_> {
     /// A plan for `t` that breaks no limit at all, if there is one.
     fn feasible(&mut self, t: &[f64]) -> Option<(Plan, Vec<f64>)> {
         self.evaluations += 1;
-        match evaluate(self.setup, t, true, &mut self.counts) {
+        match evaluate(self.setup, t, true, true, &mut self.counts) {
             Ok((plan, factor)) => {
                 if plan.report.violations.is_empty() {
                     Some((plan, factor))
@@ -223,7 +223,7 @@ impl Search<'_, '_> {
         let last = self.last.take().and_then(|p| {
             // Report on the configured grid.
             let t: Vec<f64> = p.legs.iter().map(|l| l.t_end - l.t_start).collect();
-            evaluate(fine, &t, true, &mut self.counts)
+            evaluate(fine, &t, true, false, &mut self.counts)
                 .ok()
                 .map(|(p, _)| p)
         });

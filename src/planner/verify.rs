@@ -93,11 +93,14 @@ pub(crate) struct Verification {
 }
 
 /// Verify `traj`, whose segment `k` belongs to leg `leg_of_segment[k]`.
+/// The slow-down factors are only worked out with `factors` (the time
+/// allocation needs them; fixed timing does not): zeros otherwise.
 pub(crate) fn verify(
     setup: &Setup,
     traj: &Trajectory,
     leg_of_segment: &[usize],
     step: f64,
+    factors: bool,
 ) -> Verification {
     let v = setup.vehicle;
     let nl = setup.legs.len();
@@ -217,15 +220,19 @@ pub(crate) fn verify(
             if acc > amax[a] * (1.0 + 1e-6) {
                 note(leg, Limit::Acceleration, acc, amax[a], t);
             }
-            f = f.max(vel / vb);
-            f2 = f2.max(acc / amax[a]);
+            if factors {
+                f = f.max(vel / vb);
+                f2 = f2.max(acc / amax[a]);
+            }
         }
         if let Some(sp) = g.speed {
             let along = pos[1].dot(&g.dir).abs();
             if along > sp * (1.0 + 1e-6) {
                 note(leg, Limit::Velocity, along, sp, t);
             }
-            f = f.max(along / sp);
+            if factors {
+                f = f.max(along / sp);
+            }
         }
 
         // Arm.
@@ -241,7 +248,9 @@ pub(crate) fn verify(
         if arm[1].abs() > v.arm.rate_max * (1.0 + 1e-6) {
             note(leg, Limit::ArmRate, arm[1].abs(), v.arm.rate_max, t);
         }
-        f = f.max(arm[1].abs() / v.arm.rate_max);
+        if factors {
+            f = f.max(arm[1].abs() / v.arm.rate_max);
+        }
 
         // Attitude, thrust and motors through the flatness map's inputs
         // (no Euler angles: tilt is read as its cosine).
@@ -255,7 +264,8 @@ pub(crate) fn verify(
                         note(leg, Limit::Tilt, tilt, tilt_max, t);
                     }
                 }
-                if c > 0.0 {
+                if !factors {
+                } else if c > 0.0 {
                     // tan(tilt) from its cosine.
                     f2 = f2.max((1.0 - c * c).sqrt() / c / tan_tilt_max);
                 } else {
@@ -269,11 +279,13 @@ pub(crate) fn verify(
                 } else if th < t_min {
                     note(leg, Limit::Thrust, th, t_min, t);
                 }
-                f2 = f2.max(if th >= mg {
-                    (th - mg) / (t_max - mg)
-                } else {
-                    (mg - th) / (mg - t_min)
-                });
+                if factors {
+                    f2 = f2.max(if th >= mg {
+                        (th - mg) / (t_max - mg)
+                    } else {
+                        (mg - th) / (mg - t_min)
+                    });
+                }
                 for &w2 in st.motor_w2.iter() {
                     // Below zero (or NaN) there is no speed: 0 rad/s. The
                     // range is kept squared (√ is monotone: the same figures)
@@ -292,11 +304,13 @@ pub(crate) fn verify(
                             note(leg, Limit::MotorSpeed, w, w_min, t);
                         }
                     }
-                    f2 = f2.max(if w2 >= w2_hover {
-                        (w2 - w2_hover) / (w2_max - w2_hover)
-                    } else {
-                        (w2_hover - w2) / (w2_hover - w2_min)
-                    });
+                    if factors {
+                        f2 = f2.max(if w2 >= w2_hover {
+                            (w2 - w2_hover) / (w2_max - w2_hover)
+                        } else {
+                            (w2_hover - w2) / (w2_hover - w2_min)
+                        });
+                    }
                 }
             }
             Err(_) => {
@@ -325,7 +339,9 @@ pub(crate) fn verify(
                 }
             }
         }
-        factor[leg] = factor[leg].max(f).max(f2.sqrt());
+        if factors {
+            factor[leg] = factor[leg].max(f).max(f2.sqrt());
+        }
     }
     if w2_lo <= w2_hi {
         rep.motor_speed_range = (w2_lo.sqrt(), w2_hi.sqrt());
