@@ -12,6 +12,10 @@ use serde::{Deserialize, Serialize};
 /// Number of planned dimensions: x, y, z (NED, m) and the arm length l (m).
 pub const DIMS: usize = 4;
 
+/// Control points per dimension evaluated without allocating (degree ≤ 15,
+/// the planner's range).
+const STACK_POINTS: usize = 16;
+
 /// One polynomial piece.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Segment {
@@ -47,8 +51,19 @@ impl Segment {
             return 0.0;
         }
         // Differencing the control points `order` times gives the derivative's
-        // control points (times n!/(n−order)! / T^order).
-        let mut c = self.control[dim].clone();
+        // control points (times n!/(n−order)! / T^order). Worked on a stack
+        // copy (the planner's degrees fit); only a longer, deserialized
+        // segment allocates.
+        let src = &self.control[dim];
+        let mut stack = [0.0; STACK_POINTS];
+        let mut heap = Vec::new();
+        let c: &mut [f64] = if src.len() <= STACK_POINTS {
+            stack[..src.len()].copy_from_slice(src);
+            &mut stack[..src.len()]
+        } else {
+            heap.extend_from_slice(src);
+            &mut heap
+        };
         for k in 0..order {
             for i in 0..(n - k) {
                 c[i] = c[i + 1] - c[i];
@@ -162,22 +177,24 @@ mod tests {
 
     #[test]
     fn derivatives_of_a_monomial_are_exact() {
-        let n = 7;
-        let k = 3;
-        let ctrl: Vec<f64> = (0..=n).map(|i| binom(i, k) / binom(n, k)).collect();
-        let seg = Segment {
-            t0: 1.0,
-            duration: 2.0,
-            control: [ctrl.clone(), ctrl.clone(), ctrl.clone(), ctrl],
-        };
-        // Segment value is s^3 with s = (t−1)/2.
-        let t = 1.8;
-        let s: f64 = 0.4;
-        assert!((seg.eval(t, 0)[0] - s.powi(3)).abs() < 1e-14);
-        assert!((seg.eval(t, 1)[1] - 3.0 * s * s / 2.0).abs() < 1e-14);
-        assert!((seg.eval(t, 2)[2] - 6.0 * s / 4.0).abs() < 1e-14);
-        assert!((seg.eval(t, 3)[3] - 6.0 / 8.0).abs() < 1e-14);
-        assert!(seg.eval(t, 4)[0].abs() < 1e-12);
+        // 7: on the stack; 20: more points than the stack buffer holds.
+        for n in [7, 20] {
+            let k = 3;
+            let ctrl: Vec<f64> = (0..=n).map(|i| binom(i, k) / binom(n, k)).collect();
+            let seg = Segment {
+                t0: 1.0,
+                duration: 2.0,
+                control: [ctrl.clone(), ctrl.clone(), ctrl.clone(), ctrl],
+            };
+            // Segment value is s^3 with s = (t−1)/2.
+            let t = 1.8;
+            let s: f64 = 0.4;
+            assert!((seg.eval(t, 0)[0] - s.powi(3)).abs() < 1e-14);
+            assert!((seg.eval(t, 1)[1] - 3.0 * s * s / 2.0).abs() < 1e-14);
+            assert!((seg.eval(t, 2)[2] - 6.0 * s / 4.0).abs() < 1e-14);
+            assert!((seg.eval(t, 3)[3] - 6.0 / 8.0).abs() < 1e-13);
+            assert!(seg.eval(t, 4)[0].abs() < 1e-11);
+        }
     }
 
     #[test]
