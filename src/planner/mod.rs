@@ -19,6 +19,7 @@
 //! trajectory flies ψ = 0 as the seed does.
 
 pub mod bernstein;
+mod eliminate;
 pub mod error;
 mod qp;
 mod timing;
@@ -575,6 +576,94 @@ mod regression {
         };
         let p = plan(&v, &s, &legs, &cfg).unwrap();
         assert_eq!(p.report.corridors[0].violations, 0);
+    }
+
+    /// Large enough for the equalities to be eliminated: the same plan as
+    /// the full QP (which `export_qp` solves), to solver tolerance, with the
+    /// waypoints met exactly.
+    #[test]
+    fn eliminated_equalities_give_the_full_problems_plan() {
+        let v = Vehicle::paper();
+        let s = StartState::hover(Vector3::new(0.0, 0.0, -3.0), 0.18);
+        let legs = zigzag(30);
+        let cfg = PlannerConfig {
+            ignore_dynamics: true,
+            ..PlannerConfig::default()
+        };
+        assert!(30 * 4 * (cfg.degree + 1) >= qp::ELIMINATE_FROM_VARS);
+        let reduced = plan(&v, &s, &legs, &cfg).unwrap();
+        let full = plan(
+            &v,
+            &s,
+            &legs,
+            &PlannerConfig {
+                export_qp: true,
+                ..cfg.clone()
+            },
+        )
+        .unwrap();
+        // On the full QP: the reduced solution is feasible and at least as
+        // good (the arm's ∫l̈² is a small part of the cost, so the full
+        // solve's arm is only resolved to a few mm; the position to µm).
+        let qp = full.qp.as_ref().unwrap();
+        let x: Vec<f64> = reduced
+            .trajectory
+            .segments
+            .iter()
+            .flat_map(|s| s.control.iter().flatten().copied())
+            .collect();
+        assert_eq!(x.len(), qp.n);
+        assert!(qp.max_violation(&x) < 1e-9, "{}", qp.max_violation(&x));
+        let (jr, jf) = (qp.objective(&x), qp.objective(&qp.x));
+        assert!(jr <= jf * (1.0 + 1e-7), "cost {jr} vs {jf}");
+        let (tr, tf) = (&reduced.trajectory, &full.trajectory);
+        let mut worst = [0.0f64; 4];
+        let mut t = 0.0;
+        while t <= tr.end_time() {
+            let (a, b) = (tr.eval(t, 0), tf.eval(t, 0));
+            for d in 0..4 {
+                worst[d] = worst[d].max((a[d] - b[d]).abs());
+            }
+            t += 0.01;
+        }
+        assert!(worst[..3].iter().all(|&w| w < 1e-4), "position {worst:?}");
+        assert!(worst[3] < 0.02, "arm {worst:?}");
+        for (i, l) in reduced.legs.iter().enumerate() {
+            let end = tr.position(l.t_end);
+            assert!((end - legs[i].to).norm() < 1e-9, "waypoint {i}: {end}");
+        }
+        let (cr, cf) = (
+            reduced.min_clearance().unwrap(),
+            full.min_clearance().unwrap(),
+        );
+        assert!((cr - cf).abs() < 1e-3, "clearance {cr} vs {cf}");
+        assert!(reduced.report.corridors.iter().all(|c| c.violations == 0));
+    }
+
+    fn zigzag(n: usize) -> Vec<Leg> {
+        (0..n)
+            .map(|k| {
+                let k_f = k as f64;
+                Leg {
+                    item: k as u16 + 1,
+                    to: Vector3::new(
+                        3.0 * k_f.cos() + 0.5 * k_f,
+                        2.5 * (1.3 * k_f).sin(),
+                        -3.0 - (0.7 * k_f).sin(),
+                    ),
+                    hold: 0.0,
+                    yaw: None,
+                    corridor: (k % 5 == 2).then_some(Corridor {
+                        half_width: 0.25,
+                        physical_half_width: 0.3,
+                        samples: 0,
+                    }),
+                    duration: Some(2.5),
+                    arm_at_end: None,
+                    speed: None,
+                }
+            })
+            .collect()
     }
 
     /// A long zig-zag (the benchmark's mission): once a numerical failure.

@@ -5,6 +5,7 @@
 //! so a solution that keeps them keeps the bound for every t.
 
 use super::bernstein::{basis, derivative_energy, endpoint_derivative, falling};
+use super::eliminate::{csc_from_triplets, Elimination};
 use super::error::Limit;
 use super::verify::PolySeg;
 use super::{CorridorMode, PlannerConfig, StartState};
@@ -28,6 +29,12 @@ const RATE_MARGIN: f64 = 1e-6;
 const CHECK_TOL: f64 = 1e-10;
 /// Rounds of "solve, check, add" before every candidate row goes in at once.
 const MAX_ROUNDS: usize = 12;
+/// Eliminate the equalities from this many control points on (≈ 20 legs of
+/// degree 11). Below it the extra unconstrained solve and the projections
+/// cost about what the smaller KKT system saves (paper mission, 5 legs:
+/// −3 % instructions at degree 7, but automatic timing needed more solves),
+/// and small plans keep exactly the solution they had.
+pub(crate) const ELIMINATE_FROM_VARS: usize = 1000;
 
 /// One leg with everything the QP needs, validated.
 #[derive(Debug, Clone)]
@@ -87,9 +94,9 @@ impl Setup<'_> {
 
 /// A sparse linear row aᵀx (≤ or =) rhs.
 #[derive(Debug, Clone)]
-struct Row {
-    entries: Vec<(usize, f64)>,
-    rhs: f64,
+pub(crate) struct Row {
+    pub entries: Vec<(usize, f64)>,
+    pub rhs: f64,
 }
 
 impl Row {
@@ -155,6 +162,31 @@ pub(crate) fn solve(
         .collect();
     let p = hessian(setup, durations);
     let q = vec![0.0; setup.n_vars()];
+    // The equalities eliminated by construction (see `eliminate`), unless
+    // the plan is small, the full QP is to be exported or the elimination
+    // declines.
+    let reduced = if setup.cfg.export_qp || setup.n_vars() < ELIMINATE_FROM_VARS {
+        None
+    } else {
+        Elimination::new(setup.n_vars(), &eqs).and_then(|mut e| {
+            // Measure z from the equality-only optimum: the solver's gap
+            // tolerance then applies to what the inequalities cost on top
+            // of it. (Measured from an arbitrary point, the cost there
+            // dwarfs the optimum's and the small arm term ∫l̈² is lost in
+            // the tolerance.) Straight lines first, only to keep that
+            // unconstrained solve well scaled.
+            e.recenter(&straight_lines(setup));
+            let (pz, qz) = e.project_cost(&p, &q, setup.np1());
+            let none = CscMatrix::new(0, e.n_free, vec![0; e.n_free + 1], vec![], vec![]);
+            let (status, sol) = clarabel_solve(&pz, &qz, &none, &[], &[])?;
+            if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                return None;
+            }
+            e.recenter(&e.expand(&sol.x));
+            let (pz, qz) = e.project_cost(&p, &q, setup.np1());
+            Some(Reduced { e, p: pz, q: qz })
+        })
+    };
     let mut solves = 0;
     let mut solve_ms = 0.0;
     let mut round = 0;
@@ -168,7 +200,14 @@ pub(crate) fn solve(
             .zip(&active)
             .filter_map(|(c, &a)| a.then_some(c))
             .collect();
-        let out = solve_once(setup, &p, &q, &eqs, &rows);
+        let out = match &reduced {
+            Some(r) => match solve_reduced(r, eqs.len(), &rows) {
+                Some(out) => out,
+                // A numerical failure on the reduced problem: the full one.
+                None => solve_once(setup, &p, &q, &eqs, &rows),
+            },
+            None => solve_once(setup, &p, &q, &eqs, &rows),
+        };
         solves += 1;
         solve_ms += out.solve_ms;
         let x = match out.status {
@@ -276,22 +315,81 @@ impl SolveOutput {
     }
 }
 
-fn solve_once(
-    setup: &Setup,
-    p: &CscMatrix<f64>,
-    q: &[f64],
-    eqs: &[Row],
-    ineqs: &[&Ineq],
-) -> SolveOutput {
-    let n = setup.n_vars();
-    let rows = eqs.iter().chain(ineqs.iter().map(|c| &c.row));
-    let (a, b) = to_csc(n, rows);
-    let cones: Vec<SupportedConeT<f64>> = if ineqs.is_empty() {
-        vec![ZeroConeT(eqs.len())]
+/// Control points on each leg's straight line from → to, the arm at its
+/// start length: a reference close enough to any plan in scale.
+fn straight_lines(setup: &Setup) -> Vec<f64> {
+    let n = setup.degree;
+    let mut x = vec![0.0; setup.n_vars()];
+    for (i, g) in setup.legs.iter().enumerate() {
+        for k in 0..=n {
+            let s = k as f64 / n as f64;
+            for d in 0..3 {
+                x[setup.var(i, d, k)] = g.from[d] + s * (g.to[d] - g.from[d]);
+            }
+            x[setup.var(i, 3, k)] = setup.start.arm;
+        }
+    }
+    x
+}
+
+/// The QP with its equalities eliminated.
+struct Reduced {
+    e: Elimination,
+    p: CscMatrix<f64>,
+    q: Vec<f64>,
+}
+
+/// Solve over the free control points only; `None` on a numerical failure
+/// (after the same retries as the full problem). The output is in the full
+/// problem's terms: x for every control point, duals with zeros in place of
+/// the `n_eq` eliminated equalities.
+fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq]) -> Option<SolveOutput> {
+    let rows: Vec<Row> = ineqs.iter().map(|c| r.e.project_row(&c.row)).collect();
+    let (a, b) = to_csc(r.e.n_free, rows.iter());
+    let cones: Vec<SupportedConeT<f64>> = if rows.is_empty() {
+        vec![]
     } else {
-        vec![ZeroConeT(eqs.len()), NonnegativeConeT(ineqs.len())]
+        vec![NonnegativeConeT(rows.len())]
     };
     let t = Instant::now();
+    let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones)?;
+    if is_numerical_failure(status) {
+        return None;
+    }
+    let mut z = vec![0.0; n_eq];
+    z.extend_from_slice(&sol.z);
+    Some(SolveOutput {
+        status,
+        x: r.e.expand(&sol.x),
+        z,
+        solve_ms: t.elapsed().as_secs_f64() * 1e3,
+        problem: None,
+    })
+}
+
+fn is_numerical_failure(status: SolverStatus) -> bool {
+    matches!(
+        status,
+        SolverStatus::NumericalError
+            | SolverStatus::InsufficientProgress
+            | SolverStatus::MaxIterations
+    )
+}
+
+/// What one Clarabel run leaves: primal x and dual z.
+struct ClarabelSolution {
+    x: Vec<f64>,
+    z: Vec<f64>,
+}
+
+/// Clarabel with the retry ladder; `None` when it refuses the problem.
+fn clarabel_solve(
+    p: &CscMatrix<f64>,
+    q: &[f64],
+    a: &CscMatrix<f64>,
+    b: &[f64],
+    cones: &[SupportedConeT<f64>],
+) -> Option<(SolverStatus, ClarabelSolution)> {
     // Default settings without iterative refinement first: the KKT solves
     // are accurate enough here (convergence is judged on the true
     // residuals) and refinement cost about half the solve time. On a
@@ -314,34 +412,51 @@ fn solve_once(
         if attempt == 2 {
             settings.equilibrate_enable = false;
         }
-        let mut s = match DefaultSolver::new(p, q, &a, &b, &cones, settings) {
+        let mut s = match DefaultSolver::new(p, q, a, b, cones, settings) {
             Ok(s) => s,
             Err(e) => {
                 tracing::warn!("clarabel refused the problem: {e}");
-                return SolveOutput {
-                    status: SolverStatus::NumericalError,
-                    x: vec![],
-                    z: vec![],
-                    solve_ms: 0.0,
-                    problem: None,
-                };
+                return None;
             }
         };
         s.solve();
         let status = s.solution.status;
         solver = Some(s);
-        if !matches!(
-            status,
-            SolverStatus::NumericalError
-                | SolverStatus::InsufficientProgress
-                | SolverStatus::MaxIterations
-        ) {
+        if !is_numerical_failure(status) {
             break;
         }
     }
     let solver = solver.expect("at least one attempt");
+    let sol = solver.solution;
+    Some((sol.status, ClarabelSolution { x: sol.x, z: sol.z }))
+}
+
+fn solve_once(
+    setup: &Setup,
+    p: &CscMatrix<f64>,
+    q: &[f64],
+    eqs: &[Row],
+    ineqs: &[&Ineq],
+) -> SolveOutput {
+    let n = setup.n_vars();
+    let rows = eqs.iter().chain(ineqs.iter().map(|c| &c.row));
+    let (a, b) = to_csc(n, rows);
+    let cones: Vec<SupportedConeT<f64>> = if ineqs.is_empty() {
+        vec![ZeroConeT(eqs.len())]
+    } else {
+        vec![ZeroConeT(eqs.len()), NonnegativeConeT(ineqs.len())]
+    };
+    let t = Instant::now();
+    let Some((status, sol)) = clarabel_solve(p, q, &a, &b, &cones) else {
+        return SolveOutput {
+            status: SolverStatus::NumericalError,
+            x: vec![],
+            z: vec![],
+            solve_ms: 0.0,
+            problem: None,
+        };
+    };
     let solve_ms = t.elapsed().as_secs_f64() * 1e3;
-    let sol = &solver.solution;
     let problem = setup.cfg.export_qp.then(|| {
         (
             p.clone(),
@@ -355,9 +470,9 @@ fn solve_once(
         )
     });
     SolveOutput {
-        status: sol.status,
-        x: sol.x.clone(),
-        z: sol.z.clone(),
+        status,
+        x: sol.x,
+        z: sol.z,
         solve_ms,
         problem,
     }
@@ -375,25 +490,8 @@ fn to_csc<'r>(n: usize, rows: impl Iterator<Item = &'r Row>) -> (CscMatrix<f64>,
         }
         b.push(r.rhs);
     }
-    trip.sort_unstable_by_key(|x| (x.0, x.1));
-    let mut colptr = vec![0usize; n + 1];
-    let mut rowval = Vec::with_capacity(trip.len());
-    let mut nzval: Vec<f64> = Vec::with_capacity(trip.len());
-    let mut last: Option<(usize, usize)> = None;
-    for &(j, i, v) in &trip {
-        if last == Some((j, i)) {
-            *nzval.last_mut().expect("a previous entry exists") += v;
-            continue;
-        }
-        last = Some((j, i));
-        colptr[j + 1] += 1;
-        rowval.push(i);
-        nzval.push(v);
-    }
-    for j in 0..n {
-        colptr[j + 1] += colptr[j];
-    }
-    (CscMatrix::new(b.len(), n, colptr, rowval, nzval), b)
+    let m = b.len();
+    (csc_from_triplets(m, n, trip), b)
 }
 
 /// The exact cost μr Σ∫‖r⁽⁴⁾‖² + μl Σ∫ l̈², upper triangle, block diagonal
