@@ -183,7 +183,10 @@ pub(crate) fn solve(
                 return None;
             }
             e.recenter(&e.expand(&sol.x));
-            let (pz, qz) = e.project_cost(&p, &q, setup.np1());
+            // Moving the origin by w changes only the linear term, to the
+            // gradient there: q + P_z·w (≈ 0 at that optimum).
+            let mut qz = qz;
+            sym_upper_mul_add(&pz, &sol.x, &mut qz);
             Some(Reduced { e, p: pz, q: qz })
         })
     };
@@ -312,6 +315,19 @@ impl SolveOutput {
             x,
             solve_time_s: self.solve_ms / 1e3,
         })
+    }
+}
+
+/// y += P·x for P given by its upper triangle (symmetric).
+fn sym_upper_mul_add(p: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
+    for c in 0..p.n {
+        for i in p.colptr[c]..p.colptr[c + 1] {
+            let (r, v) = (p.rowval[i], p.nzval[i]);
+            y[r] += v * x[c];
+            if r != c {
+                y[c] += v * x[r];
+            }
+        }
     }
 }
 
