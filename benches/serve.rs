@@ -11,6 +11,7 @@
 //! cargo bench --bench serve -- --only upload,plan --items 500
 //! chrt -f 20 target/release/deps/serve-<hash> --only idle-woken,flood --tlog
 //! cargo bench --bench serve -- --write-mission mission/bench_500.waypoints
+//! cargo bench --bench serve -- --only idle,flood --rt-priority 20
 //! ```
 //!
 //! - `idle` / `flood`: control-cycle latency (ATTITUDE forwarded to serve →
@@ -28,6 +29,9 @@
 //! - `--tlog`: serve also writes a tlog; its frame stamps give the
 //!   service's own reaction time (hub receive → hub send), without the
 //!   loopback hops and the relay.
+//! - `--rt-priority N`: serve and the SITL run with their own
+//!   `--rt-priority N` (SCHED_FIFO), and so does this process (relay, GCS,
+//!   flood), as the service would be deployed on a companion computer.
 //! - `upload`: the generated `--items`-item mission uploaded over loopback
 //!   until the final MISSION_ACK, split into protocol and planning.
 //! - `plan`: the same mission validated and planned in-process (no I/O).
@@ -52,6 +56,8 @@ struct Args {
     uploads: usize,
     only: Vec<String>,
     tlog: bool,
+    /// SCHED_FIFO priority for serve, the SITL and this process.
+    rt_priority: Option<i32>,
     /// Write the generated mission here (.plan or .waypoints) and exit.
     write_mission: Option<std::path::PathBuf>,
 }
@@ -63,6 +69,7 @@ fn args() -> Result<Args, String> {
         items: 500,
         uploads: 3,
         tlog: false,
+        rt_priority: None,
         write_mission: None,
         only: ["plan", "upload", "idle", "flood"]
             .map(String::from)
@@ -77,6 +84,7 @@ fn args() -> Result<Args, String> {
             "--items" => a.items = num(&val("--items")?)? as usize,
             "--uploads" => a.uploads = num(&val("--uploads")?)? as usize,
             "--tlog" => a.tlog = true,
+            "--rt-priority" => a.rt_priority = Some(num(&val("--rt-priority")?)? as i32),
             "--write-mission" => a.write_mission = Some(val("--write-mission")?.into()),
             "--only" => a.only = val("--only")?.split(',').map(String::from).collect(),
             // cargo bench passes --bench; criterion-style filters are ignored.
@@ -114,6 +122,14 @@ fn main() {
         }
         return;
     }
+    if let Some(p) = a.rt_priority {
+        // Threads started from here on (relay, GCS, flood) inherit it.
+        if let Err(e) = morphlink_sim::realtime::set_fifo(p) {
+            eprintln!("serve bench: {e}");
+            std::process::exit(2);
+        }
+        println!("scheduling: SCHED_FIFO {p} for serve, the SITL and the bench");
+    }
     println!("machine: {}", machine());
     println!("load average at start: {}", load_average());
     let want = |s: &str| a.only.iter().any(|o| o == s);
@@ -142,6 +158,7 @@ fn main() {
         rate,
         wake_sitl: wake,
         tlog: a.tlog,
+        rt_priority: a.rt_priority,
     };
     if want("idle") {
         run("idle", flight(&bins, "idle", &f(false, 0.0)));
@@ -249,6 +266,8 @@ struct Flight {
     wake_sitl: bool,
     /// Run serve with `--tlog` and report its own reaction time too.
     tlog: bool,
+    /// `--rt-priority` for serve and the SITL.
+    rt_priority: Option<i32>,
 }
 
 fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
@@ -256,17 +275,21 @@ fn flight(bins: &Bins, name: &str, cfg: &Flight) -> Result<(), String> {
     let load0 = load_average();
     let tlog = serve_rig::scratch_dir().join(format!("{name}.tlog"));
     let tlog_arg = tlog.display().to_string();
-    let extra: Vec<&str> = if cfg.tlog {
-        vec!["--tlog", &tlog_arg]
-    } else {
-        vec![]
+    let rt_arg = cfg.rt_priority.map(|p| p.to_string());
+    let rt: Vec<&str> = match &rt_arg {
+        Some(p) => vec!["--rt-priority", p],
+        None => vec![],
     };
+    let mut extra = rt.clone();
+    if cfg.tlog {
+        extra.extend(["--tlog", &tlog_arg]);
+    }
     let serve = Serve::start(bins, &extra)?;
     let mut relay = Relay::start(serve.fc)?;
     if cfg.wake_sitl {
         relay.wake_sitl(Duration::from_millis(1));
     }
-    let sitl = Sitl::start(bins, relay.sitl_side, &[])?;
+    let sitl = Sitl::start(bins, relay.sitl_side, &rt)?;
     let mut gcs = Gcs::connect(serve.gcs, 255)?;
     let items = paper_mission_hovering()?;
     let up = gcs.upload(&items, 60.0)?;

@@ -7,6 +7,9 @@
 //! - [`attitude`]: the flight controller's own (not morph-aware) attitude
 //!   controller.
 //!
+//! - [`realtime`]: opt-in `SCHED_FIFO` for the processes that run a
+//!   control cycle (the SITL and `morphlink serve`).
+//!
 //! The binary `morphlink-sitl` puts a MAVLink flight-controller face on the
 //! plant (see `sim/README.md`).
 
@@ -16,6 +19,7 @@ pub mod config;
 pub mod fc;
 pub mod link;
 pub mod plant;
+pub mod realtime;
 pub mod sitl;
 
 pub use attitude::{AttitudeController, AttitudeGains};

@@ -46,6 +46,11 @@ pub struct ServeArgs {
     /// with their bounds, motor commands, QP status (docs/serve.md).
     #[arg(long)]
     pub flight_log: Option<PathBuf>,
+    /// Run the service (control loop and links) at this SCHED_FIFO priority
+    /// (1–99; Linux, needs CAP_SYS_NICE); mission planning stays at normal
+    /// priority. See docs/serve.md, "Real-time scheduling".
+    #[arg(long)]
+    pub rt_priority: Option<i32>,
 }
 
 #[derive(Debug, Error)]
@@ -60,6 +65,8 @@ pub enum ServeCmdError {
     Serve(#[from] ServeError),
     #[error("runtime: {0}")]
     Runtime(std::io::Error),
+    #[error(transparent)]
+    Realtime(#[from] morphlink_sim::realtime::RealtimeError),
 }
 
 fn parse_home(s: &str) -> Result<GeoPoint, ServeCmdError> {
@@ -100,6 +107,10 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
 
 pub fn run(args: &ServeArgs) -> Result<(), ServeCmdError> {
     let cfg = config(args)?;
+    // Before the runtime: its threads inherit the scheduling class.
+    if let Some(p) = args.rt_priority {
+        morphlink_sim::realtime::set_fifo(p)?;
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -1222,6 +1222,9 @@ impl Service {
         self.replan_pending = matches!(job.start, PlanStart::InFlight { .. });
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
+            // Planning takes up to a second of CPU: under --rt-priority it
+            // must not hold a core ahead of the control cycle.
+            morphlink_sim::realtime::set_normal();
             let from = match &job.start {
                 PlanStart::Hover => None,
                 PlanStart::InFlight { state, .. } => Some(*state),

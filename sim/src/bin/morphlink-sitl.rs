@@ -81,6 +81,10 @@ struct Cli {
     /// is sent again.
     #[arg(long, default_value_t = 10)]
     lockstep_resend_ms: u64,
+    /// Run the simulation loop at this SCHED_FIFO priority (1–99; Linux,
+    /// needs CAP_SYS_NICE), as a flight controller's scheduler would.
+    #[arg(long)]
+    rt_priority: Option<i32>,
 }
 
 fn parse_home(s: &str) -> Result<Home, String> {
@@ -198,6 +202,7 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    let rt_priority = cli.rt_priority;
     let opts = match options(cli) {
         Ok(o) => o,
         Err(e) => {
@@ -207,6 +212,15 @@ fn main() -> ExitCode {
     };
     let stop = Arc::new(AtomicBool::new(false));
     watch_signals(stop.clone());
+    // After the signal thread (which need not be real-time), before the
+    // loop; a refusal stops here rather than run with timing it was told
+    // not to have.
+    if let Some(p) = rt_priority {
+        if let Err(e) = morphlink_sim::realtime::set_fifo(p) {
+            eprintln!("morphlink-sitl: {e}");
+            return ExitCode::from(2);
+        }
+    }
     let sitl = match Sitl::new(opts) {
         Ok(s) => s,
         Err(e) => {
