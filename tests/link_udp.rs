@@ -504,3 +504,36 @@ async fn signing_is_per_link() {
     assert_eq!(next_event(&mut rx).await.header.sequence, 5);
     hub.close();
 }
+
+#[tokio::test]
+async fn a_separate_link_is_not_queued_behind_a_full_shared_queue() {
+    // Shared queue of 4, nobody reading it: a flood on the GCS link fills it.
+    let (hub, _shared_rx) = LinkHub::new(4);
+    let ep: Endpoint = "udpin:127.0.0.1:0".parse().unwrap();
+    let gcs = hub.open(&ep).await.unwrap();
+    let (fc, mut fc_rx) = hub.open_separate(&ep, 8).await.unwrap();
+    let gcs_addr = hub.local_addr(gcs).unwrap().unwrap();
+    let fc_addr = hub.local_addr(fc).unwrap().unwrap();
+    let flood = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    flood.connect(gcs_addr).await.unwrap();
+    for seq in 0..50u8 {
+        flood
+            .send(&encode_v2(
+                gcs_header(190, seq),
+                &heartbeat(MavType::MAV_TYPE_GCS),
+            ))
+            .await
+            .unwrap();
+    }
+    let fcs = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    fcs.connect(fc_addr).await.unwrap();
+    fcs.send(&encode_v2(VEHICLE, &heartbeat(MavType::MAV_TYPE_QUADROTOR)))
+        .await
+        .unwrap();
+    let ev = next_event(&mut fc_rx).await;
+    assert_eq!(ev.link, fc);
+    assert_eq!(ev.header.system_id, 1);
+    assert!(
+        matches!(ev.msg, Ok(MavMessage::HEARTBEAT(h)) if h.mavtype == MavType::MAV_TYPE_QUADROTOR)
+    );
+}

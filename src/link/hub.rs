@@ -345,13 +345,34 @@ impl LinkHub {
     /// in use is reported now; a `tcpout` server that is not up yet is
     /// retried in the background every second.
     pub async fn open(&self, endpoint: &Endpoint) -> Result<LinkId, LinkError> {
+        self.open_to(endpoint, self.events.clone()).await
+    }
+
+    /// As [`LinkHub::open`], but this link's inbound frames go to a queue
+    /// of its own (`capacity` deep) instead of the shared one: the service
+    /// reads its flight controller this way, first, so a ground-station
+    /// flood queued in the shared channel never sits ahead of an FC state.
+    pub async fn open_separate(
+        &self,
+        endpoint: &Endpoint,
+        capacity: usize,
+    ) -> Result<(LinkId, mpsc::Receiver<LinkEvent>), LinkError> {
+        let (tx, rx) = mpsc::channel(capacity.max(1));
+        Ok((self.open_to(endpoint, tx).await?, rx))
+    }
+
+    async fn open_to(
+        &self,
+        endpoint: &Endpoint,
+        events: mpsc::Sender<LinkEvent>,
+    ) -> Result<LinkId, LinkError> {
         let id = LinkId(self.links.read().unwrap_or_else(|e| e.into_inner()).len() as u16);
         let shared = Arc::new(LinkShared {
             id,
             counters: Counters::default(),
             peers: Mutex::new(HashMap::new()),
             next_peer: AtomicU32::new(0),
-            events: self.events.clone(),
+            events,
             tlog: self.tlog.clone(),
             // The hub's default, with this link's own signing state.
             signing: Arc::new(RwLock::new(

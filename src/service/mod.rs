@@ -61,6 +61,8 @@ const FORCE_DISARM: f32 = 21196.0;
 const COMPANION_COMPONENT: u8 = 191;
 /// Time to settle after a move ends before the next phase starts, s.
 const SETTLE_S: f64 = 0.5;
+/// Inbound queue of the FC link: several seconds of its telemetry.
+const FC_QUEUE: usize = 1024;
 
 /// Everything `serve` needs to start.
 #[derive(Debug, Clone)]
@@ -308,7 +310,8 @@ pub async fn run_until<S: std::future::Future>(
         bound.gcs.push(hub.local_addr(id)?);
         gcs_links.push(id);
     }
-    let fc_link = hub.open(&cfg.fc).await?;
+    // The FC's frames on a queue of their own, read first (below).
+    let (fc_link, mut fc_rx) = hub.open_separate(&cfg.fc, FC_QUEUE).await?;
     hub.set_link_signing(fc_link, fc_signing.map(Signing::strict))?;
     bound.fc = hub.local_addr(fc_link)?;
 
@@ -371,18 +374,23 @@ pub async fn run_until<S: std::future::Future>(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
     loop {
+        // Biased, in this order: an FC state waiting is handled before
+        // anything else, so GCS traffic cannot delay the control cycle; the
+        // 10 ms tick (telemetry, failsafes) and plan results come before GCS
+        // messages, so a flood that keeps that queue full cannot starve them.
         tokio::select! {
+            biased;
+            ev = fc_rx.recv() => {
+                let Some(ev) = ev else { break };
+                svc.on_fc(ev);
+            }
+            _ = &mut shutdown => break,
+            _ = tick.tick() => svc.on_tick(),
+            Some(done) = plan_rx.recv() => svc.on_planned(done),
             ev = rx.recv() => {
                 let Some(ev) = ev else { break };
-                if ev.link == svc.fc_link {
-                    svc.on_fc(ev);
-                } else {
-                    svc.on_gcs(ev);
-                }
+                svc.on_gcs(ev);
             }
-            Some(done) = plan_rx.recv() => svc.on_planned(done),
-            _ = tick.tick() => svc.on_tick(),
-            _ = &mut shutdown => break,
         }
     }
     if let Some(log) = svc.flight_log.as_mut() {
