@@ -86,19 +86,37 @@ pub fn smooth_move(
     yaw: f64,
     peak_speed: f64,
 ) -> Trajectory {
-    // Peak speed of the degree-7 smootherstep is 35/16 · distance / T.
+    smooth_move_morph(t0, a, b, [arm, arm], f64::INFINITY, yaw, peak_speed)
+}
+
+/// As [`smooth_move`], the arm going from `arm[0]` to `arm[1]` at most at
+/// `arm_rate` (m/s) on the way: a plan entered at its start point then
+/// finds the arm it starts with (a corridor may need a shorter one).
+pub fn smooth_move_morph(
+    t0: f64,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    arm: [f64; 2],
+    arm_rate: f64,
+    yaw: f64,
+    peak_speed: f64,
+) -> Trajectory {
+    // Peak rate of the degree-7 smootherstep is 35/16 · distance / T.
     let dist = (b - a).norm();
-    let duration = (35.0 / 16.0 * dist / peak_speed.max(1e-3)).max(1.0);
-    let dim = |i: usize| {
-        let mut v = vec![a[i]; 4];
-        v.extend([b[i]; 4]);
+    let duration = (35.0 / 16.0 * dist / peak_speed.max(1e-3))
+        .max(35.0 / 16.0 * (arm[1] - arm[0]).abs() / arm_rate.max(1e-3))
+        .max(1.0);
+    let ends = |x: f64, y: f64| {
+        let mut v = vec![x; 4];
+        v.extend([y; 4]);
         v
     };
+    let dim = |i: usize| ends(a[i], b[i]);
     Trajectory {
         segments: vec![Segment {
             t0,
             duration,
-            control: [dim(0), dim(1), dim(2), vec![arm; 8]],
+            control: [dim(0), dim(1), dim(2), ends(arm[0], arm[1])],
         }],
         yaw,
     }
@@ -123,6 +141,19 @@ mod tests {
             .fold(0.0, f64::max);
         assert!((peak - 0.5).abs() < 1e-3, "peak {peak}");
         assert!((tr.arm(4.0) - 0.15).abs() < 1e-12);
+    }
+
+    #[test]
+    fn smooth_move_morph_changes_the_arm_within_its_rate() {
+        let a = Vector3::new(0.0, 0.0, -1.0);
+        let tr = smooth_move_morph(0.0, a, a, [0.18, 0.12], 0.1, 0.0, 1.0);
+        let t1 = tr.end_time();
+        assert!((tr.arm(0.0) - 0.18).abs() < 1e-12 && (tr.arm(t1) - 0.12).abs() < 1e-12);
+        let peak = (0..=100)
+            .map(|k| tr.eval(t1 * k as f64 / 100.0, 1)[3].abs())
+            .fold(0.0, f64::max);
+        assert!(peak <= 0.1 + 1e-6, "arm rate {peak}");
+        assert!((tr.position(t1 / 2.0) - a).norm() < 1e-12);
     }
 
     #[test]
