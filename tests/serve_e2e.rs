@@ -2,6 +2,7 @@
 //! lockstep, and a ground station speaking MAVLink over UDP. Waits are
 //! event-driven (the next matching message) with bounded deadlines.
 
+use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -48,10 +49,16 @@ fn rig(name: &str, extra: &[&str]) -> Rig {
     rig_with(name, extra, &[])
 }
 
-/// As [`rig`], with more SITL arguments.
-fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
+/// The directory of rig `name`'s files (truth log, anything passed in).
+fn rig_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("morphlink-serve-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// As [`rig`], with more SITL arguments.
+fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
+    let dir = rig_dir(name);
     let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
         .args([
             "serve",
@@ -186,6 +193,12 @@ impl Gcs {
     }
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.command_texts(command, p).0
+    }
+
+    /// A command's result and the STATUSTEXTs before its ACK (a refusal
+    /// says why there).
+    fn command_texts(&mut self, command: MavCmd, p: [f32; 7]) -> (MavResult, Vec<String>) {
         self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: p[0],
             param2: p[1],
@@ -199,10 +212,49 @@ impl Gcs {
             target_component: 1,
             confirmation: 0,
         }));
-        self.wait(5.0, |m| match m {
+        let mut texts = Vec::new();
+        let result = self.wait(5.0, |m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            MavMessage::STATUSTEXT(s) => {
+                texts.push(text(&s.text[..]));
+                None
+            }
             _ => None,
-        })
+        });
+        (result, texts)
+    }
+
+    /// Until a STATUSTEXT containing `end` (or a failsafe's): the
+    /// MISSION_ITEM_REACHED seqs and the STATUSTEXTs seen.
+    fn fly_until(&mut self, end: &str) -> (Vec<u16>, Vec<String>) {
+        let (mut reached, mut texts) = (Vec::new(), Vec::new());
+        self.wait(600.0, |m| match m {
+            MavMessage::MISSION_ITEM_REACHED(r) => {
+                reached.push(r.seq);
+                None
+            }
+            MavMessage::STATUSTEXT(s) => {
+                let t = text(&s.text[..]);
+                let done = t.contains(end) || t.contains("Failsafe");
+                texts.push(t);
+                done.then_some(())
+            }
+            _ => None,
+        });
+        (reached, texts)
+    }
+
+    /// Upload `items` (must be accepted), then arm.
+    fn upload_and_arm(&mut self, items: &[MissionItem]) {
+        let (ack, texts) = self.upload(items);
+        assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+        assert_eq!(
+            self.command(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.]
+            ),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
     }
 
     /// Upload; returns the final ACK code and the STATUSTEXTs seen.
@@ -385,34 +437,12 @@ fn flies_the_paper_mission_end_to_end() {
         matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
     });
     let good = mission("paper_corridor.plan");
-    let (ack, texts) = g.upload(&good);
-    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
-    assert_eq!(
-        g.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0., 0., 0., 0., 0., 0.]
-        ),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    g.upload_and_arm(&good);
     assert_eq!(
         g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
         MavResult::MAV_RESULT_ACCEPTED
     );
-    let mut reached = Vec::new();
-    let mut texts = Vec::new();
-    g.wait(600.0, |m| match m {
-        MavMessage::MISSION_ITEM_REACHED(r) => {
-            reached.push(r.seq);
-            None
-        }
-        MavMessage::STATUSTEXT(s) => {
-            let t = text(&s.text[..]);
-            let done = t.contains("Landed: disarmed") || t.contains("Failsafe");
-            texts.push(t);
-            done.then_some(())
-        }
-        _ => None,
-    });
+    let (reached, texts) = g.fly_until("Landed: disarmed");
     assert!(texts.iter().any(|t| t == "Landed: disarmed"), "{texts:?}");
     // One MISSION_ITEM_REACHED per navigation waypoint of the plan.
     let nav: Vec<u16> = good
@@ -517,15 +547,7 @@ fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
     g.wait(5.0, |m| {
         matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
     });
-    let (ack, texts) = g.upload(&mission("paper_corridor.plan"));
-    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
-    assert_eq!(
-        g.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0., 0., 0., 0., 0., 0.]
-        ),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
+    g.upload_and_arm(&mission("paper_corridor.plan"));
     assert_eq!(
         g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
         MavResult::MAV_RESULT_ACCEPTED
@@ -559,21 +581,7 @@ fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
     ];
     let (ack, texts) = g.upload(&new);
     assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
-    let mut seen = Vec::new();
-    let mut texts = Vec::new();
-    g.wait(600.0, |m| match m {
-        MavMessage::MISSION_ITEM_REACHED(r) => {
-            seen.push(r.seq);
-            None
-        }
-        MavMessage::STATUSTEXT(s) => {
-            let t = text(&s.text[..]);
-            let done = t.contains("Landed: disarmed") || t.contains("Failsafe");
-            texts.push(t);
-            done.then_some(())
-        }
-        _ => None,
-    });
+    let (seen, texts) = g.fly_until("Landed: disarmed");
     assert_eq!(
         texts.last().map(String::as_str),
         Some("Landed: disarmed"),
@@ -770,4 +778,141 @@ fn signing_key_signs_the_ground_station_link_only() {
         }
     }
     assert!(own >= 5 && relayed >= 5, "{own} {relayed}");
+}
+
+/// Numeric rows of a CSV with the named columns picked out.
+fn csv_columns(path: &Path, names: &[&str]) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| header.iter().position(|h| h == n).unwrap())
+        .collect();
+    lines
+        .filter_map(|l| {
+            let f: Vec<f64> = l.split(',').filter_map(|v| v.parse().ok()).collect();
+            (f.len() == header.len()).then(|| idx.iter().map(|&i| f[i]).collect())
+        })
+        .collect()
+}
+
+/// MISSION_START with param1 = `first`; then, until the mission ends in
+/// hover, the MISSION_ITEM_REACHED seqs and the STATUSTEXTs.
+fn start_and_fly(g: &mut Gcs, first: f32) -> (Vec<u16>, Vec<String>) {
+    let mut p = [0.0; 7];
+    p[0] = first;
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_MISSION_START, p),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.fly_until("Mission complete")
+}
+
+fn mission_current(g: &mut Gcs) -> u16 {
+    g.wait(5.0, |m| match m {
+        MavMessage::MISSION_CURRENT(c) => Some(c.seq),
+        _ => None,
+    })
+}
+
+#[test]
+fn mission_start_restarts_a_completed_mission_and_starts_at_param1() {
+    let log = rig_dir("resume").join("flight.csv");
+    let mut r = rig("resume", &["--flight-log", log.to_str().unwrap()]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    // A short square ending in hover, its second leg in a corridor that
+    // needs a short arm (so a start there must morph on the way).
+    let mut corridor = local(2, 31010, 0.0, 0.0, 0.0);
+    corridor.frame = 2;
+    corridor.params = [0.15, 0.2, 0.0, 0.0];
+    let items = vec![
+        local(0, 22, 0.0, 0.0, -1.0),
+        local(1, 16, 3.0, 0.0, -1.5),
+        corridor,
+        local(3, 16, 3.0, 3.0, -1.5),
+        local(4, 16, 0.0, 3.0, -1.0),
+        local(5, 16, 0.0, 0.0, -1.0),
+    ];
+    let nav = [1, 3, 4, 5];
+    g.upload_and_arm(&items);
+
+    // Invalid first items: DENIED with a reason, still armed on the
+    // ground at item 0.
+    for bad in [6.0, 99.0, 2.5, -1.0, f32::INFINITY] {
+        let mut p = [0.0; 7];
+        p[0] = bad;
+        let (res, why) = g.command_texts(MavCmd::MAV_CMD_MISSION_START, p);
+        assert_eq!(res, MavResult::MAV_RESULT_DENIED, "first item {bad}");
+        assert!(why.iter().any(|t| t.contains("first item")), "{why:?}");
+    }
+    let mode = g.wait(5.0, |m| match m {
+        MavMessage::HEARTBEAT(h) => Some(h.custom_mode),
+        _ => None,
+    });
+    assert_eq!(mode, 1, "armed on the ground");
+    assert_eq!(mission_current(g), 0);
+
+    // The whole mission, then a bare MISSION_START flies all of it again.
+    for run in 0..2 {
+        let (reached, texts) = start_and_fly(g, 0.0);
+        assert_eq!(reached, nav, "run {run}: {texts:?}");
+        assert_eq!(
+            texts.last().map(String::as_str),
+            Some("Mission complete: holding"),
+            "run {run}: {texts:?}"
+        );
+        // Completed: what a MISSION_START flies next is the first leg.
+        assert_eq!(mission_current(g), nav[0], "run {run}");
+    }
+
+    // From hover at the end, param1 = 3 (a middle waypoint, the corridor
+    // leg's end): to item 1's point, then items 3, 4, 5 from rest there.
+    let (reached, texts) = start_and_fly(g, 3.0);
+    assert_eq!(reached, [3, 4, 5], "{texts:?}");
+    assert_eq!(
+        texts.last().map(String::as_str),
+        Some("Mission complete: holding"),
+        "{texts:?}"
+    );
+    // The logs are buffered: a second of hold (many more rows at lockstep
+    // speed) puts the mission's rows on disk.
+    for _ in 0..2 {
+        g.wait(5.0, |m| matches!(m, MavMessage::HEARTBEAT(_)).then_some(()));
+    }
+
+    // Tracking error, the SITL's truth against the reference flown at the
+    // same FC time, in each of the three mission phases. Starting mid-plan
+    // from rest used to step the reference to the plan's speed there (and
+    // trip FS_TRACK_ERR, 2 m); flown as planned it stays within about 1 cm.
+    let truth: HashMap<i64, [f64; 3]> = csv_columns(&r.truth, &["t", "x", "y", "z"])
+        .into_iter()
+        .map(|v| ((v[0] * 1000.0).round() as i64, [v[1], v[2], v[3]]))
+        .collect();
+    let steps = csv_columns(&log, &["t", "mode", "ref_x", "ref_y", "ref_z"]);
+    let mut phases: Vec<f64> = Vec::new();
+    let mut in_mission = false;
+    for s in &steps {
+        let mission = s[1] == 3.0;
+        if mission && !in_mission {
+            phases.push(0.0);
+        }
+        in_mission = mission;
+        let Some(p) = truth.get(&((s[0] * 1000.0).round() as i64)) else {
+            continue;
+        };
+        if mission {
+            let e = ((p[0] - s[2]).powi(2) + (p[1] - s[3]).powi(2) + (p[2] - s[4]).powi(2)).sqrt();
+            let last = phases.last_mut().unwrap();
+            *last = last.max(e);
+        }
+    }
+    eprintln!("max tracking error per mission phase: {phases:?}");
+    assert_eq!(phases.len(), 3, "{phases:?}");
+    for (k, e) in phases.iter().enumerate() {
+        assert!(*e < 0.1, "phase {k}: tracking error {e:.3} m");
+    }
 }

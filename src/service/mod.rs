@@ -53,7 +53,7 @@ use crate::link::{
 use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
 use crate::planner::trajectory::Trajectory;
 use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
-use commander::{smooth_move, FlightMode, Refusal};
+use commander::{smooth_move, smooth_move_morph, FlightMode, Refusal};
 
 /// PX4's force-disarm magic (param2 of COMPONENT_ARM_DISARM).
 const FORCE_DISARM: f32 = 21196.0;
@@ -128,10 +128,10 @@ struct FcState {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum After {
     Hold,
-    /// Start the plan at this plan time (a leg's start).
+    /// Mission start `id` (see [`Starting`]): fly its plan from t = 0 once
+    /// it is planned; until then hold the start point.
     Mission {
-        t_plan: f64,
-        leg: usize,
+        id: u64,
     },
     Land,
     /// Landing: disarm once on the ground.
@@ -155,6 +155,20 @@ type RefSample = (f64, Vector3<f64>, Vector3<f64>, Vector3<f64>, f64);
 struct Planned {
     mission: Mission,
     plan: Plan,
+    /// Index of `plan.legs[0]` among the whole mission's legs (> 0 for a
+    /// plan of the rest of a mission, started at a later leg).
+    first_leg: usize,
+    /// The planner settings it was made with: the rest of the mission is
+    /// planned with the same ones.
+    cfg: PlannerConfig,
+}
+
+/// A mission start under way: the vehicle flies to the start point while
+/// the plan to fly from there is made (`plan` is `None` until it is in).
+#[derive(Debug)]
+struct Starting {
+    id: u64,
+    plan: Option<Arc<Planned>>,
 }
 
 type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
@@ -169,6 +183,15 @@ enum PlanStart {
     InFlight {
         traj: Arc<Trajectory>,
         at: f64,
+        state: StartState,
+    },
+    /// Mission start `id` at leg `leg` > 0 of the held mission: its legs
+    /// from `leg` on, from hover (`state`) at that leg's start point. A
+    /// plan's legs pass their waypoints at speed, so entering one mid-way
+    /// from rest would step the reference.
+    Resume {
+        id: u64,
+        leg: usize,
         state: StartState,
     },
 }
@@ -226,6 +249,9 @@ struct Service {
     /// An in-flight plan is being made: the mission flown does not end
     /// (it holds its last point) until the result is in.
     replan_pending: bool,
+    /// The mission start under way, if any; `start_id` numbers them.
+    starting: Option<Starting>,
+    start_id: u64,
     mode: FlightMode,
     reference: Option<Reference>,
     controller: Option<Controller>,
@@ -347,6 +373,8 @@ pub async fn run_until<S: std::future::Future>(
         fc_rate: 1.0,
         fc_clock: None,
         replan_pending: false,
+        starting: None,
+        start_id: 0,
         mode: FlightMode::Standby,
         reference: None,
         controller: None,
@@ -863,11 +891,11 @@ impl Service {
                 }
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.takeoff(p[6]),
-            MavCmd::MAV_CMD_MISSION_START => self.mission_start(),
+            MavCmd::MAV_CMD_MISSION_START => self.mission_start(p[0]),
             MavCmd::MAV_CMD_NAV_LAND => self.land(),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.return_to_launch(),
             MavCmd::MAV_CMD_DO_SET_MODE => match FlightMode::from_custom(p[1] as u32) {
-                Some(FlightMode::Mission) => self.mission_start(),
+                Some(FlightMode::Mission) => self.mission_start(0.0),
                 Some(FlightMode::Hold) if self.mode.flying() => {
                     self.hold_here();
                     Ok(())
@@ -1040,11 +1068,13 @@ impl Service {
         });
     }
 
-    fn takeoff_to(&mut self, target: Vector3<f64>, after: After) -> Result<(), Refusal> {
+    /// Fly to `target`, the arm going to `arm` on the way.
+    fn takeoff_to(&mut self, target: Vector3<f64>, arm: f64, after: After) -> Result<(), Refusal> {
         let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
         let t = self.fc_time();
         let v = self.param("TKO_SPEED") as f64;
-        let traj = smooth_move(t, pos, target, self.current_arm(), 0.0, v);
+        let arms = [self.current_arm(), arm];
+        let traj = smooth_move_morph(t, pos, target, arms, self.vehicle.arm.rate_max, 0.0, v);
         self.fly(FlightMode::Takeoff, traj, 0.0, after);
         Ok(())
     }
@@ -1061,7 +1091,8 @@ impl Service {
             self.param("TKO_ALT") as f64
         };
         let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
-        self.takeoff_to(Vector3::new(pos.x, pos.y, -alt), After::Hold)?;
+        let arm = self.current_arm();
+        self.takeoff_to(Vector3::new(pos.x, pos.y, -alt), arm, After::Hold)?;
         self.text(
             MavSeverity::MAV_SEVERITY_INFO,
             &format!("Taking off to {alt:.1} m"),
@@ -1069,23 +1100,44 @@ impl Service {
         Ok(())
     }
 
-    fn mission_start(&mut self) -> Result<(), Refusal> {
+    /// MISSION_START: `first_item` (param1) ≥ 1 starts at that item, as
+    /// DO_SET_MISSION_CURRENT then start would; 0 (or NaN, unset) at the
+    /// current item. Flies to the start leg's start point, then its plan.
+    fn mission_start(&mut self, first_item: f32) -> Result<(), Refusal> {
         let planned = self.planned.clone().ok_or(Refusal::NoPlan)?;
+        let n_items = self.mp.mission().len();
+        let item = if first_item == 0.0 || first_item.is_nan() {
+            None
+        } else if first_item >= 1.0 && first_item.fract() == 0.0 && (first_item as usize) < n_items
+        {
+            Some(first_item as u16)
+        } else {
+            return Err(Refusal::Other(format!(
+                "first item {first_item} is not in the mission (items 0..{})",
+                n_items.saturating_sub(1)
+            )));
+        };
+        // The leg that flies to (or after) the item; the current item may
+        // lie past the last leg (a landing that ended the mission): from
+        // the start then.
+        let leg = planned
+            .plan
+            .legs
+            .iter()
+            .position(|l| l.item >= item.unwrap_or(self.mp.current()));
+        let leg = match (leg, item) {
+            (Some(l), _) => l,
+            (None, None) => 0,
+            (None, Some(i)) => {
+                return Err(Refusal::Other(format!("item {i} has no leg to fly")));
+            }
+        };
         match self.mode {
             FlightMode::Standby => return Err(Refusal::NotArmed),
             FlightMode::Mission => return Err(Refusal::Already("in mission")),
             _ => {}
         }
         let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
-        // Start at the current item's leg (DO_SET_MISSION_CURRENT), else
-        // at the first.
-        let cur = self.mp.current();
-        let leg = planned
-            .plan
-            .legs
-            .iter()
-            .position(|l| l.item >= cur)
-            .unwrap_or(0);
         let lp = planned.plan.legs[leg];
         let start = if leg == 0 {
             planned.plan.trajectory.position(0.0)
@@ -1098,20 +1150,87 @@ impl Service {
                 "mission starts {xy:.1} m from the vehicle: move it under the start first"
             )));
         }
-        self.active = Some(planned);
-        self.next_leg = leg;
-        self.takeoff_to(
-            start,
-            After::Mission {
-                t_plan: if leg == 0 { 0.0 } else { lp.t_start },
-                leg,
-            },
-        )?;
+        // The arm the plan has there (a corridor leg needs a short one).
+        let arm = planned
+            .plan
+            .trajectory
+            .arm(if leg == 0 { 0.0 } else { lp.t_start });
+        self.start_id += 1;
+        let id = self.start_id;
+        self.takeoff_to(start, arm, After::Mission { id })?;
+        // Only a plan made from hover can be entered from rest, and only at
+        // its start: any other start is planned again, from hover there.
+        let s0 = replan::state_at(&planned.plan.trajectory, 0.0);
+        let at_rest = leg == 0 && s0.vel.norm() < 1e-6 && s0.acc.norm() < 1e-6;
+        let plan = if at_rest {
+            Some(planned.clone())
+        } else {
+            let job = PlanJob {
+                items: planned.mission.items.clone(),
+                start: PlanStart::Resume {
+                    id,
+                    leg,
+                    state: StartState::hover(start, arm),
+                },
+                attempt: 0,
+            };
+            self.spawn_plan(job, planned.mission.home, planned.cfg.clone());
+            None
+        };
+        self.starting = Some(Starting { id, plan });
+        if self.mp.set_current(lp.item) {
+            let m = self.mp.mission_current();
+            self.to_gcs(&m);
+        }
         self.text(
             MavSeverity::MAV_SEVERITY_INFO,
             "Mission: to the start point",
         );
         Ok(())
+    }
+
+    /// Fly the plan `p` from its t = 0 at FC time `t` (the vehicle hovers
+    /// at its start).
+    fn start_plan(&mut self, p: Arc<Planned>, t: f64) {
+        self.starting = None;
+        self.next_leg = 0;
+        self.fly(
+            FlightMode::Mission,
+            p.plan.trajectory.clone(),
+            t,
+            After::Hold,
+        );
+        self.active = Some(p);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission started");
+    }
+
+    /// The plan of a mission start at a later leg is in: flown once the
+    /// vehicle is at the start point; a failure aborts the start (hold).
+    fn on_resume_planned(&mut self, id: u64, res: PlanResult) {
+        let waiting = self.starting.as_ref().is_some_and(|s| s.id == id)
+            && self
+                .reference
+                .as_ref()
+                .is_some_and(|r| r.after == After::Mission { id });
+        if !waiting {
+            tracing::info!("plan for mission start {id} no longer wanted");
+            return;
+        }
+        match res {
+            Ok(p) => {
+                if let Some(s) = self.starting.as_mut() {
+                    s.plan = Some(p);
+                }
+            }
+            Err((_, reason)) => {
+                self.starting = None;
+                self.hold_here();
+                self.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Mission start aborted, holding: {reason}"),
+                );
+            }
+        }
     }
 
     fn land(&mut self) -> Result<(), Refusal> {
@@ -1158,6 +1277,14 @@ impl Service {
         let t = self.fc_time();
         let traj = smooth_move(t, pos, pos, self.current_arm(), 0.0, 1.0);
         self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
+    }
+
+    /// A move that ends in hold has ended.
+    fn settle_hold(&mut self) {
+        if self.mode != FlightMode::Hold {
+            self.mode = FlightMode::Hold;
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "Holding");
+        }
     }
 
     // ---- missions -------------------------------------------------------
@@ -1212,7 +1339,6 @@ impl Service {
             // Local frames only: home is not used.
             None => GeoPoint::DEFAULT_HOME,
         };
-        let vehicle = self.vehicle.clone();
         let cfg = PlannerConfig {
             mu_r: self.param("PLN_MU_R") as f64,
             mu_l: self.param("PLN_MU_L") as f64,
@@ -1220,29 +1346,43 @@ impl Service {
             ..PlannerConfig::default()
         };
         self.replan_pending = matches!(job.start, PlanStart::InFlight { .. });
+        self.spawn_plan(job, home, cfg);
+    }
+
+    /// Plan `job` on the blocking pool (a long solve never stalls the
+    /// control loop); the result comes back to [`Self::on_planned`].
+    fn spawn_plan(&self, job: PlanJob, home: GeoPoint, cfg: PlannerConfig) {
+        let vehicle = self.vehicle.clone();
         let tx = self.plan_tx.clone();
         tokio::task::spawn_blocking(move || {
-            let from = match &job.start {
-                PlanStart::Hover => None,
-                PlanStart::InFlight { state, .. } => Some(*state),
+            let (from, first_leg) = match &job.start {
+                PlanStart::Hover => (None, 0),
+                PlanStart::InFlight { state, .. } => (Some(*state), 0),
+                PlanStart::Resume { state, leg, .. } => (Some(*state), *leg),
             };
-            let res = validate_and_plan(&vehicle, &job.items, home, &cfg, from.as_ref());
+            let res = validate_and_plan(&vehicle, &job.items, home, &cfg, from.as_ref(), first_leg);
             let _ = tx.blocking_send(PlanDone { job, res });
         });
     }
 
     fn on_planned(&mut self, done: PlanDone) {
         let PlanDone { job, res } = done;
-        self.replan_pending = false;
         if let Ok(p) = &res {
             self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
         }
+        // Not an upload: nothing to acknowledge, no re-planning pending.
+        if let PlanStart::Resume { id, .. } = job.start {
+            self.on_resume_planned(id, res);
+            return;
+        }
+        self.replan_pending = false;
         // Does the result still fit the flight? A hover plan does unless a
         // mission started meanwhile; an in-flight one only while the same
         // reference is flown and its take-over time is still ahead.
         let in_mission = self.mode == FlightMode::Mission && self.active.is_some();
         let fits = match &job.start {
             PlanStart::Hover => !in_mission,
+            PlanStart::Resume { .. } => false,
             PlanStart::InFlight { traj, at, .. } => {
                 in_mission
                     && self
@@ -1562,7 +1702,11 @@ impl Service {
                     t,
                     t_plan: tr,
                     mode: self.mode as u32,
-                    leg: (self.mode == FlightMode::Mission).then_some(self.next_leg),
+                    leg: self
+                        .active
+                        .as_ref()
+                        .filter(|_| self.mode == FlightMode::Mission)
+                        .map(|p| p.first_leg + self.next_leg),
                     reference: ([p.x, p.y, p.z], [v.x, v.y, v.z], r.traj.arm(tr)),
                     estimate: &est,
                     output: &out,
@@ -1675,6 +1819,15 @@ impl Service {
                         Ending::Hover => {
                             self.mode = FlightMode::Hold;
                             self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission complete: holding");
+                            // A MISSION_START now flies the mission again
+                            // from its start (as on PX4 and ArduPilot), so
+                            // that is the current item; DO_SET_MISSION_CURRENT
+                            // or param1 can still choose another.
+                            let first = self.planned.as_ref().and_then(|h| h.plan.legs.first());
+                            if first.is_some_and(|l| self.mp.set_current(l.item)) {
+                                let m = self.mp.mission_current();
+                                self.to_gcs(&m);
+                            }
                         }
                         Ending::Land { .. } => {
                             self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission complete");
@@ -1692,25 +1845,25 @@ impl Service {
         if tr < r.traj.end_time() + SETTLE_S {
             return;
         }
+        // The mission start this move leads to, if still under way: its
+        // plan, or `None` while it is being made.
+        let ready = match r.after {
+            After::Mission { id } => self
+                .starting
+                .as_ref()
+                .filter(|s| s.id == id)
+                .map(|s| s.plan.clone()),
+            _ => None,
+        };
         match r.after {
-            After::Hold => {
-                if self.mode != FlightMode::Hold {
-                    self.mode = FlightMode::Hold;
-                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Holding");
-                }
-            }
-            After::Mission { t_plan, leg } => {
-                if let Some(p) = self.active.clone() {
-                    self.next_leg = leg;
-                    self.fly(
-                        FlightMode::Mission,
-                        p.plan.trajectory.clone(),
-                        t - t_plan,
-                        After::Hold,
-                    );
-                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission started");
-                }
-            }
+            After::Hold => self.settle_hold(),
+            // At the start point: fly the plan once it is in (the
+            // reference holds the point meanwhile).
+            After::Mission { .. } => match ready {
+                Some(Some(p)) => self.start_plan(p, t),
+                Some(None) => {}
+                None => self.settle_hold(),
+            },
             After::Land => self.land_from(est.pos),
             After::Disarm => {
                 if est.pos.z > -0.1 && est.vel.norm() < 0.3 {
@@ -1739,12 +1892,15 @@ fn fc_command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
 
 /// Validate an upload and plan it: `Ok` is the mission to hold, `Err` the
 /// MISSION_ACK code and the STATUSTEXT naming the item and the reason.
+/// `first_leg` > 0 plans only the legs from that one on (from `in_flight`,
+/// a hover at its start point), keeping their item numbers.
 fn validate_and_plan(
     vehicle: &Vehicle,
     items: &[MissionItem],
     home: GeoPoint,
     cfg: &PlannerConfig,
     in_flight: Option<&StartState>,
+    first_leg: usize,
 ) -> PlanResult {
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
@@ -1756,6 +1912,13 @@ fn validate_and_plan(
     // at the take-over, straight to its first waypoint (its take-off, if
     // any, is not flown again).
     let mut mission = mission;
+    if first_leg >= mission.legs.len() && first_leg > 0 {
+        return Err((
+            MavMissionResult::MAV_MISSION_ERROR,
+            format!("mission has no leg {first_leg}"),
+        ));
+    }
+    mission.legs.drain(..first_leg);
     let start = match in_flight {
         Some(s) => {
             mission.start = s.pos;
@@ -1770,5 +1933,10 @@ fn validate_and_plan(
         };
         (code, format!("mission refused: {e}"))
     })?;
-    Ok(Arc::new(Planned { mission, plan }))
+    Ok(Arc::new(Planned {
+        mission,
+        plan,
+        first_leg,
+        cfg: cfg.clone(),
+    }))
 }
