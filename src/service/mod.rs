@@ -1940,3 +1940,35 @@ fn validate_and_plan(
         cfg: cfg.clone(),
     }))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_later_leg_is_planned_from_hover_with_the_arm_the_plan_has_there() {
+        let vehicle = Vehicle::paper();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
+        let items = crate::mission::load_mission_file(std::path::Path::new(path)).unwrap();
+        let cfg = PlannerConfig::default();
+        let home = GeoPoint::DEFAULT_HOME;
+        let full = validate_and_plan(&vehicle, &items, home, &cfg, None, 0).unwrap();
+        // The corridor leg (to item 5): its start needs a short arm.
+        let k = full.plan.legs.iter().position(|l| l.item == 5).unwrap();
+        let lp = full.plan.legs[k];
+        let arm = full.plan.trajectory.arm(lp.t_start);
+        assert!(arm < vehicle.arm.nominal - 0.01, "arm {arm}");
+        let from = StartState::hover(lp.from, arm);
+        let rest = validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), k).unwrap();
+        assert_eq!(rest.first_leg, k);
+        let items_of = |p: &Planned| p.plan.legs.iter().map(|l| l.item).collect::<Vec<_>>();
+        assert_eq!(items_of(&rest)[..], items_of(&full)[k..]);
+        // It starts at rest at the leg's start point.
+        let s0 = replan::state_at(&rest.plan.trajectory, 0.0);
+        assert!((s0.pos - lp.from).norm() < 1e-6 && s0.vel.norm() < 1e-9);
+        assert!((s0.arm - arm).abs() < 1e-9);
+        // Past the last leg there is nothing to plan.
+        let n = full.plan.legs.len();
+        assert!(validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), n).is_err());
+    }
+}
