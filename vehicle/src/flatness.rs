@@ -200,12 +200,12 @@ impl FlatInputs {
         let z_d = (u_d - s_d * z) / s;
         let z_dd = (u_dd - (u_dd.dot(&z) + u_d.dot(&z_d)) * z - 2.0 * s_d * z_d) / s;
 
-        // ψ = 0 (what the planner flies) needs no libm call.
-        let (s_psi, c_psi) = if psi == 0.0 {
-            (0.0, 1.0)
-        } else {
-            psi.sin_cos()
-        };
+        // ψ ≡ 0 (what the planner flies, on every point of its 1 ms
+        // verification grid) has a closed form without the Euler angles.
+        if psi == 0.0 && psi_d == 0.0 && psi_dd == 0.0 && z.z != 0.0 {
+            return Self::at_zero_heading(v, l, l_d, s, z, z_d, z_dd);
+        }
+        let (s_psi, c_psi) = psi.sin_cos();
         let y_c = Vector3::new(-s_psi, c_psi, 0.0);
         let xc = y_c.cross(&z);
         let n = xc.norm();
@@ -241,7 +241,61 @@ impl FlatInputs {
             + (psi_d * cp - q * sr) * sr * roll_d)
             / (cr * cr);
         let omega_d = Vector3::new(p_d, q_d, r_d);
+        Ok(Self::with_rates(v, l, l_d, s, z.z, omega_b, omega_d))
+    }
 
+    /// The rest of [`FlatInputs::from_flat`] for a constant heading ψ = 0
+    /// (what the planner flies), from the thrust magnitude `s` = ‖u‖ and the
+    /// body z axis with its derivatives. With ψ ≡ 0 the ZYX angles drop out
+    /// in closed form: x_b = (z₃, 0, −z₁)/n and y_b = (−z₁z₂, n², −z₂z₃)/n
+    /// with n = √(z₁² + z₃²) (= ‖y_c × z_b‖), so tan φ = −z₂/n and
+    /// cos²φ = n²; the general formulas reduce to r = q·z₂/n, φ̇ = p (the
+    /// q·sin φ + r·cos φ term vanishes) and ṙ = (q̇·z₂ − p·q/n)/n. The same
+    /// quantities as the general path, to rounding, with one square root and
+    /// no division by the Euler cosines. The caller excludes z₃ = 0, where
+    /// the general path falls back to φ = 0.
+    fn at_zero_heading(
+        v: &Vehicle,
+        l: f64,
+        l_d: f64,
+        s: f64,
+        z: Vector3<f64>,
+        z_d: Vector3<f64>,
+        z_dd: Vector3<f64>,
+    ) -> Result<Self, FlatnessError> {
+        let n = (z.z * z.z + z.x * z.x).sqrt();
+        if n < 1e-9 {
+            return Err(FlatnessError::Sideways);
+        }
+        let inv_n = 1.0 / n;
+        let x = Vector3::new(z.z * inv_n, 0.0, -z.x * inv_n);
+        let y = Vector3::new(-z.x * z.y * inv_n, n, -z.y * z.z * inv_n);
+
+        let p = -z_d.dot(&y);
+        let q = z_d.dot(&x);
+        let r = q * z.y * inv_n;
+        let omega_b = Vector3::new(p, q, r);
+        let omega_w = x * p + y * q + z * r;
+
+        let k = z_dd - omega_w.cross(&z_d);
+        let p_d = -k.dot(&y);
+        let q_d = k.dot(&x);
+        let r_d = (q_d * z.y - p * q * inv_n) * inv_n;
+        let omega_d = Vector3::new(p_d, q_d, r_d);
+        Ok(Self::with_rates(v, l, l_d, s, z.z, omega_b, omega_d))
+    }
+
+    /// Torques (Euler's equation with I(l) and İ(l)), thrust and squared
+    /// motor speeds from the body rates and accelerations.
+    fn with_rates(
+        v: &Vehicle,
+        l: f64,
+        l_d: f64,
+        s: f64,
+        cos_tilt: f64,
+        omega_b: Vector3<f64>,
+        omega_d: Vector3<f64>,
+    ) -> Self {
         let inertia = v.inertia_diag(l);
         let inertia_d = v.inertia_rate_diag(l, l_d);
         let i_omega = inertia.component_mul(&omega_b);
@@ -252,14 +306,14 @@ impl FlatInputs {
         let motor_w2 = v
             .effectiveness(l)
             .inverse(&Vector4::new(thrust, torque.x, torque.y, torque.z));
-        Ok(Self {
-            cos_tilt: z.z,
+        Self {
+            cos_tilt,
             body_rate: omega_b,
             body_accel: omega_d,
             thrust,
             torque,
             motor_w2,
-        })
+        }
     }
 
     /// Tilt from vertical, rad (as [`FlatState::tilt`]).
