@@ -157,6 +157,67 @@ impl Elimination {
         })
     }
 
+    /// Only the equalities that pin a control point to a value once the
+    /// points pinned before them are known (start state, waypoints, rest at
+    /// the end and at holds: each such row, in the order written, has one
+    /// unknown left); the other rows stay equalities, returned by index.
+    /// Every pinned point is a constant and every free one maps to itself,
+    /// so nothing fills in: the solver sees the same sparse rows, fewer of
+    /// them, on fewer columns. `None` (the full problem then) on a row left
+    /// without unknowns, i.e. dependent or contradictory equalities.
+    pub fn pinned(n: usize, eqs: &[Row]) -> Option<(Self, Vec<usize>)> {
+        let mut value: Vec<Option<f64>> = vec![None; n];
+        let mut kept = Vec::new();
+        for (i, row) in eqs.iter().enumerate() {
+            let mut rhs = row.rhs;
+            let mut unknowns = row.entries.iter().filter(|&&(j, a)| match value[j] {
+                Some(v) => {
+                    rhs -= a * v;
+                    false
+                }
+                None => a != 0.0,
+            });
+            let first = unknowns.next().copied();
+            let more = unknowns.next().is_some();
+            match (first, more) {
+                (None, _) => return None,
+                (Some((j, a)), false) => {
+                    let v = rhs / a;
+                    if !v.is_finite() {
+                        return None;
+                    }
+                    value[j] = Some(v);
+                }
+                (Some(_), true) => kept.push(i),
+            }
+        }
+        let mut offset = vec![0.0; n];
+        let mut terms = Vec::with_capacity(n);
+        let mut free_vars = Vec::new();
+        for (j, v) in value.into_iter().enumerate() {
+            match v {
+                Some(v) => {
+                    offset[j] = v;
+                    terms.push(vec![]);
+                }
+                None => {
+                    terms.push(vec![(free_vars.len(), 1.0)]);
+                    free_vars.push(j);
+                }
+            }
+        }
+        let n_free = free_vars.len();
+        Some((
+            Self {
+                offset,
+                terms,
+                free_vars,
+                n_free,
+            },
+            kept,
+        ))
+    }
+
     /// Measure the free variables from `x_ref` (z = 0 is then the point
     /// that agrees with `x_ref` on them). With z = 0 at x_ref = 0 the
     /// pivots alone carry the waypoints, which makes the cost at z = 0
@@ -356,6 +417,26 @@ mod tests {
             let lhs: f64 = r.entries.iter().map(|&(k, a)| a * z[k]).sum();
             assert!((lhs - r.rhs - (x[1] - 1.0)).abs() < 1e-15);
         }
+    }
+
+    /// x0 = 1, then 2·x0 + x1 = 4 pins x1 = 2; x1 + x2 − x3 = 0 has two
+    /// unknowns left and stays a row (x2 − x3 = −2 in z).
+    #[test]
+    fn pinned_points_are_solved_in_order_and_the_rest_is_kept() {
+        let eqs = [
+            row(&[(0, 1.0)], 1.0),
+            row(&[(0, 2.0), (1, 1.0)], 4.0),
+            row(&[(1, 1.0), (2, 1.0), (3, -1.0)], 0.0),
+        ];
+        let (e, kept) = Elimination::pinned(4, &eqs).unwrap();
+        assert_eq!((e.n_free, kept), (2, vec![2]));
+        let x = e.expand(&[0.5, 3.0]);
+        assert_eq!(x, vec![1.0, 2.0, 0.5, 3.0]);
+        let r = e.project_row(&eqs[2]);
+        assert_eq!((r.entries, r.rhs), (vec![(0, 1.0), (1, -1.0)], -2.0));
+        // A row with nothing left to pin: the full problem decides.
+        let dependent = [row(&[(0, 1.0)], 1.0), row(&[(0, 2.0)], 2.0)];
+        assert!(Elimination::pinned(2, &dependent).is_none());
     }
 
     #[test]

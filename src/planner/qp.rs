@@ -29,11 +29,12 @@ const RATE_MARGIN: f64 = 1e-6;
 const CHECK_TOL: f64 = 1e-10;
 /// Rounds of "solve, check, add" before every candidate row goes in at once.
 const MAX_ROUNDS: usize = 12;
-/// Eliminate the equalities from this many control points on (≈ 20 legs of
+/// Eliminate every equality from this many control points on (≈ 20 legs of
 /// degree 11). Below it the extra unconstrained solve and the projections
 /// cost about what the smaller KKT system saves (paper mission, 5 legs:
-/// −3 % instructions at degree 7, but automatic timing needed more solves),
-/// and small plans keep exactly the solution they had.
+/// −3 % instructions at degree 7, 18 interior-point iterations instead of
+/// 11, but automatic timing needed more solves); small plans eliminate only
+/// the control points the equalities pin (`Elimination::pinned`).
 pub(crate) const ELIMINATE_FROM_VARS: usize = 1000;
 
 /// One leg with everything the QP needs, validated.
@@ -163,10 +164,26 @@ pub(crate) fn solve(
     let p = hessian(setup, durations);
     let q = vec![0.0; setup.n_vars()];
     // The equalities eliminated by construction (see `eliminate`), unless
-    // the plan is small, the full QP is to be exported or the elimination
-    // declines.
-    let reduced = if setup.cfg.export_qp || setup.n_vars() < ELIMINATE_FROM_VARS {
+    // the full QP is to be exported or the elimination declines: on a small
+    // plan only the control points the equalities pin to values, on a large
+    // one every equality.
+    let reduced = if setup.cfg.export_qp {
         None
+    } else if setup.n_vars() < ELIMINATE_FROM_VARS {
+        // Start state, waypoints and the final rest pin about a third of
+        // the control points (paper, degree 7: 56 of 160, and 56 of the 126
+        // equality rows): the KKT system loses those rows and columns
+        // without any fill-in.
+        Elimination::pinned(setup.n_vars(), &eqs).map(|(e, kept)| {
+            let (pz, qz) = e.project_cost(&p, &q, setup.np1());
+            Reduced {
+                eqs: kept.iter().map(|&i| e.project_row(&eqs[i])).collect(),
+                eq_index: kept,
+                e,
+                p: pz,
+                q: qz,
+            }
+        })
     } else {
         Elimination::new(setup.n_vars(), &eqs).and_then(|mut e| {
             // Measure z from the equality-only optimum: the solver's gap
@@ -187,7 +204,13 @@ pub(crate) fn solve(
             // gradient there: q + P_z·w (≈ 0 at that optimum).
             let mut qz = qz;
             sym_upper_mul_add(&pz, &sol.x, &mut qz);
-            Some(Reduced { e, p: pz, q: qz })
+            Some(Reduced {
+                e,
+                p: pz,
+                q: qz,
+                eqs: vec![],
+                eq_index: vec![],
+            })
         })
     };
     let mut solves = 0;
@@ -348,32 +371,56 @@ fn straight_lines(setup: &Setup) -> Vec<f64> {
     x
 }
 
-/// The QP with its equalities eliminated.
+/// The QP with its equalities eliminated (all, or those that pin a
+/// control point).
 struct Reduced {
     e: Elimination,
     p: CscMatrix<f64>,
     q: Vec<f64>,
+    /// The equalities left, in z, and their indices among the full ones.
+    eqs: Vec<Row>,
+    eq_index: Vec<usize>,
 }
 
 /// Solve over the free control points only; `None` on a numerical failure
-/// (after the same retries as the full problem). The output is in the full
-/// problem's terms: x for every control point, duals with zeros in place of
-/// the `n_eq` eliminated equalities.
+/// (after the same retries as the full problem) or a row on pinned points
+/// alone that they break (the full problem then says which). The output is
+/// in the full problem's terms: x for every control point, duals with zeros
+/// in place of the `n_eq` eliminated equalities and of the rows left out.
 fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq]) -> Option<SolveOutput> {
-    let rows: Vec<Row> = ineqs.iter().map(|c| r.e.project_row(&c.row)).collect();
-    let (a, b) = to_csc(r.e.n_free, rows.iter());
-    let cones: Vec<SupportedConeT<f64>> = if rows.is_empty() {
-        vec![]
-    } else {
-        vec![NonnegativeConeT(rows.len())]
-    };
+    // A row on pinned points alone is a constant: left out when it holds.
+    let mut kept = Vec::with_capacity(ineqs.len());
+    let mut rows: Vec<Row> = Vec::with_capacity(ineqs.len());
+    for (i, c) in ineqs.iter().enumerate() {
+        let row = r.e.project_row(&c.row);
+        if !row.entries.is_empty() {
+            kept.push(i);
+            rows.push(row);
+        } else if row.rhs < -CHECK_TOL {
+            return None;
+        }
+    }
+    let (a, b) = to_csc(r.e.n_free, r.eqs.iter().chain(&rows));
+    let mut cones: Vec<SupportedConeT<f64>> = Vec::with_capacity(2);
+    if !r.eqs.is_empty() {
+        cones.push(ZeroConeT(r.eqs.len()));
+    }
+    if !rows.is_empty() {
+        cones.push(NonnegativeConeT(rows.len()));
+    }
     let t = Instant::now();
     let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones)?;
     if is_numerical_failure(status) {
         return None;
     }
-    let mut z = vec![0.0; n_eq];
-    z.extend_from_slice(&sol.z);
+    let mut z = vec![0.0; n_eq + ineqs.len()];
+    let (z_eq, z_ineq) = sol.z.split_at(r.eqs.len());
+    for (&i, &v) in r.eq_index.iter().zip(z_eq) {
+        z[i] = v;
+    }
+    for (&i, &v) in kept.iter().zip(z_ineq) {
+        z[n_eq + i] = v;
+    }
     Some(SolveOutput {
         status,
         x: r.e.expand(&sol.x),
