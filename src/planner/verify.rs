@@ -10,6 +10,14 @@ use crate::planner::Trajectory;
 use morphlink_vehicle::{FlatInputs, FlatOutput};
 use nalgebra::Vector3;
 
+/// Channels of [`PolySeg::grid_values`], in this order: velocity,
+/// acceleration, jerk and snap (x, y, z each), arm length and rate, then
+/// position (x, y, z) and one zero so that pairs of channels line up.
+const GRID_STRIDE: usize = 18;
+/// The channels every grid point needs: everything but the position.
+const GRID_NO_POS: usize = 14;
+const GRID_POS: usize = 14;
+
 /// A segment in the power basis of s, with derivative tables up to
 /// `max_order` already scaled to time derivatives: fast to evaluate on a
 /// dense grid (Horner) without allocating.
@@ -20,8 +28,9 @@ pub(crate) struct PolySeg {
     orders: usize,
     /// coef[((dim · (orders+1)) + order) · np1 + j]
     coef: Vec<f64>,
-    /// The same, transposed: coef_t[j · 4(orders+1) + (dim · (orders+1) + order)].
-    coef_t: Vec<f64>,
+    /// The verification grid's channels (see `GRID_STRIDE`), transposed:
+    /// grid[j · GRID_STRIDE + channel], for a table with `max_order` ≥ 4.
+    grid: Vec<f64>,
 }
 
 impl PolySeg {
@@ -43,11 +52,32 @@ impl PolySeg {
                 }
             }
         }
-        let p = 4 * orders;
-        let mut coef_t = vec![0.0; p * np1];
-        for q in 0..p {
-            for j in 0..np1 {
-                coef_t[j * p + q] = coef[q * np1 + j];
+        let mut grid = Vec::new();
+        if orders >= 5 {
+            let channels: [(usize, usize); GRID_STRIDE - 1] = [
+                (0, 1),
+                (1, 1),
+                (2, 1),
+                (0, 2),
+                (1, 2),
+                (2, 2),
+                (0, 3),
+                (1, 3),
+                (2, 3),
+                (0, 4),
+                (1, 4),
+                (2, 4),
+                (3, 0),
+                (3, 1),
+                (0, 0),
+                (1, 0),
+                (2, 0),
+            ];
+            grid = vec![0.0; GRID_STRIDE * np1];
+            for (ch, &(dim, order)) in channels.iter().enumerate() {
+                for j in 0..np1 {
+                    grid[j * GRID_STRIDE + ch] = coef[(dim * orders + order) * np1 + j];
+                }
             }
         }
         Self {
@@ -56,18 +86,18 @@ impl PolySeg {
             np1,
             orders,
             coef,
-            coef_t,
+            grid,
         }
     }
 
-    /// Every (dim, order) value at s at once, `out[dim · 5 + order]`, for a
-    /// table built with `max_order` 4: one Horner pass over a fixed-size
-    /// array, so the 20 multiply-add chains run side by side (vectorized).
-    pub fn values5(&self, s: f64) -> [f64; 20] {
-        debug_assert_eq!(self.orders, 5);
-        let mut out = [0.0; 20];
-        for c in self.coef_t.chunks_exact(20).rev() {
-            for (o, &cj) in out.iter_mut().zip(c) {
+    /// The first `K` grid channels at s (`K` = `GRID_NO_POS` or
+    /// `GRID_STRIDE`): one Horner pass over a fixed-size array, so the
+    /// multiply-add chains run side by side (vectorized).
+    fn grid_values<const K: usize>(&self, s: f64) -> [f64; K] {
+        debug_assert!(K <= GRID_STRIDE && !self.grid.is_empty());
+        let mut out = [0.0; K];
+        for c in self.grid.chunks_exact(GRID_STRIDE).rev() {
+            for (o, &cj) in out.iter_mut().zip(&c[..K]) {
                 *o = *o * s + cj;
             }
         }
@@ -170,10 +200,11 @@ pub(crate) fn verify(
     let total = traj.end_time();
     let t_start = traj.start_time();
     let count = ((total - t_start) / step + 1e-9).floor() as usize;
-    let mut times: Vec<f64> = (0..=count).map(|j| t_start + j as f64 * step).collect();
-    if times.last().is_some_and(|&t| t < total - 1e-12) {
-        times.push(total);
-    }
+    // The grid, and the end when it falls between two grid points.
+    let last_on_grid = t_start + count as f64 * step;
+    let times = (0..=count)
+        .map(|j| t_start + j as f64 * step)
+        .chain((last_on_grid < total - 1e-12).then_some(total));
     let mut seg = 0;
     // Tilt is tracked through cos(tilt) = R₃₃ (its acos only where a
     // breach is noted), and the square-root terms of the slow-down factor
@@ -186,7 +217,7 @@ pub(crate) fn verify(
     let (mut w2_lo, mut w2_hi) = (f64::INFINITY, f64::NEG_INFINITY);
     let w_max_sq_near = w_max * w_max * (1.0 - 1e-9);
     let w_min_sq_near = w_min * w_min * (1.0 + 1e-9);
-    for &t in &times {
+    for t in times {
         while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
             seg += 1;
         }
@@ -194,11 +225,18 @@ pub(crate) fn verify(
         let leg = leg_of_segment[seg];
         let g = &setup.legs[leg];
         let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
-        let buf = p.values5(s);
-        let d = |dim: usize, k: usize| buf[dim * 5 + k];
-        let pos: [Vector3<f64>; 5] =
-            std::array::from_fn(|k| Vector3::new(d(0, k), d(1, k), d(2, k)));
-        let arm = [d(3, 0), d(3, 1), d(3, 2)];
+        // The position only where a corridor is checked: nothing else
+        // reads it (the flatness map starts from the acceleration).
+        let buf: [f64; GRID_STRIDE] = if g.corridor.is_some() {
+            p.grid_values(s)
+        } else {
+            let b: [f64; GRID_NO_POS] = p.grid_values(s);
+            std::array::from_fn(|c| if c < GRID_NO_POS { b[c] } else { 0.0 })
+        };
+        let v3 = |c: usize| Vector3::new(buf[c], buf[c + 1], buf[c + 2]);
+        let pos: [Vector3<f64>; 5] = [v3(GRID_POS), v3(0), v3(3), v3(6), v3(9)];
+        // l̈ is not needed: FlatInputs reads l and l̇ only.
+        let arm = [buf[12], buf[13], 0.0];
         let flat = FlatOutput {
             pos,
             yaw: [traj.yaw, 0.0, 0.0],
