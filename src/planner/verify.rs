@@ -212,6 +212,10 @@ pub(crate) fn verify(
     // point beyond the flatness map's own.
     let mut min_cos_tilt = f64::INFINITY;
     let cos_tilt_max = tilt_max.cos();
+    // Per leg, the smallest cos(tilt) below cos(tilt_max) and when: the
+    // leg's worst tilt breach, if any, is there (acos is monotone), so its
+    // acos is taken once per leg rather than at every breaching point.
+    let mut steepest = vec![(cos_tilt_max, f64::NAN); nl];
     // Squared motor speed range seen, and the squared bounds with a relative
     // 1e-9 slack so that √ is taken at every point that may breach.
     let (mut w2_lo, mut w2_hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -296,11 +300,8 @@ pub(crate) fn verify(
             Ok(st) => {
                 let c = st.cos_tilt.clamp(-1.0, 1.0);
                 min_cos_tilt = min_cos_tilt.min(c);
-                if c < cos_tilt_max {
-                    let tilt = st.tilt();
-                    if tilt > tilt_max + 1e-9 {
-                        note(leg, Limit::Tilt, tilt, tilt_max, t);
-                    }
+                if c < cos_tilt_max && c < steepest[leg].0 {
+                    steepest[leg] = (c, t);
                 }
                 if !factors {
                 } else if c > 0.0 {
@@ -379,6 +380,12 @@ pub(crate) fn verify(
         }
         if factors {
             factor[leg] = factor[leg].max(f).max(f2.sqrt());
+        }
+    }
+    for (leg, &(c, t)) in steepest.iter().enumerate() {
+        let tilt = c.acos();
+        if c < cos_tilt_max && tilt > tilt_max + 1e-9 {
+            note(leg, Limit::Tilt, tilt, tilt_max, t);
         }
     }
     if w2_lo <= w2_hi {
