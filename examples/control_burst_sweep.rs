@@ -44,19 +44,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &mission.legs,
         &PlannerConfig::default(),
     )?;
-    let legs: Vec<CorridorLeg> = p
-        .legs
-        .iter()
-        .filter_map(|l| {
-            l.corridor.map(|corridor| CorridorLeg {
-                from: l.from,
-                to: l.to,
-                corridor,
-                t_start: l.t_start,
-                t_end: l.t_end,
-            })
-        })
-        .collect();
+    let legs: Vec<CorridorLeg> = CorridorLeg::of_plan(&p);
     let corridor = legs.first().ok_or("the mission has no corridor leg")?;
     let t0 = p.trajectory.start_time();
     let along = (corridor.to - corridor.from).normalize();

@@ -26,19 +26,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &mission.legs,
         &PlannerConfig::default(),
     )?;
-    let legs: Vec<CorridorLeg> = p
-        .legs
-        .iter()
-        .filter_map(|l| {
-            l.corridor.map(|corridor| CorridorLeg {
-                from: l.from,
-                to: l.to,
-                corridor,
-                t_start: l.t_start,
-                t_end: l.t_end,
-            })
-        })
-        .collect();
+    let legs: Vec<CorridorLeg> = CorridorLeg::of_plan(&p);
     println!("| noise | centred | estimator | max xy (m) | max z (m) | attitude, true (rad) | attitude, reported (rad) | clearance (m) | u/Δu violations | fallbacks |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     // State noise once per attitude period (4 ms) and per position period.

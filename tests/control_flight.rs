@@ -279,19 +279,7 @@ fn planned_paper_scenario(v: &Vehicle) -> (Trajectory, Vec<CorridorLeg>) {
         &PlannerConfig::default(),
     )
     .expect("mission plans");
-    let legs = p
-        .legs
-        .iter()
-        .filter_map(|l| {
-            l.corridor.map(|corridor| CorridorLeg {
-                from: l.from,
-                to: l.to,
-                corridor,
-                t_start: l.t_start,
-                t_end: l.t_end,
-            })
-        })
-        .collect();
+    let legs = CorridorLeg::of_plan(&p);
     (p.trajectory, legs)
 }
 

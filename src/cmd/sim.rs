@@ -87,23 +87,6 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimCmdError + '_ {
     }
 }
 
-/// The corridor legs of a plan, in the trajectory's time base, for the
-/// clearance report.
-pub fn corridor_legs(plan: &Plan) -> Vec<CorridorLeg> {
-    plan.legs
-        .iter()
-        .filter_map(|l| {
-            l.corridor.map(|corridor| CorridorLeg {
-                from: l.from,
-                to: l.to,
-                corridor,
-                t_start: l.t_start,
-                t_end: l.t_end,
-            })
-        })
-        .collect()
-}
-
 /// The flight configuration the options ask for.
 pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmdError> {
     let mut cfg = FlightConfig {
@@ -120,7 +103,7 @@ pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmd
             NoiseModelArg::Measurement => flight::NoiseModel::Measurement,
             NoiseModelArg::State => flight::NoiseModel::State,
         },
-        legs: corridor_legs(plan),
+        legs: CorridorLeg::of_plan(plan),
         ..FlightConfig::default()
     };
     if args.no_governor {

@@ -39,6 +39,24 @@ pub struct CorridorLeg {
     pub t_end: f64,
 }
 
+impl CorridorLeg {
+    /// The legs of `plan` that have a corridor.
+    pub fn of_plan(plan: &crate::planner::Plan) -> Vec<CorridorLeg> {
+        plan.legs
+            .iter()
+            .filter_map(|l| {
+                l.corridor.map(|corridor| CorridorLeg {
+                    from: l.from,
+                    to: l.to,
+                    corridor,
+                    t_start: l.t_start,
+                    t_end: l.t_end,
+                })
+            })
+            .collect()
+    }
+}
+
 /// How to fly.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlightConfig {
