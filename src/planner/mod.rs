@@ -671,29 +671,7 @@ mod regression {
     fn long_zigzag_with_corridors_solves() {
         let v = Vehicle::paper();
         let s = StartState::hover(Vector3::new(0.0, 0.0, -3.0), 0.18);
-        let legs: Vec<Leg> = (0..20)
-            .map(|k| {
-                let k_f = k as f64;
-                Leg {
-                    item: k as u16 + 1,
-                    to: Vector3::new(
-                        3.0 * k_f.cos() + 0.5 * k_f,
-                        2.5 * (1.3 * k_f).sin(),
-                        -3.0 - (0.7 * k_f).sin(),
-                    ),
-                    hold: 0.0,
-                    yaw: None,
-                    corridor: (k % 5 == 2).then_some(Corridor {
-                        half_width: 0.25,
-                        physical_half_width: 0.3,
-                        samples: 0,
-                    }),
-                    duration: Some(2.5),
-                    arm_at_end: None,
-                    speed: None,
-                }
-            })
-            .collect();
+        let legs = zigzag(20);
         let cfg = PlannerConfig {
             ignore_dynamics: true,
             ..PlannerConfig::default()
