@@ -332,6 +332,37 @@ pub struct LoopDiagnostics {
 }
 
 impl LoopDiagnostics {
+    /// Clamp the loop's total `u` so its move from `applied` stays within
+    /// ±`dmax` and the total within [`lo`, `hi`] (the physical bound wins
+    /// over the move bound), whatever a filter or a fallback produced; then
+    /// describe the step (`first`: no previous step, so no move).
+    fn bound_move(
+        u: &mut [f64; 3],
+        applied: &[f64; 3],
+        (lo, hi, dmax): ([f64; 3], [f64; 3], [f64; 3]),
+        first: bool,
+        step: &mpc::MpcStep,
+        solve_time_s: f64,
+    ) -> Self {
+        for k in 0..3 {
+            let d = (u[k] - applied[k]).clamp(-dmax[k], dmax[k]);
+            u[k] = (applied[k] + d).clamp(lo[k], hi[k]);
+        }
+        let du: [f64; 3] = std::array::from_fn(|k| u[k] - applied[k]);
+        Self {
+            u: *u,
+            du: if first { [0.0; 3] } else { du },
+            u_min: lo,
+            u_max: hi,
+            du_min: dmax.map(|v| -v),
+            du_max: dmax,
+            status: step.status,
+            iterations: step.iterations,
+            solve_time_s,
+            fallback: step.fallback,
+        }
+    }
+
     fn empty() -> Self {
         Self {
             u: [0.0; 3],
@@ -826,23 +857,14 @@ impl Controller {
         }
         // What is applied respects the bounds on the totals, whatever the
         // filter or a fallback produced (the physical bound wins).
-        for r in 0..3 {
-            let d = (u[r] - self.pos_applied[r]).clamp(-dmax[r], dmax[r]);
-            u[r] = (self.pos_applied[r] + d).clamp(lo[r], hi[r]);
-        }
-        let du: [f64; 3] = std::array::from_fn(|r| u[r] - self.pos_applied[r]);
-        self.pos_diag = LoopDiagnostics {
-            u,
-            du: if first { [0.0; 3] } else { du },
-            u_min: lo,
-            u_max: hi,
-            du_min: dmax.map(|v| -v),
-            du_max: dmax,
-            status: step.status,
-            iterations: step.iterations,
-            solve_time_s: solve_time,
-            fallback: step.fallback,
-        };
+        self.pos_diag = LoopDiagnostics::bound_move(
+            &mut u,
+            &self.pos_applied,
+            (lo, hi, dmax),
+            first,
+            &step,
+            solve_time,
+        );
         self.pos_solve_time = solve_time;
         self.pos_applied = u;
         self.pos_correction = std::array::from_fn(|r| u[r] - u_ff[r]);
@@ -943,23 +965,14 @@ impl Controller {
         if let Some(f) = self.att_filter.as_mut() {
             u = f.apply(u);
         }
-        for k in 0..3 {
-            let d = (u[k] - self.att_applied[k]).clamp(-dmax[k], dmax[k]);
-            u[k] = (self.att_applied[k] + d).clamp(lo[k], hi[k]);
-        }
-        let du: [f64; 3] = std::array::from_fn(|k| u[k] - self.att_applied[k]);
-        let diag = LoopDiagnostics {
-            u,
-            du: if first { [0.0; 3] } else { du },
-            u_min: lo,
-            u_max: hi,
-            du_min: dmax.map(|v| -v),
-            du_max: dmax,
-            status: step.status,
-            iterations: step.iterations,
-            solve_time_s: solve_time,
-            fallback: step.fallback,
-        };
+        let diag = LoopDiagnostics::bound_move(
+            &mut u,
+            &self.att_applied,
+            (lo, hi, dmax),
+            first,
+            &step,
+            solve_time,
+        );
         self.att_solve_time = solve_time;
         self.att_applied = u;
         self.att_correction = std::array::from_fn(|k| u[k] - tau_ff[k]);
