@@ -6,7 +6,7 @@ from pymavlink import mavutil
 
 from conftest import wait
 from lossy import LossyRelay
-from test_serve import download, load_plan, same
+from test_serve import assert_same_mission, download, load_plan, send_item
 
 L = mavutil.mavlink
 
@@ -22,14 +22,6 @@ RETRIES = 5
 PLAN_PATIENCE = 120.0
 
 MISSION_REPLIES = ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"]
-
-
-def send_item(m, item):
-    seq, frame, cmd, p, x, y, z = item
-    scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
-    m.mav.mission_item_int_send(1, 1, seq, frame, cmd, int(seq == 0), 1, *p,
-                                int(round(x * scale)), int(round(y * scale)), z,
-                                L.MAV_MISSION_TYPE_MISSION)
 
 
 def next_reply(m, timeout):
@@ -97,15 +89,7 @@ def test_upload_through_20_percent_loss_both_ways(vehicle):
         assert up[1] > 0 and down[1] > 0, (up, down)
         print(f"mission datagrams up {up}, down {down} (sent, dropped); {resends} re-sends")
         # Read back on the loss-free link: the mission is the one uploaded.
-        back = download(direct)
-        assert len(back) == len(good)
-        for got, (seq, frame, cmd, p, x, y, z) in zip(back, good):
-            scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
-            assert (got.seq, got.frame, got.command) == (seq, frame, cmd)
-            for g, w in zip([got.param1, got.param2, got.param3, got.param4], p):
-                assert same(g, w), (seq, g, w)
-            assert got.x == int(round(x * scale)) and got.y == int(round(y * scale))
-            assert same(got.z, z)
+        assert_same_mission(download(direct), good)
     finally:
         lossy.close()
         relay.close()

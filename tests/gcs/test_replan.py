@@ -3,7 +3,7 @@ only when accepted; a refused one leaves the flight as it was."""
 from pymavlink import mavutil
 
 from conftest import wait
-from test_serve import command, download, load_plan, upload
+from test_serve import command, download, follow_flight, load_plan, upload
 
 L = mavutil.mavlink
 
@@ -33,15 +33,7 @@ def test_mid_flight_upload_refused_then_accepted(vehicle):
     # Accepted in flight: its waypoints are the ones reached from now on.
     result, texts = upload(m, NEW)
     assert result == L.MAV_MISSION_ACCEPTED, texts
-    seen, texts = [], []
-    while True:
-        msg = wait(m, ["MISSION_ITEM_REACHED", "STATUSTEXT"], 600)
-        if msg.get_type() == "MISSION_ITEM_REACHED":
-            seen.append(msg.seq)
-            continue
-        texts.append(msg.text)
-        if "Landed: disarmed" in msg.text or "Failsafe" in msg.text:
-            break
+    seen, texts = follow_flight(m)
     assert texts[-1] == "Landed: disarmed", texts
     assert any(t.startswith("New mission takes over in") for t in texts), texts
     assert seen == [1, 2], (seen, texts)

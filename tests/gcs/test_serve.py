@@ -76,11 +76,21 @@ def upload(m, items, timeout=300):
         elif msg.get_type() == "MISSION_ACK":
             return msg.type, texts
         else:
-            seq, frame, cmd, p, x, y, z = items[msg.seq]
-            scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
-            m.mav.mission_item_int_send(1, 1, seq, frame, cmd, int(seq == 0), 1, *p,
-                                        int(round(x * scale)), int(round(y * scale)), z,
-                                        L.MAV_MISSION_TYPE_MISSION)
+            send_item(m, items[msg.seq])
+
+
+def wire_scale(frame):
+    """MISSION_ITEM_INT x/y scaling: degE7 for global frames, plain for
+    MISSION frame, 1e4 for local frames."""
+    return 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
+
+
+def send_item(m, item):
+    seq, frame, cmd, p, x, y, z = item
+    scale = wire_scale(frame)
+    m.mav.mission_item_int_send(1, 1, seq, frame, cmd, int(seq == 0), 1, *p,
+                                int(round(x * scale)), int(round(y * scale)), z,
+                                L.MAV_MISSION_TYPE_MISSION)
 
 
 def download(m):
@@ -99,6 +109,31 @@ def same(a, b):
     return (a is None and b is None) or (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-6 * max(1, abs(a))
 
 
+def assert_same_mission(back, good):
+    """A download equals the uploaded items, item by item."""
+    assert len(back) == len(good)
+    for got, (seq, frame, cmd, p, x, y, z) in zip(back, good):
+        scale = wire_scale(frame)
+        assert (got.seq, got.frame, got.command) == (seq, frame, cmd)
+        for g, w in zip([got.param1, got.param2, got.param3, got.param4], p):
+            assert same(g, w), (seq, g, w)
+        assert got.x == int(round(x * scale)) and got.y == int(round(y * scale))
+        assert same(got.z, z)
+
+
+def follow_flight(m):
+    """MISSION_ITEM_REACHED seqs and STATUSTEXTs until landed (or a failsafe)."""
+    reached, texts = [], []
+    while True:
+        msg = wait(m, ["MISSION_ITEM_REACHED", "STATUSTEXT"], 600)
+        if msg.get_type() == "MISSION_ITEM_REACHED":
+            reached.append(msg.seq)
+            continue
+        texts.append(msg.text)
+        if "Landed: disarmed" in msg.text or "Failsafe" in msg.text:
+            return reached, texts
+
+
 def test_round_trip_and_atomic_refusal(vehicle):
     m = vehicle.m
     good = load_plan("paper_corridor.plan")
@@ -109,15 +144,7 @@ def test_round_trip_and_atomic_refusal(vehicle):
     result, texts = upload(m, load_plan("paper_corridor_2s.plan"))
     assert result != L.MAV_MISSION_ACCEPTED
     assert any("refused" in t for t in texts), texts
-    back = download(m)
-    assert len(back) == len(good)
-    for got, (seq, frame, cmd, p, x, y, z) in zip(back, good):
-        scale = 1e7 if frame in (0, 3, 5, 6) else (1.0 if frame == 2 else 1e4)
-        assert (got.seq, got.frame, got.command) == (seq, frame, cmd)
-        for g, w in zip([got.param1, got.param2, got.param3, got.param4], p):
-            assert same(g, w), (seq, g, w)
-        assert got.x == int(round(x * scale)) and got.y == int(round(y * scale))
-        assert same(got.z, z)
+    assert_same_mission(download(m), good)
 
 
 def test_too_many_items_refused(vehicle):
@@ -199,15 +226,7 @@ def test_paper_mission_flown_end_to_end(vehicle):
     assert upload(m, good)[0] == L.MAV_MISSION_ACCEPTED
     assert command(m, L.MAV_CMD_COMPONENT_ARM_DISARM, 1) == L.MAV_RESULT_ACCEPTED
     assert command(m, L.MAV_CMD_MISSION_START) == L.MAV_RESULT_ACCEPTED
-    reached, texts = [], []
-    while True:
-        msg = wait(m, ["MISSION_ITEM_REACHED", "STATUSTEXT"], 600)
-        if msg.get_type() == "MISSION_ITEM_REACHED":
-            reached.append(msg.seq)
-            continue
-        texts.append(msg.text)
-        if "Landed: disarmed" in msg.text or "Failsafe" in msg.text:
-            break
+    reached, texts = follow_flight(m)
     assert texts[-1] == "Landed: disarmed", texts
     assert reached == [s for s, f, c, *_ in good if c == L.MAV_CMD_NAV_WAYPOINT and s > 0]
     hb = wait(m, "HEARTBEAT", 5)
