@@ -233,6 +233,16 @@ fn us(v: f64) -> String {
     format!("{:.1} µs", v * 1e6)
 }
 
+/// A summary row for one loop's QP solve times (target p99 ≤ 100 µs).
+fn qp_row(loop_name: &str, t: &crate::flight::Timing) -> (String, String, String, bool) {
+    (
+        format!("{loop_name} QP solve median / p99 / max"),
+        format!("{} / {} / {}", us(t.median_s), us(t.p99_s), us(t.max_s)),
+        "p99 ≤ 100 µs".into(),
+        t.p99_s > 100e-6,
+    )
+}
+
 /// Write the plots, `summary.json` and `report.html` into the output
 /// directory.
 pub fn write(
@@ -338,28 +348,8 @@ pub fn write(
             "0".into(),
             f.du_violations.count > 0,
         ),
-        (
-            "position QP solve median / p99 / max".into(),
-            format!(
-                "{} / {} / {}",
-                us(f.qp_position.median_s),
-                us(f.qp_position.p99_s),
-                us(f.qp_position.max_s)
-            ),
-            "p99 ≤ 100 µs".into(),
-            f.qp_position.p99_s > 100e-6,
-        ),
-        (
-            "attitude QP solve median / p99 / max".into(),
-            format!(
-                "{} / {} / {}",
-                us(f.qp_attitude.median_s),
-                us(f.qp_attitude.p99_s),
-                us(f.qp_attitude.max_s)
-            ),
-            "p99 ≤ 100 µs".into(),
-            f.qp_attitude.p99_s > 100e-6,
-        ),
+        qp_row("position", &f.qp_position),
+        qp_row("attitude", &f.qp_attitude),
         (
             "QP fallbacks".into(),
             f.fallbacks.to_string(),
