@@ -50,8 +50,7 @@ pub fn set_fifo(priority: i32) -> Result<(), RealtimeError> {
     if !PRIORITY_RANGE.contains(&priority) {
         return Err(RealtimeError::OutOfRange(priority));
     }
-    imp::set(libc_policy::FIFO, priority)
-        .map_err(|source| RealtimeError::Refused { priority, source })
+    imp::fifo(priority).map_err(|source| RealtimeError::Refused { priority, source })
 }
 
 /// Put the calling thread back in the default time-sharing class: for work
@@ -59,24 +58,20 @@ pub fn set_fifo(priority: i32) -> Result<(), RealtimeError> {
 pub fn set_normal() {
     // Cannot fail for the calling thread going down in priority; if it
     // somehow did, the thread keeps running, only at the higher priority.
-    let _ = imp::set(libc_policy::OTHER, 0);
-}
-
-#[cfg(target_os = "linux")]
-mod libc_policy {
-    pub const FIFO: i32 = libc::SCHED_FIFO;
-    pub const OTHER: i32 = libc::SCHED_OTHER;
-}
-
-#[cfg(not(target_os = "linux"))]
-mod libc_policy {
-    pub const FIFO: i32 = 1;
-    pub const OTHER: i32 = 0;
+    let _ = imp::normal();
 }
 
 #[cfg(target_os = "linux")]
 mod imp {
-    pub fn set(policy: i32, priority: i32) -> std::io::Result<()> {
+    pub fn fifo(priority: i32) -> std::io::Result<()> {
+        set(libc::SCHED_FIFO, priority)
+    }
+
+    pub fn normal() -> std::io::Result<()> {
+        set(libc::SCHED_OTHER, 0)
+    }
+
+    fn set(policy: i32, priority: i32) -> std::io::Result<()> {
         let param = libc::sched_param {
             sched_priority: priority,
         };
@@ -91,13 +86,19 @@ mod imp {
     }
 }
 
+/// Elsewhere the default scheduler is all there is: asking for SCHED_FIFO
+/// is refused, going back to normal has nothing to do.
 #[cfg(not(target_os = "linux"))]
 mod imp {
-    pub fn set(_policy: i32, _priority: i32) -> std::io::Result<()> {
+    pub fn fifo(_priority: i32) -> std::io::Result<()> {
         Err(std::io::Error::new(
             std::io::ErrorKind::Unsupported,
             "SCHED_FIFO is only supported on Linux here",
         ))
+    }
+
+    pub fn normal() -> std::io::Result<()> {
+        Ok(())
     }
 }
 
