@@ -84,11 +84,10 @@ fn direct_mode_tracks_the_paper_scenario_with_the_paper_noise() {
         s.max_xy_error_m
     );
     assert!(s.max_z_error_m <= 0.03, "max z error {}", s.max_z_error_m);
-    // The seed's noise is one-sided (mean 0.005 rad on each angle): the
-    // loop nulls the attitude it measures, so the true attitude keeps that
-    // bias from the target. 0.006 holds only for centered noise.
+    // The seed's noise read as zero-mean (the default): the true attitude
+    // meets the paper's 0.006 rad.
     assert!(
-        s.max_attitude_error_rad <= 0.01,
+        s.max_attitude_error_rad <= 0.006,
         "attitude error {}",
         s.max_attitude_error_rad
     );
@@ -398,8 +397,6 @@ fn noise_models_put_the_noise_on_the_report_or_on_the_truth() {
             noise_model: model,
             ..FlightConfig::default()
         };
-        cfg.plant.measurement_noise.centered = true;
-        cfg.plant.state_noise.centered = true;
         cfg.plant.state_noise.interval = 0.02;
         run(cfg).summary
     };
@@ -415,8 +412,11 @@ fn noise_models_put_the_noise_on_the_report_or_on_the_truth() {
     assert!(process.max_xy_error_m > 5.0 * sensor.max_xy_error_m);
 }
 
-/// Issue 4 item 3: with CENTRED noise of the seed's amplitude (no 0.005 rad
-/// mean the loop cannot see) the attitude error meets the 0.006 rad target.
+/// Issue 4 item 3 / issue 10 item 5: with CENTRED noise of the seed's
+/// amplitude (the default; no 0.005 rad mean the loop cannot see) the
+/// attitude error meets the 0.006 rad target; the one-sided reading
+/// (`--noise-bias`) is that bias, which the true attitude keeps (the loop
+/// nulls the attitude it measures) while the reported one does not show it.
 /// Also prints the Direct / Attitude comparison without noise and with
 /// centred noise.
 #[test]
@@ -426,10 +426,22 @@ fn centred_noise_attitude_error_meets_the_target() {
             noise,
             ..FlightConfig::default()
         };
-        cfg.plant.measurement_noise.centered = true;
         cfg.control.mode = mode;
         run(cfg).summary
     };
+    let mut biased = FlightConfig::default();
+    biased.plant.set_noise_centered(false);
+    let b = run(biased).summary;
+    assert!(
+        b.max_attitude_error_rad > 0.006 && b.max_attitude_error_rad <= 0.01,
+        "one-sided: attitude error {}",
+        b.max_attitude_error_rad
+    );
+    assert!(
+        b.max_xy_error_m <= 0.02,
+        "one-sided: xy {}",
+        b.max_xy_error_m
+    );
     for noise in [0.0, 0.01] {
         let (d, a) = (
             flight(OutputMode::Direct, noise),

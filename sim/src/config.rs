@@ -125,20 +125,33 @@ impl Default for MotorNoiseConfig {
 /// The seed's "random noise of 0.01×rand(1)" (§4.2.1), on what the vehicle
 /// reports ([`crate::Plant::measured`]), not on the true state: position
 /// (m) and roll, pitch, yaw (rad) each get `amplitude·u`, u drawn afresh every
-/// physics step, u uniform in [0, 1) like MATLAB's `rand(1)` (so the noise has
-/// the seed's mean of amplitude/2), or in [−½, ½) when `centered`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+/// physics step. By default u is uniform in [−½, ½): the seed's noise read as
+/// zero-mean (INTERFACES.md §1). `centered = false` keeps MATLAB's one-sided
+/// `rand(1)` in [0, 1), whose mean amplitude/2 is a sensor bias (0.005 rad
+/// for the seed's 0.01) that no controller can see.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MeasurementNoiseConfig {
     /// 0 (default) disables it; `morphlink sim` uses the seed's 0.01.
     pub amplitude: f64,
+    /// Zero-mean (default true) or one-sided [0, amplitude).
     pub centered: bool,
+}
+
+impl Default for MeasurementNoiseConfig {
+    fn default() -> Self {
+        Self {
+            amplitude: 0.0,
+            centered: true,
+        }
+    }
 }
 
 /// The seed's "random noise of 0.01×rand(1) added to the morphing
 /// quadrotor" read as process noise: every `interval` seconds the TRUE
 /// position (m) and roll, pitch, yaw (rad) are each displaced by
-/// `amplitude·u`, u uniform in [0, 1) (or [−½, ½) when `centered`), and the
+/// `amplitude·u`, u uniform in [−½, ½) (default, `centered`) or in [0, 1)
+/// (the one-sided reading), and the
 /// dynamics go on from the displaced state. Unlike
 /// [`MeasurementNoiseConfig`] the vehicle really is where the noise puts it,
 /// so what it reports (and a controller feeds back) is the truth.
@@ -148,6 +161,7 @@ pub struct MeasurementNoiseConfig {
 pub struct StateNoiseConfig {
     /// 0 (default) disables it.
     pub amplitude: f64,
+    /// Zero-mean (default true) or one-sided [0, amplitude).
     pub centered: bool,
     /// Seconds between draws, a whole number of plant steps (rounded, at
     /// least one).
@@ -158,7 +172,7 @@ impl Default for StateNoiseConfig {
     fn default() -> Self {
         Self {
             amplitude: 0.0,
-            centered: false,
+            centered: true,
             interval: 0.004,
         }
     }
@@ -215,6 +229,14 @@ fn nonneg(field: &'static str, v: f64) -> Result<(), PlantConfigError> {
 }
 
 impl PlantConfig {
+    /// The seed's noise as zero-mean (`true`, the default) or one-sided
+    /// (`false`, `--noise-bias`), for both the measurement and the state
+    /// noise.
+    pub fn set_noise_centered(&mut self, centered: bool) {
+        self.measurement_noise.centered = centered;
+        self.state_noise.centered = centered;
+    }
+
     /// Refuse numbers the integrator cannot use.
     pub fn validate(&self) -> Result<(), PlantConfigError> {
         check(
@@ -291,6 +313,8 @@ mod tests {
         c.validate().unwrap();
         assert!(!c.drag.enabled && !c.wind.enabled && !c.motor_noise.enabled);
         assert_eq!(c.measurement_noise.amplitude, 0.0);
+        // The seed's noise is read as zero-mean unless told otherwise.
+        assert!(c.measurement_noise.centered && c.state_noise.centered);
         assert!(c.disturbance.is_none() && c.motor_failure.is_none());
         assert_eq!(c.dt, 1e-3);
     }

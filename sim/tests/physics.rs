@@ -232,13 +232,14 @@ fn ground_holds_a_vehicle_that_cannot_lift_and_catches_a_falling_one() {
 
 #[test]
 fn same_seed_same_run_and_noise_is_the_seeds_uniform_form() {
-    let run = |seed: u64| {
+    let run_with = |seed: u64, centered: bool| {
         let v = Vehicle::paper();
         let mut cfg = PlantConfig {
             seed,
             ..Default::default()
         };
         cfg.measurement_noise.amplitude = 0.01;
+        cfg.measurement_noise.centered = centered;
         cfg.motor_noise.enabled = true;
         let s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -1.0), 0.18);
         let mut p = Plant::with_state(v.clone(), cfg, s);
@@ -252,14 +253,20 @@ fn same_seed_same_run_and_noise_is_the_seeds_uniform_form() {
         }
         (*p.state(), p.measured(), worst, lowest)
     };
+    let run = |seed| run_with(seed, false);
     let a = run(1);
     let b = run(1);
     let c = run(2);
     assert_eq!(a.0, b.0);
     assert_eq!(a.1, b.1);
     assert_ne!(a.0, c.0);
-    // 0.01·rand: in [0, 0.01), spread over most of it.
+    // One-sided 0.01·rand: in [0, 0.01), spread over most of it.
     assert!(a.2 < 0.01 && a.2 > 0.009 && a.3 >= 0.0 && a.3 < 0.001);
+    // The default, zero-mean 0.01·(rand − ½): in [−0.005, 0.005).
+    let cfg = PlantConfig::default();
+    assert!(cfg.measurement_noise.centered);
+    let z = run_with(1, true);
+    assert!(z.2 < 0.005 && z.2 > 0.004 && z.3 >= -0.005 && z.3 < -0.004);
 }
 
 #[test]
@@ -490,6 +497,7 @@ fn state_noise_displaces_the_truth_at_its_interval() {
     let v = Vehicle::paper();
     let mut cfg = free_space();
     cfg.state_noise.amplitude = 0.01;
+    cfg.state_noise.centered = false;
     cfg.state_noise.interval = 0.004;
     let s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -1.0), 0.18);
     let mut p = Plant::with_state(v.clone(), cfg, s);

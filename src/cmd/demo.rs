@@ -24,10 +24,14 @@ pub struct DemoArgs {
     /// Seed of the SITL's random draws.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Measurement noise of the SITL: X·rand on position and attitude (the
-    /// seed's 0.01; 0 = ideal sensors).
+    /// Measurement noise of the SITL: X·(rand − ½) on position and attitude
+    /// (the seed's 0.01, zero-mean; 0 = ideal sensors).
     #[arg(long, default_value_t = 0.01)]
     pub noise: f64,
+    /// The seed's one-sided X·rand instead: its mean X/2 is a sensor bias
+    /// (0.005 rad) no controller can see.
+    #[arg(long)]
+    pub noise_bias: bool,
     /// Wall-clock limit for the flight, s (it runs in lockstep, far faster).
     #[arg(long, default_value_t = 300.0)]
     pub timeout: f64,
@@ -73,6 +77,7 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
         vehicle,
         seed: args.seed,
         noise: args.noise,
+        noise_bias: args.noise_bias,
         flight_timeout: Duration::from_secs_f64(args.timeout),
     };
     let mut bar = Bar(std::io::stderr().is_terminal().then(|| {

@@ -42,9 +42,14 @@ pub struct SimArgs {
     /// Seed of the plant's random draws.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Noise amplitude (the seed's 0.01·rand).
+    /// Noise amplitude X (the seed's 0.01·rand): zero-mean, uniform in
+    /// [−X/2, X/2).
     #[arg(long, default_value_t = 0.01)]
     pub noise: f64,
+    /// The seed's one-sided reading instead, uniform in [0, X): its mean
+    /// X/2 (0.005 rad) is a sensor bias no controller can see.
+    #[arg(long)]
+    pub noise_bias: bool,
     /// Where the noise acts (docs/benchmarks.md, Control: why measurement).
     #[arg(long, value_enum, default_value_t = NoiseModelArg::Measurement)]
     pub noise_model: NoiseModelArg,
@@ -106,6 +111,7 @@ pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmd
         legs: CorridorLeg::of_plan(plan),
         ..FlightConfig::default()
     };
+    cfg.plant.set_noise_centered(!args.noise_bias);
     if args.no_governor {
         cfg.governor = None;
     }

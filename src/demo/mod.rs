@@ -46,6 +46,8 @@ pub struct DemoConfig {
     pub seed: u64,
     /// Measurement noise amplitude of the SITL (the seed's 0.01·rand).
     pub noise: f64,
+    /// One-sided noise (the seed's literal rand) instead of zero-mean.
+    pub noise_bias: bool,
     /// Wall-clock limit for the whole flight, from MISSION_START to the
     /// landing (the flight itself runs in lockstep, much faster).
     pub flight_timeout: Duration,
@@ -222,6 +224,7 @@ async fn fly(
     opts.lockstep = true;
     opts.seed = cfg.seed;
     opts.plant.measurement_noise.amplitude = cfg.noise;
+    opts.plant.set_noise_centered(!cfg.noise_bias);
     opts.truth_log = Some(out.join(files::TRUTH_LOG));
     let sitl = morphlink_sim::sitl::Sitl::new(opts)?;
     let stop_sitl = Arc::new(AtomicBool::new(false));

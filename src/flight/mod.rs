@@ -65,8 +65,8 @@ pub struct FlightConfig {
     /// Seed of the plant's random draws (overrides `plant.seed`).
     pub seed: u64,
     /// Noise amplitude (the seed's 0.01·rand(1)); `noise_model` says where
-    /// it goes (overrides that model's `plant.*.amplitude`; `centered` is
-    /// taken from the plant config).
+    /// it goes (overrides that model's `plant.*.amplitude`; zero-mean or
+    /// one-sided is the plant config's `centered`, zero-mean by default).
     pub noise: f64,
     /// Where the noise acts: on the true state (default) or on what the
     /// vehicle reports.
@@ -93,8 +93,9 @@ pub struct FlightConfig {
     /// there: a complementary filter that integrates the (noise-free) body
     /// rates and velocity at every plant step and pulls the result toward
     /// the measured attitude and position with this time constant. It
-    /// averages the noise out but keeps its mean (the seed's rand(1) is
-    /// one-sided). `None`: the raw measurements go to the controller.
+    /// averages the noise out but keeps its mean (zero by default; the
+    /// one-sided reading's 0.005 rad stays). `None`: the raw measurements go
+    /// to the controller.
     pub estimator_time_constant: Option<f64>,
 }
 
@@ -131,7 +132,8 @@ impl Default for FlightConfig {
 #[serde(rename_all = "lowercase")]
 pub enum NoiseModel {
     /// Noise on what the vehicle reports (`plant.measurement_noise`):
-    /// position and attitude. One-sided, its 0.005 mean is a sensor bias
+    /// position and attitude. Zero-mean by default; one-sided
+    /// (`centered = false`), its 0.005 mean is a sensor bias
     /// the loop cannot see, so it stays in the TRUE attitude error
     /// ([`FlightSummary::max_attitude_error_rad`]); on the reported state
     /// ([`FlightSummary::max_attitude_error_reported_rad`]) the integrator

@@ -58,10 +58,14 @@ struct Cli {
     /// Offboard loss: seconds without a setpoint before the failsafe.
     #[arg(long, default_value_t = 1.0)]
     offboard_timeout: f64,
-    /// Amplitude of the seed's 0.01·rand measurement noise on reported
-    /// position and attitude (0 = none).
+    /// Amplitude X of the seed's 0.01·rand measurement noise on reported
+    /// position and attitude (0 = none): zero-mean, in [−X/2, X/2).
     #[arg(long)]
     noise: Option<f64>,
+    /// One-sided noise in [0, X) (the seed's literal rand): its mean is a
+    /// sensor bias no controller can see. Overrides the plant file.
+    #[arg(long)]
+    noise_bias: bool,
     /// Stop after this many simulated seconds (default: run until told).
     #[arg(long)]
     duration: Option<f64>,
@@ -133,6 +137,9 @@ fn options(cli: Cli) -> Result<SitlOptions, String> {
     };
     if let Some(n) = cli.noise {
         plant.measurement_noise.amplitude = n;
+    }
+    if cli.noise_bias {
+        plant.set_noise_centered(false);
     }
     if let Some(f) = &cli.motor_failure {
         plant.motor_failure = Some(parse_failure(f)?);
