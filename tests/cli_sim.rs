@@ -10,7 +10,9 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-fn sim(out: &Path, extra: &[&str]) -> serde_json::Value {
+/// Run `morphlink sim` on the paper mission: (exited 0, stdout + stderr,
+/// summary.json), the summary written whatever the outcome.
+fn sim_outcome(out: &Path, extra: &[&str]) -> (bool, String, serde_json::Value) {
     let mission = format!("{}/mission/paper_corridor.plan", env!("CARGO_MANIFEST_DIR"));
     let o = Command::new(env!("CARGO_BIN_EXE_morphlink"))
         .args(["sim", &mission, "--seed", "7", "--out"])
@@ -18,13 +20,27 @@ fn sim(out: &Path, extra: &[&str]) -> serde_json::Value {
         .args(extra)
         .output()
         .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(
-        stdout.contains("xy error") && stdout.contains("QP fallbacks"),
-        "{stdout}"
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
     );
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+    assert!(
+        text.contains("xy error") && text.contains("QP fallbacks"),
+        "{text}"
+    );
+    let summary =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    (o.status.success(), text, summary)
+}
+
+/// A flight that must go well: exit 0, no failure reported.
+fn sim(out: &Path, extra: &[&str]) -> serde_json::Value {
+    let (ok, text, s) = sim_outcome(out, extra);
+    assert!(ok, "{text}");
+    assert!(text.contains("outcome         ok"), "{text}");
+    assert_eq!(s["flight"]["failures"].as_array().map(|a| a.len()), Some(0));
+    s
 }
 
 #[test]
@@ -120,11 +136,16 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
     assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
     assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
     assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
-    let f = &sim(
+    // Without the governor the burst carries the vehicle through the wall:
+    // reported as a wall strike, exit non-zero.
+    let (ok, text, s) = sim_outcome(
         &out_dir("nogov"),
         &["--disturbance", &burst, "--no-governor"],
-    )["flight"];
+    );
+    let f = &s["flight"];
     assert_eq!(f["plan_delay_s"].as_f64(), Some(0.0), "{f}");
+    assert!(!ok && text.contains("WALL STRIKE"), "{text}");
+    assert_eq!(f["failures"][0]["kind"], "wall_strike", "{f}");
     let f = &sim(
         &out_dir("state"),
         &["--noise-model", "state", "--noise", "0.001"],
@@ -134,4 +155,42 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
         f["max_attitude_error_reported_rad"].as_f64(),
         "{f}"
     );
+}
+
+/// Issue 10 item 7: a tumble into the ground is a failure, said on the
+/// terminal, in summary.json, and in the exit status; the plant keeps the
+/// crashed vehicle down (the flight ends at the impact, not "completed").
+/// The case is the one that tumbled on the seed's controller: a 0.6 m burst
+/// up at 6.3 s with the short arm, Direct mode; if the controller ever
+/// survives it, this test must move to a case that still fails.
+#[test]
+fn a_tumble_into_the_ground_is_reported_as_a_failure() {
+    let (ok, text, s) = sim_outcome(&out_dir("tumble"), &["--disturbance", "0.6@6.3"]);
+    let f = &s["flight"];
+    assert!(!ok, "{text}");
+    assert!(
+        text.contains("TUMBLE") && text.contains("GROUND CONTACT"),
+        "{text}"
+    );
+    assert!(text.contains("the flight FAILED"), "{text}");
+    let kinds: Vec<&str> = f["failures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["kind"].as_str().unwrap())
+        .collect();
+    assert!(
+        kinds.contains(&"tumble") && kinds.contains(&"ground_contact"),
+        "{f}"
+    );
+    let contact = f["failures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["kind"] == "ground_contact")
+        .unwrap();
+    assert!(contact["speed_m_s"].as_f64().unwrap() > 1.0, "{contact}");
+    assert_eq!(contact["crashed"].as_bool(), Some(true));
+    assert_eq!(f["completed"].as_bool(), Some(false));
+    assert!(f["max_tilt_rad"].as_f64().unwrap() > std::f64::consts::FRAC_PI_3);
 }

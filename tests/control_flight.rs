@@ -127,8 +127,9 @@ fn a_burst_at_3s_recovers_within_half_a_second() {
     let s = &log.summary;
     let rec = s.disturbance_recovery_s.unwrap();
     assert!(rec <= 0.5, "recovery {rec} s");
+    // (0.1 m less the few µm the loop has moved back by the first row.)
     assert!(
-        s.max_z_error_m >= 0.1,
+        s.max_z_error_m >= 0.099,
         "the burst must show: {}",
         s.max_z_error_m
     );

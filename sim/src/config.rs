@@ -28,6 +28,8 @@ pub struct PlantConfig {
     pub seed: u64,
     /// Ground contact at z = 0 (NED down = 0). Off: free space.
     pub ground: bool,
+    /// What touch-down counts as a crash (a crashed vehicle stays down).
+    pub crash: CrashLimits,
     pub drag: DragConfig,
     pub wind: WindConfig,
     pub motor_noise: MotorNoiseConfig,
@@ -46,6 +48,7 @@ impl Default for PlantConfig {
             dt: 1e-3,
             seed: 0,
             ground: true,
+            crash: CrashLimits::default(),
             drag: DragConfig::default(),
             wind: WindConfig::default(),
             motor_noise: MotorNoiseConfig::default(),
@@ -53,6 +56,27 @@ impl Default for PlantConfig {
             state_noise: StateNoiseConfig::default(),
             disturbance: None,
             motor_failure: None,
+        }
+    }
+}
+
+/// A touch-down faster than `speed` or more tilted than `tilt` is a crash:
+/// the vehicle stays where and as it hit, and never lifts off again.
+/// Defaults: 1 m/s, 45° (issue 10's "no crash" bounds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CrashLimits {
+    /// Impact speed, m/s (norm of the velocity at contact).
+    pub speed: f64,
+    /// Tilt at contact, rad (angle of the body's z axis from the vertical).
+    pub tilt: f64,
+}
+
+impl Default for CrashLimits {
+    fn default() -> Self {
+        Self {
+            speed: 1.0,
+            tilt: std::f64::consts::FRAC_PI_4,
         }
     }
 }
@@ -244,6 +268,18 @@ impl PlantConfig {
             self.dt,
             self.dt.is_finite() && self.dt > 0.0 && self.dt <= 0.01,
             "must be in (0, 0.01] s",
+        )?;
+        check(
+            "crash.speed",
+            self.crash.speed,
+            self.crash.speed.is_finite() && self.crash.speed > 0.0,
+            "must be a finite number > 0",
+        )?;
+        check(
+            "crash.tilt",
+            self.crash.tilt,
+            self.crash.tilt.is_finite() && self.crash.tilt > 0.0,
+            "must be a finite number > 0",
         )?;
         for v in self.drag.body {
             nonneg("drag.body", v)?;

@@ -147,6 +147,19 @@ impl FlightController {
         self.events.push(Event { warning, text });
     }
 
+    /// The plant hit the ground beyond its crash limits: say so (a
+    /// STATUSTEXT warning), once, with the impact.
+    pub fn report_crash(&mut self, c: &crate::plant::Touchdown) {
+        self.event(
+            true,
+            format!(
+                "Crash: ground impact at {:.1} m/s, tilt {:.0} deg",
+                c.speed,
+                c.tilt.to_degrees()
+            ),
+        );
+    }
+
     /// Is `msg` a setpoint that starts a lockstep step, and for what stamp
     /// (ms of simulated time)? SET_ATTITUDE_TARGET (its `time_boot_ms`) and
     /// SET_ACTUATOR_CONTROL_TARGET group 0 (its `time_usec` / 1000) are.

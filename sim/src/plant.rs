@@ -95,6 +95,29 @@ impl PlantState {
     pub fn euler(&self) -> (f64, f64, f64) {
         frames::euler_from_rotation(self.attitude.to_rotation_matrix().matrix())
     }
+
+    /// Angle of the body's z axis from the vertical, rad (0 level, π upside down).
+    pub fn tilt(&self) -> f64 {
+        let z = self.attitude * Vector3::z();
+        z.z.clamp(-1.0, 1.0).acos()
+    }
+}
+
+/// One touch-down on the ground, as it hit.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Touchdown {
+    /// Simulated time, s.
+    pub t: f64,
+    /// Impact speed (norm of the velocity), m/s.
+    pub speed: f64,
+    /// Its vertical part, m/s (down positive).
+    pub vertical_speed: f64,
+    /// Tilt, roll, pitch at contact, rad.
+    pub tilt: f64,
+    pub roll: f64,
+    pub pitch: f64,
+    /// Beyond the configured [`crate::config::CrashLimits`].
+    pub crashed: bool,
 }
 
 /// Why a plant could not be built.
@@ -251,6 +274,11 @@ pub struct Plant {
     noise: [f64; 6],
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
+    /// Touch-downs since the start, the latest, and the crash (if any):
+    /// after a crash the vehicle stays down.
+    touchdowns: u64,
+    last_touchdown: Option<Touchdown>,
+    crash: Option<Touchdown>,
     hover_speed: f64,
     /// The arm's exact flow over half a step and a whole one.
     half_step: ArmFlow,
@@ -352,6 +380,9 @@ impl Plant {
             noise: [0.0; 6],
             disturbance_offset: Vector3::zeros(),
             disturbance_stage: 0,
+            touchdowns: 0,
+            last_touchdown: None,
+            crash: None,
             hover_speed,
             half_step,
             full_step,
@@ -418,10 +449,27 @@ impl Plant {
         self.disturbance_offset
     }
 
+    /// Touch-downs since the start (take-offs and landings included).
+    pub fn touchdowns(&self) -> u64 {
+        self.touchdowns
+    }
+
+    /// The latest touch-down, as it hit.
+    pub fn last_touchdown(&self) -> Option<Touchdown> {
+        self.last_touchdown
+    }
+
+    /// The crash, if a touch-down exceeded the crash limits: the vehicle
+    /// has stayed where and as it hit since.
+    pub fn crash(&self) -> Option<Touchdown> {
+        self.crash
+    }
+
     /// Displace the true position now (seed §4.3's burst, applied by hand).
-    /// A vehicle resting on the ground is not pushed into it.
+    /// A vehicle resting on the ground is not pushed into it; a crashed one
+    /// is not moved at all.
     pub fn apply_position_disturbance(&mut self, offset: Vector3<f64>) {
-        if !offset.iter().all(|x| x.is_finite()) {
+        if !offset.iter().all(|x| x.is_finite()) || self.crash.is_some() {
             return;
         }
         self.state.pos += offset;
@@ -738,9 +786,11 @@ impl Plant {
         rot * f_b
     }
 
-    /// Ground contact after a step: touch-down is inelastic and leaves the
-    /// vehicle level at its heading; it lifts off when the thrust exceeds
-    /// the weight.
+    /// Ground contact after a step: touch-down is inelastic. Within the
+    /// crash limits it leaves the vehicle level at its heading and it lifts
+    /// off again when the thrust exceeds the weight (a landing); beyond
+    /// them (a crash) the vehicle stays where and as it hit, for good: a
+    /// real one would not take off again either.
     fn contact(&mut self) {
         if !self.cfg.ground {
             return;
@@ -748,6 +798,9 @@ impl Plant {
         let v = &self.vehicle;
         let s = &mut self.state;
         if s.on_ground {
+            if self.crash.is_some() {
+                return;
+            }
             let w2 = Vector4::from(s.motor_speed).map(|w| w * w);
             let thrust = v.effectiveness(s.arm).wrench(&w2)[0];
             if thrust > v.weight() {
@@ -756,12 +809,29 @@ impl Plant {
             return;
         }
         if s.pos.z >= 0.0 {
-            let (_, _, yaw) = s.euler();
+            let (roll, pitch, yaw) = s.euler();
+            let (speed, tilt) = (s.vel.norm(), s.tilt());
+            let lim = &self.cfg.crash;
+            let td = Touchdown {
+                t: s.t,
+                speed,
+                vertical_speed: s.vel.z,
+                tilt,
+                roll,
+                pitch,
+                crashed: speed > lim.speed || tilt > lim.tilt,
+            };
             s.pos.z = 0.0;
             s.vel = Vector3::zeros();
             s.body_rate = Vector3::zeros();
-            s.attitude = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
             s.on_ground = true;
+            if td.crashed {
+                self.crash.get_or_insert(td);
+            } else {
+                s.attitude = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+            }
+            self.touchdowns += 1;
+            self.last_touchdown = Some(td);
         }
     }
 

@@ -158,6 +158,10 @@ pub struct Summary {
     pub link: LinkCounters,
     pub armed_at_end: bool,
     pub failsafe: bool,
+    /// Touch-downs of the plant (take-off pads and landings included).
+    pub touchdowns: u64,
+    /// The crash, if a touch-down was beyond the plant's crash limits.
+    pub crash: Option<crate::plant::Touchdown>,
 }
 
 #[derive(Debug, Default, Clone, Copy)]
@@ -404,7 +408,11 @@ impl Sitl {
                 self.statustexts();
             }
             self.prev_vel = self.plant.state().vel;
+            let crashed = self.plant.crash().is_some();
             self.plant.step(&self.cmd);
+            if let (false, Some(c)) = (crashed, self.plant.crash()) {
+                self.fc.report_crash(&c);
+            }
             if let Some(log) = &mut self.log {
                 log.row(self.plant.state(), self.plant.disturbance_offset().norm())?;
             }
@@ -442,6 +450,8 @@ impl Sitl {
             link: self.link.counters(),
             armed_at_end: self.fc.armed(),
             failsafe: self.fc.mode() == FlightMode::Failsafe,
+            touchdowns: self.plant.touchdowns(),
+            crash: self.plant.crash(),
         }
     }
 

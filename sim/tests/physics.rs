@@ -230,6 +230,64 @@ fn ground_holds_a_vehicle_that_cannot_lift_and_catches_a_falling_one() {
     assert!(p.state().on_ground && p.state().vel.norm() == 0.0);
 }
 
+/// A soft touch-down is a landing: level, and the vehicle lifts off again.
+/// A hard or tilted one is a crash: it stays where and as it hit, with the
+/// impact recorded, whatever the motors do afterwards.
+#[test]
+fn a_crash_stays_crashed_and_a_soft_landing_can_take_off_again() {
+    let v = Vehicle::paper();
+    let (_, w_max) = v.speed_range();
+    let full = ActuatorCommand {
+        motor_speed: [w_max; 4],
+        ..ActuatorCommand::hover(&v, 0.18)
+    };
+    // Soft: 0.3 m/s down at 1 cm, motors a little below hover.
+    let mut s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -0.01), 0.18);
+    s.vel.z = 0.3;
+    s.on_ground = false;
+    let mut p = Plant::with_state(v.clone(), PlantConfig::default(), s);
+    let mut sink = ActuatorCommand::hover(&v, 0.18);
+    sink.motor_speed = [0.95 * v.hover_speed(); 4];
+    p.advance(&sink, 0.2);
+    let td = p.last_touchdown().expect("touched down");
+    assert!(
+        !td.crashed && td.speed < 0.5 && p.crash().is_none(),
+        "{td:?}"
+    );
+    assert!(p.state().on_ground && p.state().tilt() < 1e-12);
+    p.advance(&full, 0.3);
+    assert!(!p.state().on_ground && p.state().pos.z < -0.05);
+
+    // Hard: dropped from 2 m rolled 0.3 rad, motors stopped.
+    let mut s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -2.0), 0.18);
+    s.attitude = nalgebra::UnitQuaternion::from_euler_angles(0.3, 0.0, 0.0);
+    s.motor_speed = [0.0; 4];
+    let mut p = Plant::with_state(v.clone(), PlantConfig::default(), s);
+    p.advance(&ActuatorCommand::stopped(&v, 0.18), 1.0);
+    let crash = p.crash().expect("a 2 m drop is a crash");
+    let want = (2.0 * v.body.gravity * 2.0f64).sqrt();
+    assert!(
+        crash.crashed && (crash.speed - want).abs() < 0.05,
+        "{crash:?}"
+    );
+    assert!((crash.roll - 0.3).abs() < 1e-6 && (crash.tilt - 0.3).abs() < 1e-6);
+    assert_eq!(p.touchdowns(), 1);
+    // Full throttle: it stays down, tilted as it hit; a burst does not move it.
+    p.advance(&full, 1.0);
+    p.apply_position_disturbance(Vector3::new(0.0, 0.0, -1.0));
+    p.advance(&full, 0.5);
+    assert!(p.state().on_ground && p.state().pos.z == 0.0);
+    assert!((p.state().tilt() - 0.3).abs() < 1e-6);
+    // Tilted beyond 45° even slowly: a crash too.
+    let mut s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -0.01), 0.18);
+    s.attitude = nalgebra::UnitQuaternion::from_euler_angles(0.0, 1.0, 0.0);
+    s.vel.z = 0.2;
+    s.on_ground = false;
+    let mut p = Plant::with_state(v.clone(), PlantConfig::default(), s);
+    p.advance(&ActuatorCommand::stopped(&v, 0.18), 0.2);
+    assert!(p.crash().is_some_and(|c| c.speed < 1.0 && c.tilt > 0.9));
+}
+
 #[test]
 fn same_seed_same_run_and_noise_is_the_seeds_uniform_form() {
     let run_with = |seed: u64, centered: bool| {

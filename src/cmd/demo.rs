@@ -47,6 +47,8 @@ pub enum DemoCmdError {
     Noise(f64),
     #[error(transparent)]
     Demo(#[from] DemoError),
+    #[error("the flight FAILED: {0} (report: {1})")]
+    Failed(String, String),
 }
 
 /// A progress bar on a terminal; nothing otherwise.
@@ -114,6 +116,16 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
         f.du_violations.count,
         f.fallbacks
     );
+    for x in &f.failures {
+        println!("FAILED: {x}");
+    }
     println!("report: {}", o.report.display());
+    if !f.failures.is_empty() {
+        let kinds: Vec<&str> = f.failures.iter().map(|x| x.kind()).collect();
+        return Err(DemoCmdError::Failed(
+            kinds.join(", "),
+            o.report.display().to_string(),
+        ));
+    }
     Ok(())
 }

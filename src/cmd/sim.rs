@@ -83,6 +83,8 @@ pub enum SimCmdError {
     },
     #[error(transparent)]
     Plot(#[from] plot::PlotError),
+    #[error("the flight FAILED ({0}); results in {1}")]
+    Failed(String, String),
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SimCmdError + '_ {
@@ -190,6 +192,18 @@ pub fn run(args: &SimArgs) -> Result<(), SimCmdError> {
     }
     draw_flight_plots(&args.out, &log)?;
     print_summary(&log.summary, &plan, &args.out);
+    if log.summary.failed() {
+        let kinds: Vec<String> = log
+            .summary
+            .failures
+            .iter()
+            .map(|f| f.kind().to_string())
+            .collect();
+        return Err(SimCmdError::Failed(
+            kinds.join(", "),
+            args.out.display().to_string(),
+        ));
+    }
     Ok(())
 }
 
@@ -214,9 +228,11 @@ fn print_summary(s: &FlightSummary, plan: &Plan, out: &Path) {
         "  attitude error  max {:.4} rad (true state)   {:.4} rad (reported state)",
         s.max_attitude_error_rad, s.max_attitude_error_reported_rad
     );
-    if !s.completed {
-        println!("  NOT COMPLETED   the governor held the plan longer than allowed");
-    }
+    println!(
+        "  max tilt        {:.1}° (tumble beyond {:.0}°)",
+        s.max_tilt_rad.to_degrees(),
+        flight::outcome::TUMBLE_TILT_RAD.to_degrees()
+    );
     if s.plan_delay_s > 0.0 {
         println!(
             "  plan delayed    {:.3} s by the reference governor",
@@ -248,8 +264,16 @@ fn print_summary(s: &FlightSummary, plan: &Plan, out: &Path) {
         us(s.qp_attitude.max_s)
     );
     println!("  QP fallbacks    {}", s.fallbacks);
-    if let Some(r) = s.disturbance_recovery_s {
-        println!("  burst recovery  {r:.3} s to < 0.02 m");
+    match s.disturbance_recovery_s {
+        Some(r) => println!("  burst recovery  {r:.3} s to < 0.02 m"),
+        None if s.failed() => println!("  burst recovery  never"),
+        None => {}
+    }
+    if s.failures.is_empty() {
+        println!("  outcome         ok: no tumble, no ground contact, no wall strike, completed");
+    }
+    for f in &s.failures {
+        println!("  FAILED          {f}");
     }
     println!("results in {}/ (flight.csv, summary.json, position.png, inputs.png, input_rates.png, attitude.png, torques.png)", out.display());
 }

@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use std::path::Path;
 
+use crate::flight::outcome::{self, Failure, OutcomeMonitor};
 use crate::flight::{Timing, Violations};
 use crate::mission::Mission;
 use crate::report::CsvTable;
@@ -137,6 +138,11 @@ pub struct FlightFigures {
     pub qp_position: Timing,
     pub qp_attitude: Timing,
     pub fallbacks: usize,
+    /// Largest tilt of the truth over the whole flight, rad.
+    pub max_tilt_rad: f64,
+    /// Tumble (whole flight), ground contact in mission mode, wall strike
+    /// (truth); empty when the flight went well.
+    pub failures: Vec<Failure>,
 }
 
 /// Joined series for the plots: one entry per control step.
@@ -239,7 +245,12 @@ pub fn analyse(
         qp_position: Timing::default(),
         qp_attitude: Timing::default(),
         fallbacks: 0,
+        max_tilt_rad: 0.0,
+        failures: Vec::new(),
     };
+    let mut monitor = OutcomeMonitor::default();
+    let truth_vel = three("vx", "vy", "vz", &tr)?;
+    let crash = morphlink_sim::CrashLimits::default();
     let (mut sum_xy, mut sum_z, mut n_mission) = (0.0, 0.0, 0usize);
     let (mut pos_times, mut att_times) = (Vec::new(), Vec::new());
     for i in 0..t.len() {
@@ -290,6 +301,19 @@ pub fn analyse(
         if clearance.is_finite() {
             fig.min_clearance_m = Some(fig.min_clearance_m.map_or(clearance, |m| m.min(clearance)));
         }
+        let [roll, pitch, _] = truth_rpy_all[k];
+        let tilt = outcome::tilt_of(roll, pitch);
+        fig.max_tilt_rad = fig.max_tilt_rad.max(tilt);
+        monitor.sample(t[i], tilt, clearance.is_finite().then_some(clearance));
+        if in_mission && p[2] >= 0.0 {
+            // The mission is flown in the air: on the ground is a loss. The
+            // plant stops the vehicle at contact, so the impact is the
+            // velocity of the step before.
+            let v = truth_vel[k.saturating_sub(1)];
+            let speed = Vector3::from(v).norm();
+            let crashed = speed > crash.speed || tilt > crash.tilt;
+            monitor.ground_contact(t[i], speed, tilt, crashed);
+        }
         s.t.push(t[i]);
         s.mode.push(mode[i]);
         s.reference.push(r);
@@ -316,6 +340,8 @@ pub fn analyse(
     }
     fig.qp_position = Timing::of(pos_times);
     fig.qp_attitude = Timing::of(att_times);
+    // Completion is the ground station's to judge (waypoints reached).
+    fig.failures = monitor.failures(true, 0.0);
     Ok((fig, s))
 }
 
@@ -415,6 +441,7 @@ mod tests {
         assert_eq!(fig.u_violations.count, 2);
         assert!((fig.u_violations.worst - 0.1).abs() < 1e-12);
         assert_eq!(s.truth[1], [1.0, 0.03, -0.99]);
+        assert!(fig.failures.is_empty(), "{:?}", fig.failures);
         // A flight log beyond the truth is an error, not a silent zero.
         write(&tp, &truth.lines().take(5).collect::<Vec<_>>().join("\n"));
         assert!(matches!(

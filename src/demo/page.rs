@@ -283,6 +283,29 @@ pub fn write(
     let all_reached = outcome.reached.len() == mission.legs.len();
     let rows: Vec<(String, String, String, bool)> = vec![
         (
+            "outcome (tumble, ground contact in flight, wall strike)".into(),
+            if f.failures.is_empty() {
+                "ok".into()
+            } else {
+                f.failures
+                    .iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            },
+            "none".into(),
+            !f.failures.is_empty(),
+        ),
+        (
+            "max tilt (truth)".into(),
+            format!("{:.1}°", f.max_tilt_rad.to_degrees()),
+            format!(
+                "≤ {:.0}°",
+                crate::flight::outcome::TUMBLE_TILT_RAD.to_degrees()
+            ),
+            f.max_tilt_rad > crate::flight::outcome::TUMBLE_TILT_RAD,
+        ),
+        (
             "waypoints reached (MISSION_ITEM_REACHED)".into(),
             format!("{} of {}", outcome.reached.len(), mission.legs.len()),
             "all".into(),

@@ -12,6 +12,8 @@
 //! Every error and clearance in the [`FlightSummary`] is measured on the
 //! TRUE state, not the noisy one the controller sees.
 
+pub mod outcome;
+
 use crate::control::estimator::Complementary;
 use crate::control::{
     ControlConfig, ControlError, ControlOutput, Controller, Estimate, GovernorConfig,
@@ -21,10 +23,11 @@ use crate::mission::Corridor;
 use crate::planner::trajectory::Trajectory;
 use morphlink_sim::{
     ActuatorCommand, AttitudeController, AttitudeGains, DisturbanceConfig, Plant, PlantConfig,
-    PlantError, PlantState,
+    PlantError, PlantState, Touchdown,
 };
 use morphlink_vehicle::{frames, FlatState, Vehicle};
 use nalgebra::Vector3;
+use outcome::{Failure, OutcomeMonitor};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::time::Instant;
@@ -302,7 +305,7 @@ pub struct FlightSummary {
     /// min over corridor legs of D − max-axis |lateral offset| − l (true state).
     pub min_clearance_m: Option<f64>,
     /// Time from the disturbance until the position error (3-D) stays below
-    /// 0.02 m.
+    /// 0.02 m (`None` without a disturbance, or when the vehicle was lost).
     pub disturbance_recovery_s: Option<f64>,
     /// Largest xy error outside the first 0.5 s after the disturbance.
     pub max_xy_error_undisturbed_m: f64,
@@ -311,9 +314,21 @@ pub struct FlightSummary {
     pub completed: bool,
     /// Flight seconds the governor added to the plan (0: flown on time).
     pub plan_delay_s: f64,
+    /// Largest tilt of the true attitude, rad.
+    pub max_tilt_rad: f64,
+    /// What went wrong (empty: nothing): a tumble, a ground contact (the
+    /// flight stops there), a wall strike, a plan not flown to its end.
+    pub failures: Vec<Failure>,
     pub wall_time_s: f64,
     /// Simulated seconds per wall-clock second.
     pub real_time_factor: f64,
+}
+
+impl FlightSummary {
+    /// Any failure: the flight did not do what it was asked safely.
+    pub fn failed(&self) -> bool {
+        !self.failures.is_empty()
+    }
 }
 
 /// A flight's log and summary.
@@ -455,6 +470,7 @@ pub fn fly_with_progress(
         let m = plant.measured();
         Complementary::new(m.pos, m.attitude, tc)
     });
+    let mut touchdown: Option<Touchdown> = None;
     let wall = Instant::now();
     for k in 0..max_steps {
         // Plant time runs from 0; the plan's time base starts at t0.
@@ -574,8 +590,17 @@ pub fn fly_with_progress(
         if let Some(g) = governor.as_mut() {
             g.advance(dt_c);
         }
+        if plant.state().on_ground {
+            // The flight starts in the air: any touch-down is a loss.
+            touchdown = plant.last_touchdown();
+            break;
+        }
     }
     let wall_time = wall.elapsed().as_secs_f64();
+    let mut monitor = OutcomeMonitor::default();
+    if let Some(td) = touchdown {
+        monitor.ground_contact(td.t, td.speed, td.tilt, td.crashed);
+    }
     let mut summary = summarize(
         &rows,
         cfg,
@@ -584,9 +609,15 @@ pub fn fly_with_progress(
         t0,
         disturbance_t,
         wall_time,
+        &mut monitor,
     );
     summary.completed = completed;
     summary.plan_delay_s = governor.as_ref().map_or(0.0, |g| g.delay());
+    summary.failures = monitor.failures(completed, summary.plan_delay_s);
+    if touchdown.is_some() {
+        // Lost before it could settle: no recovery time to speak of.
+        summary.disturbance_recovery_s = None;
+    }
     Ok(FlightLog {
         rows,
         summary,
@@ -602,6 +633,7 @@ fn filter_update(f: &mut Complementary, m: &PlantState, dt: f64) {
     f.correct_attitude(&m.attitude, dt);
 }
 
+#[allow(clippy::too_many_arguments)]
 fn summarize(
     rows: &[FlightRow],
     cfg: &FlightConfig,
@@ -610,6 +642,7 @@ fn summarize(
     t0: f64,
     disturbance_t: Option<f64>,
     wall_time: f64,
+    monitor: &mut OutcomeMonitor,
 ) -> FlightSummary {
     let mut s = FlightSummary {
         mode,
@@ -631,6 +664,8 @@ fn summarize(
         max_xy_error_undisturbed_m: 0.0,
         completed: false,
         plan_delay_s: 0.0,
+        max_tilt_rad: 0.0,
+        failures: Vec::new(),
         wall_time_s: wall_time,
         real_time_factor: 0.0,
     };
@@ -680,6 +715,7 @@ fn summarize(
                 s.du_violations.add(r.dtau[i].abs() - r.dtau_max[i]);
             }
         }
+        let mut clearance: Option<f64> = None;
         for leg in &cfg.legs {
             // In the corridor while the plan's clock is inside the leg (the
             // planner's corridor constraint holds on that time interval; the
@@ -693,9 +729,15 @@ fn summarize(
                     leg.corridor.half_width
                 };
                 let c = big_d - lateral_offset(leg, &p) - r.state[9];
-                s.min_clearance_m = Some(s.min_clearance_m.map_or(c, |m: f64| m.min(c)));
+                clearance = Some(clearance.map_or(c, |m: f64| m.min(c)));
             }
         }
+        if let Some(c) = clearance {
+            s.min_clearance_m = Some(s.min_clearance_m.map_or(c, |m: f64| m.min(c)));
+        }
+        let tilt = outcome::tilt_of(r.state[6], r.state[7]);
+        s.max_tilt_rad = s.max_tilt_rad.max(tilt);
+        monitor.sample(r.t - t0, tilt, clearance);
     }
     let n = rows.len().max(1) as f64;
     s.rms_xy_error_m = (sxy / n).sqrt();
