@@ -853,7 +853,8 @@ fn mission_start_restarts_a_completed_mission_and_starts_at_param1() {
         MavMessage::HEARTBEAT(h) => Some(h.custom_mode),
         _ => None,
     });
-    assert_eq!(mode, 1, "armed on the ground");
+    // PX4 AUTO.LOITER (main 4, sub 3): armed on the ground, holding.
+    assert_eq!(mode, 4 << 16 | 3 << 24, "armed on the ground");
     assert_eq!(mission_current(g), 0);
 
     // The whole mission, then a bare MISSION_START flies all of it again.

@@ -721,6 +721,7 @@ impl Sitl {
                 (truth.vel - self.prev_vel) / dt
             };
             let f = truth.attitude.inverse() * (accel - Vector3::new(0.0, 0.0, g));
+            let mag = truth.attitude.inverse() * EARTH_FIELD_NED;
             out.push(MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
                 time_usec: t_us,
                 xacc: f.x as f32,
@@ -729,6 +730,9 @@ impl Sitl {
                 xgyro: truth.body_rate.x as f32,
                 ygyro: truth.body_rate.y as f32,
                 zgyro: truth.body_rate.z as f32,
+                xmag: mag.x as f32,
+                ymag: mag.y as f32,
+                zmag: mag.z as f32,
                 pressure_alt: (self.opts.home.alt_m - s.pos.z) as f32,
                 fields_updated: HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XACC
                     | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YACC
@@ -736,6 +740,9 @@ impl Sitl {
                     | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XGYRO
                     | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YGYRO
                     | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZGYRO
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_XMAG
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_YMAG
+                    | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_ZMAG
                     | HighresImuUpdatedFlags::HIGHRES_IMU_UPDATED_PRESSURE_ALT,
                 ..Default::default()
             }));
@@ -810,6 +817,11 @@ impl Sitl {
         })
     }
 }
+
+/// The Earth's magnetic field in NED, gauss, at the default home (Zurich,
+/// about 0.48 G, inclination 63°): the simulated magnetometer reads it
+/// rotated into the body frame.
+const EARTH_FIELD_NED: Vector3<f64> = Vector3::new(0.216, 0.008, 0.424);
 
 fn name10(s: &str) -> mavlink::types::CharArray<10> {
     let mut b = [0u8; 10];

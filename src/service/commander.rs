@@ -5,7 +5,8 @@ use nalgebra::Vector3;
 
 use crate::planner::trajectory::{Segment, Trajectory};
 
-/// Flight modes; the number is the HEARTBEAT `custom_mode`.
+/// Flight modes; the number is the flight log's `mode` column. Ground
+/// stations see PX4 modes instead (`px4_mode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FlightMode {
     /// Disarmed on the ground.
@@ -20,19 +21,6 @@ pub enum FlightMode {
 }
 
 impl FlightMode {
-    pub fn from_custom(mode: u32) -> Option<FlightMode> {
-        Some(match mode {
-            0 => FlightMode::Standby,
-            1 => FlightMode::Armed,
-            2 => FlightMode::Takeoff,
-            3 => FlightMode::Mission,
-            4 => FlightMode::Hold,
-            5 => FlightMode::Land,
-            6 => FlightMode::ReturnToLaunch,
-            _ => return None,
-        })
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             FlightMode::Standby => "standby",
@@ -157,11 +145,9 @@ mod tests {
     }
 
     #[test]
-    fn modes_round_trip_through_custom_mode() {
-        for m in 0..7 {
-            assert_eq!(FlightMode::from_custom(m).unwrap() as u32, m);
-        }
-        assert!(FlightMode::from_custom(7).is_none());
+    fn flight_log_numbers_and_flying() {
+        // The flight log's `mode` column (demo analysis reads 3 as mission).
+        assert_eq!(FlightMode::Mission as u32, 3);
         assert!(!FlightMode::Armed.flying() && FlightMode::Hold.flying());
     }
 }

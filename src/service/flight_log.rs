@@ -83,7 +83,7 @@ pub struct StepRecord<'a> {
     pub t: f64,
     /// Time in the reference trajectory's base, s.
     pub t_plan: f64,
-    /// Flight mode (HEARTBEAT custom_mode).
+    /// Commander state (`FlightMode` as a number; not the HEARTBEAT custom_mode).
     pub mode: u32,
     /// Mission leg being flown (index into the plan's legs), in a mission.
     pub leg: Option<usize>,

@@ -13,10 +13,14 @@
 #![allow(deprecated)]
 
 pub mod commander;
+pub mod fc_forward;
 pub mod flight_log;
 pub mod home;
+mod modes;
 pub mod params;
+pub mod px4_mode;
 pub mod replan;
+mod telemetry;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -30,7 +34,6 @@ use mavlink::dialects::common::{
     COMMAND_ACK_DATA, COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
     HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
     POSITION_TARGET_LOCAL_NED_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
-    SYS_STATUS_DATA,
 };
 use mavlink::MavHeader;
 use morphlink_vehicle::{ActuatorScaling, ArmServo, Vehicle};
@@ -54,6 +57,7 @@ use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
 use crate::planner::trajectory::Trajectory;
 use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
 use commander::{smooth_move, smooth_move_morph, FlightMode, Refusal};
+use px4_mode::{ModeRequest, Px4Mode};
 
 /// PX4's force-disarm magic (param2 of COMPONENT_ARM_DISARM).
 const FORCE_DISARM: f32 = 21196.0;
@@ -270,6 +274,9 @@ struct Service {
     /// Replies to a command, sent after its COMMAND_ACK.
     after_ack: Vec<(crate::link::PeerId, MavMessage)>,
     flight_log: Option<flight_log::FlightLogWriter>,
+    /// The PX4 mode last announced to the ground stations.
+    shown_mode: Option<Px4Mode>,
+    sensors: telemetry::FcSensors,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -283,6 +290,8 @@ const EXTENDED_SYS_STATE_ID: u32 = 245;
 const NAMED_VALUE_FLOAT_ID: u32 = 251;
 const AUTOPILOT_VERSION_ID: u32 = 148;
 const HOME_POSITION_ID: u32 = 242;
+const AVAILABLE_MODES_ID: u32 = 435;
+const CURRENT_MODE_ID: u32 = 436;
 
 /// Run the service until Ctrl-C (or the links fail to open), printing one
 /// `LISTEN` line per link once they are open.
@@ -391,6 +400,8 @@ pub async fn run_until<S: std::future::Future>(
         after_ack: Vec::new(),
         forwarded: HashMap::new(),
         flight_log,
+        shown_mode: None,
+        sensors: telemetry::FcSensors::default(),
     };
     svc.init_streams(now);
     // Build once now so bad controller parameters are reported at start.
@@ -520,11 +531,15 @@ impl Service {
             (SYS_STATUS_ID, slow),
             (EXTENDED_SYS_STATE_ID, slow),
             (MISSION_CURRENT_ID, slow),
+            (CURRENT_MODE_ID, Duration::from_secs(2)),
             (ATTITUDE_ID, fast),
             (LOCAL_POSITION_ID, fast),
             (POSITION_TARGET_ID, fast),
             (NAMED_VALUE_FLOAT_ID, fast),
-        ] {
+        ]
+        .into_iter()
+        .chain(telemetry::STREAMS)
+        {
             self.streams.insert(
                 id,
                 Stream {
@@ -537,22 +552,18 @@ impl Service {
     }
 
     fn stream_message(&self, id: u32) -> Vec<MavMessage> {
-        let t_ms = self.now().as_millis() as u32;
+        let t_ms = self.fc_time_ms();
         match id {
             HEARTBEAT_ID => vec![self.heartbeat()],
-            SYS_STATUS_ID => vec![MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                voltage_battery: u16::MAX,
-                current_battery: -1,
-                battery_remaining: -1,
-                ..Default::default()
-            })],
+            SYS_STATUS_ID => vec![self.sys_status()],
             EXTENDED_SYS_STATE_ID => {
                 vec![MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
                     vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                     landed_state: self.landed_state(),
                 })]
             }
-            MISSION_CURRENT_ID => vec![self.mp.mission_current()],
+            MISSION_CURRENT_ID => vec![self.mission_current()],
+            CURRENT_MODE_ID => vec![self.current_mode()],
             ATTITUDE_ID => self
                 .fc
                 .attitude
@@ -607,20 +618,19 @@ impl Service {
                 }
                 v
             }
-            _ => Vec::new(),
+            _ => self.telemetry_message(id),
         }
     }
 
     fn heartbeat(&self) -> MavMessage {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        // Every mode shown is one of PX4's AUTO modes (`px4_mode`): PX4
+        // sets these flags for them.
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
         if self.mode.armed() {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        if self.mode.flying() {
-            base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-        }
-        if matches!(self.mode, FlightMode::Mission | FlightMode::ReturnToLaunch) {
-            base |= MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
         }
         let status = if self.gcs_lost || self.fc.stale_reported {
             MavState::MAV_STATE_CRITICAL
@@ -630,9 +640,9 @@ impl Service {
             MavState::MAV_STATE_STANDBY
         };
         MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: self.mode as u32,
+            custom_mode: self.px4_mode().custom_mode(),
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
             base_mode: base,
             system_status: status,
             mavlink_version: 3,
@@ -693,6 +703,7 @@ impl Service {
         self.deliver(&out);
         self.mission_events(out.events);
         self.failsafes(now);
+        self.announce_mode_change();
     }
 
     fn failsafes(&mut self, now: Instant) {
@@ -808,6 +819,9 @@ impl Service {
                     }
                 }
             }
+            MavMessage::SET_MODE(m) if m.target_system == self.system_id => {
+                self.set_mode_message(m.base_mode, m.custom_mode)
+            }
             MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
                 let check = self.dedup.check_long(now, from, c);
                 let cmd = Cmd {
@@ -902,24 +916,17 @@ impl Service {
             MavCmd::MAV_CMD_MISSION_START => self.mission_start(p[0]),
             MavCmd::MAV_CMD_NAV_LAND => self.land(),
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self.return_to_launch(),
-            MavCmd::MAV_CMD_DO_SET_MODE => match FlightMode::from_custom(p[1] as u32) {
-                Some(FlightMode::Mission) => self.mission_start(0.0),
-                Some(FlightMode::Hold) if self.mode.flying() => {
-                    self.hold_here();
-                    Ok(())
-                }
-                Some(FlightMode::Land) => self.land(),
-                Some(FlightMode::ReturnToLaunch) => self.return_to_launch(),
-                Some(m) if m == self.mode => Ok(()),
-                _ => return MavResult::MAV_RESULT_DENIED,
-            },
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                return self.mode_command(ModeRequest::of_command(p[0], p[1], p[2]))
+            }
+            MavCmd::MAV_CMD_DO_SET_STANDARD_MODE => return self.standard_mode_command(p[0]),
             MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT => {
                 if self.mode == FlightMode::Mission {
                     Err(Refusal::Other(
                         "cannot jump inside the trajectory being flown".into(),
                     ))
                 } else if p[0] >= 0.0 && self.mp.set_current(p[0] as u16) {
-                    let m = self.mp.mission_current();
+                    let m = self.mission_current();
                     self.to_gcs(&m);
                     Ok(())
                 } else if p[0] >= 0.0 && self.mp.current() == p[0] as u16 {
@@ -932,6 +939,8 @@ impl Service {
                 let id = p[0] as u32;
                 let msgs = if id == AUTOPILOT_VERSION_ID {
                     vec![self.autopilot_version()]
+                } else if id == AVAILABLE_MODES_ID {
+                    modes::available_modes(p[1])
                 } else if id == HOME_POSITION_ID {
                     match self.home_position() {
                         Some(m) => vec![m],
@@ -1187,7 +1196,7 @@ impl Service {
         };
         self.starting = Some(Starting { id, plan });
         if self.mp.set_current(lp.item) {
-            let m = self.mp.mission_current();
+            let m = self.mission_current();
             self.to_gcs(&m);
         }
         self.text(
@@ -1473,7 +1482,7 @@ impl Service {
         });
         if let Some(first) = p.plan.legs.first() {
             if self.mp.set_current(first.item) {
-                let m = self.mp.mission_current();
+                let m = self.mission_current();
                 self.to_gcs(&m);
             }
         }
@@ -1488,10 +1497,16 @@ impl Service {
     // ---- flight controller --------------------------------------------
 
     fn on_fc(&mut self, ev: LinkEvent) {
-        let Ok(msg) = &ev.msg else {
-            self.forward_to_gcs(&ev.raw);
-            return;
+        let msg = match &ev.msg {
+            Ok(m) => m,
+            Err(raw) => {
+                if fc_forward::passes(raw.msg_id) {
+                    self.forward_to_gcs(&ev.raw);
+                }
+                return;
+            }
         };
+        self.sensors.on_fc(msg, Instant::now());
         match msg {
             MavMessage::HEARTBEAT(h) => {
                 let armed = h
@@ -1512,10 +1527,10 @@ impl Service {
                 let learnt = self.home.on_local(p);
                 self.home_learnt(learnt);
             }
+            // Not forwarded: the service streams its own (`fc_forward`).
             MavMessage::HOME_POSITION(h) => {
                 let learnt = self.home.on_home_position(h);
                 self.home_learnt(learnt);
-                self.forward_to_gcs(&ev.raw);
             }
             MavMessage::GLOBAL_POSITION_INT(g) => {
                 let learnt = self.home.on_global(g);
@@ -1545,16 +1560,23 @@ impl Service {
                 }
                 self.control_step(a);
             }
-            MavMessage::COMMAND_ACK(a) if a.target_component == COMPANION_COMPONENT => {
-                if a.result != MavResult::MAV_RESULT_ACCEPTED {
+            // ACKs of the service's own commands stop here; others answer
+            // a ground station's command that was passed to the FC.
+            MavMessage::COMMAND_ACK(a) => {
+                if a.target_component != COMPANION_COMPONENT {
+                    self.forward_to_gcs(&ev.raw);
+                } else if a.result != MavResult::MAV_RESULT_ACCEPTED {
                     self.text(
                         MavSeverity::MAV_SEVERITY_WARNING,
                         &format!("FC refused {:?}: {:?}", a.command, a.result),
                     );
                 }
             }
-            MavMessage::STATUSTEXT(_) | MavMessage::COMMAND_ACK(_) => self.forward_to_gcs(&ev.raw),
-            other => self.forward_rate_limited(other, &ev.raw),
+            MavMessage::STATUSTEXT(t) => self.forward_fc_text(t),
+            other if fc_forward::passes(mavlink::Message::message_id(other)) => {
+                self.forward_rate_limited(other, &ev.raw)
+            }
+            _ => {}
         }
     }
 
@@ -1820,7 +1842,7 @@ impl Service {
                         .get(self.next_leg)
                         .map_or(leg.item + 1, |l| l.item);
                     if self.mp.set_current(next) {
-                        let m = self.mp.mission_current();
+                        let m = self.mission_current();
                         self.to_gcs(&m);
                     }
                 }
@@ -1836,7 +1858,7 @@ impl Service {
                             // or param1 can still choose another.
                             let first = self.planned.as_ref().and_then(|h| h.plan.legs.first());
                             if first.is_some_and(|l| self.mp.set_current(l.item)) {
-                                let m = self.mp.mission_current();
+                                let m = self.mission_current();
                                 self.to_gcs(&m);
                             }
                         }
