@@ -194,3 +194,34 @@ fn a_tumble_into_the_ground_is_reported_as_a_failure() {
     assert_eq!(f["completed"].as_bool(), Some(false));
     assert!(f["max_tilt_rad"].as_f64().unwrap() > std::f64::consts::FRAC_PI_3);
 }
+
+/// INTERFACES.md §1's off-nominal options: a sideways burst (across the
+/// leg, horizontal) shows in xy and not in z, and is recovered; a plant
+/// vehicle other than the controller's (k_F −10 %) is flown and absorbed.
+#[test]
+fn sideways_bursts_and_a_perturbed_plant_vehicle_fly() {
+    let f = &sim(&out_dir("side"), &["--disturbance", "0.1@3:side"])["flight"];
+    assert!(f["max_xy_error_m"].as_f64().unwrap() >= 0.095, "{f}");
+    assert!(f["max_z_error_m"].as_f64().unwrap() < 0.03, "{f}");
+    assert!(f["disturbance_recovery_s"].as_f64().unwrap() <= 1.0, "{f}");
+    let kf = format!(
+        "{}/mission/perturbed/kf_minus10.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let f = &sim(&out_dir("kf"), &["--plant-vehicle", &kf])["flight"];
+    assert!(f["max_xy_error_m"].as_f64().unwrap() <= 0.02, "{f}");
+    assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+    let mission = format!("{}/mission/paper_corridor.plan", env!("CARGO_MANIFEST_DIR"));
+    let o = Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["sim", &mission, "--plant-vehicle", "/nonexistent/v.toml"])
+        .arg("--out")
+        .arg(out_dir("nofile"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("/nonexistent/v.toml"),
+        "{err}"
+    );
+}

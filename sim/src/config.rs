@@ -230,6 +230,83 @@ impl DisturbanceConfig {
     }
 }
 
+/// Which way a burst pushes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BurstDirection {
+    Up,
+    /// Horizontal, across the leg being flown (to its right): only who
+    /// knows the plan can resolve it.
+    Side,
+    /// A unit NED vector.
+    Ned(Vector3<f64>),
+}
+
+/// A burst as the command lines write it, `AMP@T[:DIR]`: AMP metres at T
+/// seconds, DIR `up` (default), `side` or an NED vector `n,e,d`
+/// (normalised).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BurstSpec {
+    pub amplitude: f64,
+    pub time: f64,
+    pub direction: BurstDirection,
+}
+
+impl BurstSpec {
+    /// `None` when `spec` is not of that form.
+    pub fn parse(spec: &str) -> Option<Self> {
+        let (head, dir) = match spec.split_once(':') {
+            Some((h, d)) => (h, Some(d.trim())),
+            None => (spec, None),
+        };
+        let (a, t) = head.split_once('@')?;
+        let amplitude: f64 = a.trim().parse().ok()?;
+        let time: f64 = t.trim().parse().ok()?;
+        if !amplitude.is_finite() || !time.is_finite() || time < 0.0 {
+            return None;
+        }
+        let direction = match dir {
+            None | Some("up") => BurstDirection::Up,
+            Some("side") => BurstDirection::Side,
+            Some(v) => {
+                let c: Vec<f64> = v
+                    .split(',')
+                    .map(|x| x.trim().parse::<f64>())
+                    .collect::<Result<_, _>>()
+                    .ok()?;
+                let [n, e, d] = c[..] else {
+                    return None;
+                };
+                let u = Vector3::new(n, e, d);
+                let norm = u.norm();
+                if !(norm.is_finite() && norm > 1e-9) {
+                    return None;
+                }
+                BurstDirection::Ned(u / norm)
+            }
+        };
+        Some(Self {
+            amplitude,
+            time,
+            direction,
+        })
+    }
+
+    /// The plant's disturbance; `side` is pushed along `across` (a unit
+    /// horizontal vector) and is `None` without it.
+    pub fn to_disturbance(&self, across: Option<Vector3<f64>>) -> Option<DisturbanceConfig> {
+        let u = match self.direction {
+            BurstDirection::Up => Vector3::new(0.0, 0.0, -1.0),
+            BurstDirection::Ned(u) => u,
+            BurstDirection::Side => across?,
+        };
+        Some(DisturbanceConfig {
+            time: self.time,
+            offset: (u * self.amplitude).into(),
+            duration: None,
+        })
+    }
+}
+
 fn check(
     field: &'static str,
     value: f64,

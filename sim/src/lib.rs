@@ -24,7 +24,7 @@ pub mod sitl;
 
 pub use attitude::{AttitudeController, AttitudeGains};
 pub use config::{
-    CrashLimits, DisturbanceConfig, DragConfig, MeasurementNoiseConfig, MotorFailure,
-    MotorNoiseConfig, PlantConfig, PlantConfigError, StateNoiseConfig, WindConfig,
+    BurstDirection, BurstSpec, CrashLimits, DisturbanceConfig, DragConfig, MeasurementNoiseConfig,
+    MotorFailure, MotorNoiseConfig, PlantConfig, PlantConfigError, StateNoiseConfig, WindConfig,
 };
 pub use plant::{rotor_positions, ActuatorCommand, Plant, PlantError, PlantState, Touchdown};

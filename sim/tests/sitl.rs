@@ -514,6 +514,8 @@ fn bad_options_are_refused_with_the_reason_and_exit_code_2() {
         (vec!["--motor-failure", "7@1"], "motor_failure.motor"),
         (vec!["--home", "91,0,0"], "--home"),
         (vec!["--attitude-rate", "0"], "attitude rate"),
+        (vec!["--disturbance", "0.3@2:side"], "--disturbance"),
+        (vec!["--disturbance", "big"], "AMP@T"),
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_morphlink-sitl"))
             .args(&args)

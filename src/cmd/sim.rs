@@ -57,9 +57,16 @@ pub struct SimArgs {
     /// holding the plan's clock before a corridor entrance.
     #[arg(long)]
     pub no_governor: bool,
-    /// Position burst AMP@T: AMP metres up at T seconds (seed §4.3), e.g. 0.1@3.
+    /// Position burst AMP@T[:DIR]: AMP metres at T seconds (seed §4.3),
+    /// DIR `up` (default), `side` (horizontal, across the current leg, to
+    /// its right) or an NED vector `n,e,d`; e.g. 0.1@3, 0.3@3:side.
     #[arg(long)]
     pub disturbance: Option<String>,
+    /// Vehicle file the plant flies, when it differs from the one the
+    /// controller models (`--vehicle`): model error, e.g.
+    /// mission/perturbed/mass_plus15.toml.
+    #[arg(long)]
+    pub plant_vehicle: Option<PathBuf>,
     /// Controller output mode.
     #[arg(long, value_enum, default_value_t = ModeArg::Direct)]
     pub mode: ModeArg,
@@ -118,7 +125,10 @@ pub fn flight_config(args: &SimArgs, plan: &Plan) -> Result<FlightConfig, SimCmd
         cfg.governor = None;
     }
     if let Some(spec) = &args.disturbance {
-        cfg.disturbance = Some(flight::parse_disturbance(spec)?);
+        cfg.disturbance = Some(flight::parse_disturbance_along(spec, &plan.trajectory)?);
+    }
+    if let Some(path) = &args.plant_vehicle {
+        cfg.plant_vehicle = Some(Vehicle::load(Some(path)).map_err(PlanCmdError::from)?);
     }
     Ok(cfg)
 }

@@ -12,6 +12,7 @@
 //! Every error and clearance in the [`FlightSummary`] is measured on the
 //! TRUE state, not the noisy one the controller sees.
 
+pub mod burst;
 pub mod outcome;
 
 use crate::control::estimator::Complementary;
@@ -78,6 +79,10 @@ pub struct FlightConfig {
     pub disturbance: Option<DisturbanceConfig>,
     /// Everything else about the plant.
     pub plant: PlantConfig,
+    /// The vehicle the plant flies, when it is not the one the controller
+    /// models (model error: a perturbed mass, inertia, thrust coefficient,
+    /// servo, arm sensor). `None`: the controller's own.
+    pub plant_vehicle: Option<Vehicle>,
     /// Gains of the FC's attitude controller (`Attitude` mode only).
     pub fc_gains: AttitudeGains,
     /// Corridor legs for the clearance report (empty: no report).
@@ -111,6 +116,7 @@ impl Default for FlightConfig {
             noise_model: NoiseModel::default(),
             disturbance: None,
             plant: PlantConfig::default(),
+            plant_vehicle: None,
             fc_gains: AttitudeGains::default(),
             legs: Vec::new(),
             extra_time: 0.5,
@@ -173,26 +179,29 @@ pub enum FlightError {
         "the attitude period {attitude_s} s must be a whole number of plant steps of {plant_s} s"
     )]
     StepRatio { attitude_s: f64, plant_s: f64 },
-    #[error("disturbance `{0}` is not AMP@T (metres @ seconds, e.g. 0.1@3)")]
+    #[error(
+        "disturbance `{0}` is not AMP@T[:DIR] (metres @ seconds, DIR up, side or n,e,d; e.g. 0.1@3, 0.3@3:side)"
+    )]
     DisturbanceSpec(String),
+    #[error("a `side` burst needs the plan it is across")]
+    DisturbanceNeedsPlan,
 }
 
-/// Parse the CLI's `--disturbance AMP@T`: the vehicle is displaced AMP
-/// metres up (paper z; NED −down) at T seconds. The seed's Fig. 8 shows the
-/// burst in z: x/y stay steady while z overshoots and recovers.
+/// Parse the CLI's `--disturbance AMP@T[:DIR]` for a burst whose direction
+/// does not depend on the plan (`up`, the default, or `n,e,d`): see
+/// [`burst::BurstSpec`]. The seed's Fig. 8 shows the burst in z: x/y stay
+/// steady while z overshoots and recovers.
 pub fn parse_disturbance(spec: &str) -> Result<DisturbanceConfig, FlightError> {
-    let bad = || FlightError::DisturbanceSpec(spec.to_string());
-    let (a, t) = spec.split_once('@').ok_or_else(bad)?;
-    let amp: f64 = a.trim().parse().map_err(|_| bad())?;
-    let time: f64 = t.trim().parse().map_err(|_| bad())?;
-    if !amp.is_finite() || !time.is_finite() || time < 0.0 {
-        return Err(bad());
-    }
-    Ok(DisturbanceConfig {
-        time,
-        offset: [0.0, 0.0, -amp],
-        duration: None,
-    })
+    burst::resolve(spec, None)
+}
+
+/// [`parse_disturbance`] for a flight of `trajectory`: `side` is across
+/// the leg flown at T.
+pub fn parse_disturbance_along(
+    spec: &str,
+    trajectory: &Trajectory,
+) -> Result<DisturbanceConfig, FlightError> {
+    burst::resolve(spec, Some(trajectory))
 }
 
 /// One control step of the log (true state, reference, commands, QP).
@@ -450,9 +459,10 @@ pub fn fly_with_progress(
     }
     let sub = sub as usize;
     let plant_dt = pcfg.dt;
-    let mut start = Plant::hover_state(vehicle, trajectory.position(t0), trajectory.arm(t0));
+    let truth = cfg.plant_vehicle.as_ref().unwrap_or(vehicle);
+    let mut start = Plant::hover_state(truth, trajectory.position(t0), trajectory.arm(t0));
     start.on_ground = false;
-    let mut plant = Plant::try_with_state(vehicle.clone(), pcfg.clone(), start)?;
+    let mut plant = Plant::try_with_state(truth.clone(), pcfg.clone(), start)?;
     let mut fc = AttitudeController::new(vehicle, cfg.fc_gains);
     let mode = cfg.control.mode;
 

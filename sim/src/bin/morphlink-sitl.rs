@@ -52,6 +52,13 @@ struct Cli {
     /// CSV of the true state at every physics step.
     #[arg(long)]
     truth_log: Option<PathBuf>,
+    /// Position burst AMP@T[:DIR] (overrides the plant file's): AMP metres
+    /// at T s of simulated time, DIR `up` (default) or an NED vector
+    /// `n,e,d`. (`side` needs the plan: `morphlink sim` only.) The plant's
+    /// vehicle is `--vehicle`: give it a perturbed file while the service
+    /// keeps the nominal one to fly with model error.
+    #[arg(long)]
+    disturbance: Option<String>,
     /// Stop motor N (1–4) at T s: N@T.
     #[arg(long)]
     motor_failure: Option<String>,
@@ -140,6 +147,11 @@ fn options(cli: Cli) -> Result<SitlOptions, String> {
     }
     if cli.noise_bias {
         plant.set_noise_centered(false);
+    }
+    if let Some(d) = &cli.disturbance {
+        let bad = || format!("--disturbance `{d}`: expected AMP@T[:up|n,e,d]");
+        let spec = morphlink_sim::BurstSpec::parse(d).ok_or_else(bad)?;
+        plant.disturbance = Some(spec.to_disturbance(None).ok_or_else(bad)?);
     }
     if let Some(f) = &cli.motor_failure {
         plant.motor_failure = Some(parse_failure(f)?);
