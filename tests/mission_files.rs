@@ -5,8 +5,18 @@ use morphlink::mission::{
     self, cmd, frame, load_mission_file, Ending, GeoPoint, LocalProjection, Mission, MissionItem,
     MissionLimits,
 };
+use morphlink::planner::{self, PlannerConfig, StartState};
 use nalgebra::Vector3;
 use std::path::{Path, PathBuf};
+
+/// How far a shipped global file may put a point from the geometry it
+/// stands for, m: lat/lon are written to MISSION_ITEM_INT's 1e-7°, which
+/// is 1.1 cm of latitude (and 0.75 cm of longitude here), so half of it.
+const ROUNDING: f64 = 0.0068;
+
+fn near(a: Vector3<f64>, b: Vector3<f64>) -> bool {
+    (a - b).norm() <= ROUNDING
+}
 
 fn file(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -50,10 +60,14 @@ fn check_paper_geometry(m: &Mission) {
     ];
     assert_eq!(m.home, GeoPoint::DEFAULT_HOME);
     assert_eq!(m.takeoff.map(|t| t.1), Some(1.0));
-    assert_eq!(m.start, p[0], "take-off to 1 m puts the vehicle at P0");
+    assert!(
+        near(m.start, p[0]),
+        "take-off to 1 m puts the vehicle at P0"
+    );
     assert_eq!(m.legs.len(), 5);
-    let ends: Vec<_> = m.legs.iter().map(|l| l.to).collect();
-    assert_eq!(ends, vec![p[1], p[2], p[3], p[4], p[0]]);
+    for (leg, want) in m.legs.iter().zip([p[1], p[2], p[3], p[4], p[0]]) {
+        assert!(near(leg.to, want), "{} vs {want}", leg.to);
+    }
     for (i, leg) in m.legs.iter().enumerate() {
         if i == 2 {
             let c = leg.corridor.expect("corridor on leg P2→P3");
@@ -117,15 +131,11 @@ fn long_corridors_exercises_every_item_kind() {
         .map(|c| c.half_width)
         .collect();
     assert_eq!(widths, vec![0.25, 0.15, 0.13, 0.2, 0.12]);
-    // The one waypoint in MAV_FRAME_GLOBAL_RELATIVE_ALT lands where it was placed.
-    let global: Vec<_> = m
-        .legs
-        .iter()
-        .filter(|l| m.items[usize::from(l.item)].frame == frame::GLOBAL_RELATIVE_ALT)
-        .collect();
+    // Item 15 (the one with yaw NaN) lands where it was placed.
+    let global: Vec<_> = m.legs.iter().filter(|l| l.item == 15).collect();
     assert_eq!(global.len(), 1);
     assert!(
-        (global[0].to - Vector3::new(-12.0, 4.0, -2.5)).norm() < 1e-3,
+        near(global[0].to, Vector3::new(-12.0, 4.0, -2.5)),
         "{}",
         global[0].to
     );
@@ -145,7 +155,10 @@ fn long_corridors_exercises_every_item_kind() {
         m.legs.iter().filter_map(|l| l.duration).collect::<Vec<_>>(),
         vec![8.0]
     );
-    assert_eq!(m.legs.last().unwrap().to, m.start, "it closes the loop");
+    assert!(
+        near(m.legs.last().unwrap().to, m.start),
+        "it closes the loop"
+    );
     assert!(matches!(m.ending, Ending::Land { .. }));
 }
 
@@ -249,4 +262,121 @@ fn paper_files_survive_the_mavlink_int_encoding() {
     let h = b.home;
     let p = LocalProjection::new(GeoPoint::DEFAULT_HOME);
     assert!(p.to_ned(&h).norm() < 0.02);
+}
+
+/// Every shipped mission is in the frame ground stations edit, draw and
+/// upload: MAV_FRAME_GLOBAL_RELATIVE_ALT about the SITL's default home,
+/// with a home item, lat/lon at MISSION_ITEM_INT's resolution.
+#[test]
+fn every_shipped_mission_is_global_about_the_default_home() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mission");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if mission::FileFormat::from_path(&path).is_none() {
+            continue;
+        }
+        n += 1;
+        let name = path.display();
+        let items = load_mission_file(&path).unwrap();
+        assert_eq!(
+            mission::home_of(&items),
+            Some(GeoPoint::DEFAULT_HOME),
+            "{name}"
+        );
+        for it in &items[1..] {
+            let positional = matches!(
+                it.command,
+                cmd::NAV_WAYPOINT | cmd::NAV_TAKEOFF | cmd::NAV_LAND
+            );
+            assert!(
+                !positional || it.frame == frame::GLOBAL_RELATIVE_ALT,
+                "{name} item {}: frame {}",
+                it.seq,
+                it.frame
+            );
+            assert_ne!(it.frame, frame::LOCAL_NED, "{name} item {}", it.seq);
+        }
+        // Written as the wire carries them: an upload is the file.
+        let wire: Vec<MissionItem> = items
+            .iter()
+            .map(|it| MissionItem::from_item_int(&it.to_item_int().unwrap()))
+            .collect();
+        let (a, b) = (
+            Mission::from_items(&items, &limits()),
+            Mission::from_items(&wire, &limits()),
+        );
+        match (a, b) {
+            (Ok(a), Ok(b)) => {
+                for (x, y) in a.legs.iter().zip(&b.legs) {
+                    assert!((x.to - y.to).norm() < 1e-6, "{name} item {}", x.item);
+                }
+            }
+            (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string(), "{name}"),
+            (a, b) => panic!("{name}: file {a:?}, wire {b:?}"),
+        }
+    }
+    assert!(n >= 8, "{n} mission files");
+}
+
+/// The paper scenario as it was shipped before, in MAV_FRAME_LOCAL_NED
+/// (x/y metres; ×1e4 on MISSION_ITEM_INT): local missions keep working.
+fn local_paper() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/paper_corridor_local_ned.plan")
+}
+
+#[test]
+fn the_global_paper_file_plans_as_the_local_one_did() {
+    let local_items = load_mission_file(&local_paper()).unwrap();
+    assert!(local_items[1..]
+        .iter()
+        .all(|i| i.frame != frame::GLOBAL_RELATIVE_ALT));
+    // Local frame on the wire: x/y are metres·1e4 (MAVLink common.xml).
+    let w = local_items[2].to_item_int().unwrap();
+    assert_eq!((w.frame, w.x, w.y), (frame::LOCAL_NED, 75_000, 50_000));
+    let local = Mission::from_items(&local_items, &limits()).unwrap();
+    let global = load("paper_corridor.plan");
+    check_paper_geometry(&local);
+    assert_eq!(local.legs.len(), global.legs.len());
+    let v = morphlink::vehicle::Vehicle::paper();
+    let cfg = PlannerConfig::default();
+    let plan = |m: &Mission| {
+        planner::plan(
+            &v,
+            &StartState::hover(m.start, v.arm.nominal),
+            &m.legs,
+            &cfg,
+        )
+        .unwrap()
+    };
+    let (a, b) = (plan(&local), plan(&global));
+    // The automatic timing's optimum is flat: the rounding moves a leg
+    // boundary by up to 0.08 s and the whole plan by 0.03 s (of 14.8 s).
+    for (x, y) in a.legs.iter().zip(&b.legs) {
+        assert!(
+            (x.t_end - y.t_end).abs() < 0.1,
+            "leg {}: ends at {} vs {}",
+            x.item,
+            x.t_end,
+            y.t_end
+        );
+    }
+    assert!(
+        (a.duration() - b.duration()).abs() < 0.05,
+        "{} vs {}",
+        a.duration(),
+        b.duration()
+    );
+    let corridor = |p: &planner::Plan| {
+        let l = p.legs.iter().find(|l| l.corridor.is_some()).unwrap();
+        let mid = 0.5 * (l.t_start + l.t_end);
+        (p.trajectory.arm(mid), p.min_clearance().unwrap())
+    };
+    let ((arm_a, clear_a), (arm_b, clear_b)) = (corridor(&a), corridor(&b));
+    assert!((arm_a - arm_b).abs() < 0.002, "arm {arm_a} vs {arm_b}");
+    assert!(
+        (clear_a - clear_b).abs() < 0.003,
+        "clearance {clear_a} vs {clear_b}"
+    );
+    assert!(clear_b >= 0.0);
 }

@@ -18,7 +18,7 @@ use mavlink::MavHeader;
 use morphlink::gcs::mission_protocol::{item_from_int, item_to_int};
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
-use morphlink::mission::{load_mission_file, MissionItem};
+use morphlink::mission::{load_mission_file, GeoPoint, LocalProjection, MissionItem};
 
 struct Proc(Child);
 impl Drop for Proc {
@@ -341,6 +341,13 @@ fn mission(name: &str) -> Vec<MissionItem> {
     load_mission_file(&repo().join("mission").join(name)).unwrap()
 }
 
+/// A shipped (MAV_FRAME_GLOBAL_RELATIVE_ALT) item's point in local NED
+/// about the SITL's default home, m.
+fn ned(it: &MissionItem) -> [f64; 3] {
+    let (n, e) = LocalProjection::new(GeoPoint::DEFAULT_HOME).project(it.x, it.y);
+    [n, e, -it.z]
+}
+
 fn same(a: &MissionItem, b: &MissionItem) -> bool {
     let f = |x: f64, y: f64| (x.is_nan() && y.is_nan()) || (x - y).abs() <= 1e-6 * x.abs().max(1.0);
     a.seq == b.seq
@@ -465,14 +472,13 @@ fn flies_the_paper_mission_end_to_end() {
             .unwrap()
     };
     for it in good.iter().filter(|i| i.command == 16 && i.seq > 0) {
-        let w = [it.x, it.y, it.z];
+        let w = ned(it);
         let d = dist(p(&rows[closest(w)]), w);
         assert!(d < 0.15, "waypoint {} missed by {d:.3} m", it.seq);
     }
     let corridor = good.iter().find(|i| i.command == 31010).unwrap();
     let (d_phys, _) = (corridor.params[1], corridor.params[0]);
-    let a = [good[3].x, good[3].y, good[3].z];
-    let b = [good[5].x, good[5].y, good[5].z];
+    let (a, b) = (ned(&good[3]), ned(&good[5]));
     let (ia, ib) = (closest(a), closest(b));
     assert!(ia < ib);
     let len = dist(a, b);

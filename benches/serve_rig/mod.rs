@@ -1033,13 +1033,15 @@ fn item(seq: usize, frame: u8, command: u16, params: [f64; 4], xyz: [f64; 3]) ->
     }
 }
 
-/// A long zig-zag mission of exactly `n` items (n ≥ 8), local NED: home,
+/// A long zig-zag mission of exactly `n` items (n ≥ 8), written in local
+/// NED and shipped global (MAV_FRAME_GLOBAL_RELATIVE_ALT about home, as
+/// every file in `mission/`): home,
 /// take-off to 3 m, then legs of 2–4.5 m, each with a fixed 2.5 s
 /// duration (MAV_CMD_USER_2) and, on every fifth leg, a corridor
 /// (MAV_CMD_USER_1: δ 0.15 m, D 0.20 m — the paper's, so the arm must
 /// shrink there), and a final NAV_LAND. Any spare slot (when `n` does not
-/// fall on a leg boundary) is a DO_CHANGE_SPEED of 5 m/s after the
-/// take-off, above any speed these legs need.
+/// fall on a leg boundary) is a DO_CHANGE_SPEED of 4.5 m/s (the paper
+/// vehicle's top speed) after the take-off, above any speed these legs need.
 pub fn zigzag_mission(n: usize) -> Vec<MissionItem> {
     assert!(n >= 8, "a zig-zag mission needs at least 8 items");
     let home = GeoPoint::DEFAULT_HOME;
@@ -1106,7 +1108,7 @@ pub fn zigzag_mission(n: usize) -> Vec<MissionItem> {
             0,
             frame::MISSION,
             cmd::DO_CHANGE_SPEED,
-            [1.0, 5.0, -1.0, 0.0],
+            [1.0, 4.5, -1.0, 0.0],
             [0.0; 3],
         ));
     }
@@ -1125,7 +1127,7 @@ pub fn zigzag_mission(n: usize) -> Vec<MissionItem> {
         it.seq = i as u16;
         it.current = i == 0;
     }
-    items
+    morphlink::mission::to_global(&items, home)
 }
 
 /// The paper mission of `mission/paper_corridor.plan` without its final

@@ -73,6 +73,16 @@ pub enum MissionErrorKind {
     NegativeHold { value: f64 },
     /// DO_CHANGE_SPEED to a speed ≤ 0 (other than −1 "no change").
     BadSpeed { value: f64 },
+    /// DO_CHANGE_SPEED above what the vehicle can fly.
+    SpeedAboveVehicle { value: f64, max: f64 },
+    /// DO_JUMP to an item that is not a mission item (items `first..=last`).
+    BadJumpTarget { target: f64, first: u16, last: u16 },
+    /// DO_JUMP repeat count not a whole number ≥ 0.
+    BadJumpRepeat { value: f64 },
+    /// DO_JUMP with repeat −1: a mission that never ends cannot be planned.
+    JumpForever,
+    /// DO_JUMPs that unroll to more items than the vehicle stores.
+    JumpTooLong { max: usize },
     /// Required arm length outside the vehicle's range.
     ArmOutOfRange { value: f64, min: f64, max: f64 },
     /// Required arm length at a corridor leg's end wider than the corridor.
@@ -132,6 +142,7 @@ fn command_name(command: u16) -> String {
         cmd::NAV_LAND => "LAND".into(),
         cmd::NAV_TAKEOFF => "takeoff".into(),
         cmd::DO_CHANGE_SPEED => "speed".into(),
+        cmd::NAV_LOITER_TIME => "loiter".into(),
         cmd::CORRIDOR => "corridor".into(),
         cmd::LEG_DURATION => "leg duration".into(),
         cmd::ARM_LENGTH => "arm length".into(),
@@ -168,7 +179,10 @@ impl MissionError {
         let param = |p: ParamIndex| mav_result::INVALID_PARAM1 + p.clamp(1, 7) - 1;
         match &self.kind {
             K::Io { .. } | K::Format { .. } => mav_result::ERROR,
-            K::TooManyItems { .. } => mav_result::NO_SPACE,
+            K::TooManyItems { .. } | K::JumpTooLong { .. } => mav_result::NO_SPACE,
+            K::JumpForever => mav_result::INVALID,
+            K::BadJumpTarget { .. } => param(1),
+            K::SpeedAboveVehicle { .. } | K::BadJumpRepeat { .. } => param(2),
             K::NoWaypoints
             | K::ZeroLengthLeg
             | K::FirstWaypointTooFar { .. }
@@ -242,6 +256,22 @@ impl MissionError {
             K::NegativeDuration { value } => format!("leg duration {} s < 0", num(*value)),
             K::NegativeHold { value } => format!("hold {} s < 0", num(*value)),
             K::BadSpeed { value } => format!("speed {} m/s <= 0", num(*value)),
+            K::SpeedAboveVehicle { value, max } => {
+                format!("speed {} m/s > vehicle's {} m/s", num(*value), num(*max))
+            }
+            K::BadJumpTarget {
+                target,
+                first,
+                last,
+            } => {
+                format!(
+                    "DO_JUMP target {} not in items {first}..{last}",
+                    num(*target)
+                )
+            }
+            K::BadJumpRepeat { value } => format!("DO_JUMP repeat {} invalid", num(*value)),
+            K::JumpForever => "DO_JUMP forever: a plan must end".into(),
+            K::JumpTooLong { max } => format!("DO_JUMP unrolls past {max} items"),
             K::ArmOutOfRange { value, min, max } => format!(
                 "arm {} m outside [{}, {}]",
                 num(*value),

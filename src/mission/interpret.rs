@@ -3,7 +3,10 @@
 
 use super::error::{MissionError, MissionErrorKind as K};
 use super::geo::LocalProjection;
-use super::{cmd, frame, is_home_item, Corridor, Ending, GeoPoint, Leg, Mission, MissionItem};
+use super::jump::unroll;
+use super::{
+    cmd, frame, is_home_item, Corridor, Ending, GeoPoint, Leg, Mission, MissionItem, MissionWarning,
+};
 use morphlink_vehicle::Vehicle;
 use nalgebra::Vector3;
 
@@ -30,6 +33,9 @@ pub struct MissionLimits {
     /// Horizontal distance from home to the first waypoint, m (PX4's
     /// `MIS_DIST_1WP`).
     pub max_first_waypoint_distance: f64,
+    /// Fastest DO_CHANGE_SPEED accepted, m/s: the vehicle's per-axis
+    /// velocity limits together (the speed of a leg along their diagonal).
+    pub speed_max: f64,
 }
 
 impl MissionLimits {
@@ -43,6 +49,13 @@ impl MissionLimits {
             arm_min: v.arm.min,
             arm_max: v.arm.max,
             max_first_waypoint_distance: Self::DEFAULT_MAX_FIRST_WAYPOINT_DISTANCE,
+            speed_max: v
+                .limits
+                .velocity_max
+                .iter()
+                .map(|c| c * c)
+                .sum::<f64>()
+                .sqrt(),
         }
     }
 }
@@ -133,18 +146,6 @@ fn down(item: &MissionItem, home: &GeoPoint) -> Result<f64, MissionError> {
         frame::GLOBAL | frame::GLOBAL_INT => -(z - home.alt),
         _ => -z, // relative-altitude frames
     })
-}
-
-/// An item's full position in local NED about home.
-fn position(item: &MissionItem, proj: &LocalProjection) -> Result<Vector3<f64>, MissionError> {
-    require_position_frame(item)?;
-    let (n, e) = if item.frame == frame::LOCAL_NED {
-        (finite(item, 5)?, finite(item, 6)?)
-    } else {
-        let (lat, lon) = lat_lon(item)?;
-        proj.project(lat, lon)
-    };
-    Ok(Vector3::new(n, e, down(item, &proj.origin())?))
 }
 
 /// An item's horizontal position if it gives one: NaN x/y (and, in global
@@ -239,6 +240,395 @@ fn corridor(item: &MissionItem, limits: &MissionLimits) -> Result<Corridor, Miss
     })
 }
 
+/// A point given by an item, or "where the vehicle already is": NaN x/y,
+/// and in global frames lat = lon = 0 (PX4's and ArduPilot's "unset"), take
+/// the last point's north/east; in global frames an altitude of exactly 0
+/// takes the last point's altitude (ArduPilot's convention: no multirotor
+/// mission flies a waypoint at ground level on purpose).
+fn point_or_last(
+    item: &MissionItem,
+    proj: &LocalProjection,
+    last: Vector3<f64>,
+) -> Result<Vector3<f64>, MissionError> {
+    let (n, e) = optional_horizontal(item, proj)?.unwrap_or((last.x, last.y));
+    let d = if item.frame != frame::LOCAL_NED && item.z == 0.0 {
+        last.z
+    } else {
+        down(item, &proj.origin())?
+    };
+    in_range(item.seq, Vector3::new(n, e, d))
+}
+
+/// Does the item leave its position unset (the vehicle stays where it is)?
+fn position_unset(item: &MissionItem) -> bool {
+    let horizontal = (item.x.is_nan() && item.y.is_nan())
+        || (item.frame != frame::LOCAL_NED && item.x == 0.0 && item.y == 0.0);
+    horizontal && ((item.frame != frame::LOCAL_NED && item.z == 0.0) || item.z.is_nan())
+}
+
+/// The state of an interpretation: what the items so far have built.
+struct Interpreter<'a> {
+    limits: &'a MissionLimits,
+    proj: LocalProjection,
+    takeoff: Option<(u16, f64)>,
+    start: Vector3<f64>,
+    start_hold: f64,
+    legs: Vec<Leg>,
+    ending: Option<Ending>,
+    pending: Pending,
+    /// DO_CHANGE_SPEED in force, m/s.
+    speed: Option<f64>,
+    /// The last navigation point.
+    last: Vector3<f64>,
+    warnings: Vec<MissionWarning>,
+}
+
+impl<'a> Interpreter<'a> {
+    fn new(home: GeoPoint, limits: &'a MissionLimits) -> Self {
+        Interpreter {
+            limits,
+            proj: LocalProjection::new(home),
+            takeoff: None,
+            start: Vector3::zeros(),
+            start_hold: 0.0,
+            legs: Vec::new(),
+            ending: None,
+            pending: Pending::default(),
+            speed: None,
+            last: Vector3::zeros(),
+            warnings: Vec::new(),
+        }
+    }
+
+    /// One item, in the order the mission flies them (jumps unrolled).
+    fn item(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        if let Some(end) = self.ending {
+            let ending_command = match end {
+                Ending::ReturnToLaunch { .. } => cmd::NAV_RETURN_TO_LAUNCH,
+                _ => cmd::NAV_LAND,
+            };
+            return Err(MissionError::at(it.seq, K::AfterEnding { ending_command }));
+        }
+        match it.command {
+            cmd::NAV_TAKEOFF => self.takeoff(it),
+            cmd::NAV_WAYPOINT => self.waypoint(it),
+            cmd::NAV_LOITER_TIME => self.loiter_time(it),
+            cmd::NAV_LAND => self.land(it),
+            cmd::NAV_RETURN_TO_LAUNCH => self.return_to_launch(it),
+            cmd::DO_CHANGE_SPEED => self.change_speed(it),
+            cmd::CORRIDOR => self.corridor(it),
+            cmd::LEG_DURATION => self.leg_duration(it),
+            cmd::ARM_LENGTH => self.arm_length(it),
+            cmd::CONDITION_YAW => self.ignore(it, "yaw cmd ignored: plan keeps heading 0"),
+            cmd::DO_SET_SERVO | cmd::DO_SET_ACTUATOR => {
+                self.ignore(it, "servo/actuator ignored: MPC owns outputs")
+            }
+            command => Err(MissionError::at(it.seq, K::UnsupportedCommand { command })),
+        }
+    }
+
+    /// Accepted, with a warning that says why it does nothing here.
+    fn ignore(&mut self, it: &MissionItem, why: &'static str) -> Result<(), MissionError> {
+        self.warnings.push(MissionWarning {
+            item: it.seq,
+            command: it.command,
+            why: why.into(),
+        });
+        Ok(())
+    }
+
+    /// NAV_TAKEOFF: before any waypoint, once; the plan starts above it.
+    fn takeoff(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        let seq = it.seq;
+        if self.takeoff.is_some() || !self.legs.is_empty() || self.pending.first().is_some() {
+            return Err(MissionError::at(seq, K::TakeoffOutOfOrder));
+        }
+        let (n, e) = optional_horizontal(it, &self.proj)?.unwrap_or((0.0, 0.0));
+        // INTERFACES.md §3: param7 is the take-off altitude. In LOCAL_NED a
+        // positive z is read as that altitude (a take-off cannot go below
+        // ground), a negative z as NED down.
+        let altitude = if it.frame == frame::LOCAL_NED && it.z > 0.0 {
+            it.z
+        } else {
+            -down(it, &self.proj.origin())?
+        };
+        if altitude <= 0.0 {
+            return Err(MissionError::at(seq, K::TakeoffAltitude { altitude }));
+        }
+        self.takeoff = Some((seq, altitude));
+        self.start = in_range(seq, Vector3::new(n, e, -altitude))?;
+        self.last = self.start;
+        Ok(())
+    }
+
+    /// NAV_WAYPOINT: a leg to its point (hold param1 s, yaw param4) that
+    /// takes the morphing items waiting for it. One whose position is unset
+    /// is a rest where the vehicle is (its hold added there).
+    fn waypoint(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        let hold = finite(it, 1)?;
+        if hold < 0.0 {
+            return Err(MissionError::at(it.seq, K::NegativeHold { value: hold }));
+        }
+        let yaw = match it.params[3] {
+            y if y.is_nan() => None,
+            _ => Some(finite(it, 4)?),
+        };
+        if position_unset(it) {
+            require_position_frame(it)?;
+            return self.rest(it, hold);
+        }
+        let to = point_or_last(it, &self.proj, self.last)?;
+        self.leg_to(it.seq, to, hold, yaw)
+    }
+
+    /// NAV_LOITER_TIME: hover param1 s at its point (a rest point: the
+    /// vehicle stops there); at the last point when its position is unset.
+    fn loiter_time(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        let hold = finite(it, 1)?;
+        if hold < 0.0 {
+            return Err(MissionError::at(it.seq, K::NegativeHold { value: hold }));
+        }
+        if position_unset(it) {
+            require_position_frame(it)?;
+            return self.rest(it, hold);
+        }
+        let to = point_or_last(it, &self.proj, self.last)?;
+        if (to - self.last).norm() < SAME_POINT {
+            return self.rest(it, hold);
+        }
+        self.leg_to(it.seq, to, hold, None)
+    }
+
+    /// A rest of `hold` s where the vehicle is: after the last leg, or at
+    /// the start (after the take-off) before the first.
+    fn rest(&mut self, it: &MissionItem, hold: f64) -> Result<(), MissionError> {
+        if let Some((seq, command)) = self.pending.first() {
+            return Err(MissionError::at(
+                seq,
+                K::MorphingWithoutWaypoint { command },
+            ));
+        }
+        match self.legs.last_mut() {
+            Some(leg) => leg.hold += hold,
+            None if self.takeoff.is_some() => self.start_hold += hold,
+            None => {
+                // Without a take-off the start is not known until the
+                // vehicle's hover is given: nowhere to rest yet.
+                return Err(MissionError::at(it.seq, K::ZeroLengthLeg));
+            }
+        }
+        Ok(())
+    }
+
+    /// A leg from the last point to `to`, with the morphing items waiting.
+    fn leg_to(
+        &mut self,
+        seq: u16,
+        to: Vector3<f64>,
+        hold: f64,
+        yaw: Option<f64>,
+    ) -> Result<(), MissionError> {
+        if self.legs.is_empty() {
+            let distance = to.xy().norm();
+            let max = self.limits.max_first_waypoint_distance;
+            if distance > max {
+                return Err(MissionError::at(
+                    seq,
+                    K::FirstWaypointTooFar { distance, max },
+                ));
+            }
+        }
+        if (to - self.last).norm() < SAME_POINT {
+            return Err(MissionError::at(seq, K::ZeroLengthLeg));
+        }
+        let p = std::mem::take(&mut self.pending);
+        let corridor = p.corridor.map(|(_, c)| c);
+        let arm_at_end = p.arm.and_then(|(_, a)| a);
+        if let (Some(c), Some((arm_seq, Some(arm)))) = (corridor, p.arm) {
+            // The leg ends on the centreline, so l ≤ δ there.
+            if arm > c.half_width {
+                return Err(MissionError::at(
+                    arm_seq,
+                    K::ArmExceedsCorridor {
+                        arm,
+                        half_width: c.half_width,
+                    },
+                ));
+            }
+        }
+        if let (Some(c), Some(prev)) = (corridor, self.legs.last()) {
+            // ... and it starts on the centreline too.
+            if let Some(arm) = prev.arm_at_end.filter(|&a| a > c.half_width) {
+                return Err(MissionError::at(
+                    p.corridor.map_or(seq, |(s, _)| s),
+                    K::ArmExceedsCorridor {
+                        arm,
+                        half_width: c.half_width,
+                    },
+                ));
+            }
+        }
+        self.legs.push(Leg {
+            item: seq,
+            to,
+            hold,
+            yaw,
+            corridor,
+            duration: p.duration.and_then(|(_, d)| d),
+            arm_at_end,
+            speed: self.speed,
+        });
+        self.last = to;
+        Ok(())
+    }
+
+    /// Morphing items must have a leg to apply to before the mission ends.
+    fn nothing_pending(&self) -> Result<(), MissionError> {
+        match self.pending.first() {
+            Some((seq, command)) => Err(MissionError::at(
+                seq,
+                K::MorphingWithoutWaypoint { command },
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// NAV_LAND: ends the plan above the last point, or flies a leg to the
+    /// point above its own position first if it gives one.
+    fn land(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        self.nothing_pending()?;
+        let seq = it.seq;
+        if let Some((n, e)) = optional_horizontal(it, &self.proj)? {
+            let above = in_range(seq, Vector3::new(n, e, self.last.z))?;
+            // A landing point of its own: fly there first, at the last
+            // point's altitude, then descend.
+            if (above - self.last).norm() >= SAME_POINT {
+                self.legs.push(Leg::straight(seq, above, self.speed));
+                self.last = above;
+            }
+        }
+        self.ending = Some(Ending::Land { item: seq });
+        Ok(())
+    }
+
+    /// NAV_RETURN_TO_LAUNCH: ends the plan where it is; the commander flies home.
+    fn return_to_launch(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        self.nothing_pending()?;
+        self.ending = Some(Ending::ReturnToLaunch { item: it.seq });
+        Ok(())
+    }
+
+    /// DO_CHANGE_SPEED: param2 m/s (−1: no change) limits the legs that
+    /// follow; refused above what the vehicle can fly. Climb and descent
+    /// speeds (param1 2, 3) are not limits the planner takes: ignored.
+    fn change_speed(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        let kind = it.params[0];
+        if kind == 2.0 || kind == 3.0 {
+            return self.ignore(it, "climb/descent speed ignored");
+        }
+        let v = finite(it, 2)?;
+        if v == -1.0 {
+            return Ok(());
+        }
+        if v <= 0.0 {
+            return Err(MissionError::at(it.seq, K::BadSpeed { value: v }));
+        }
+        if v > self.limits.speed_max {
+            return Err(MissionError::at(
+                it.seq,
+                K::SpeedAboveVehicle {
+                    value: v,
+                    max: self.limits.speed_max,
+                },
+            ));
+        }
+        self.speed = Some(v);
+        Ok(())
+    }
+
+    fn corridor(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        if self.pending.corridor.is_some() {
+            return Err(duplicate(it));
+        }
+        let c = corridor(it, self.limits)?;
+        self.pending.corridor = Some((it.seq, c));
+        Ok(())
+    }
+
+    fn leg_duration(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        if self.pending.duration.is_some() {
+            return Err(duplicate(it));
+        }
+        let d = finite(it, 1)?;
+        if d < 0.0 {
+            return Err(MissionError::at(it.seq, K::NegativeDuration { value: d }));
+        }
+        self.pending.duration = Some((it.seq, (d > 0.0).then_some(d)));
+        Ok(())
+    }
+
+    fn arm_length(&mut self, it: &MissionItem) -> Result<(), MissionError> {
+        if self.pending.arm.is_some() {
+            return Err(duplicate(it));
+        }
+        let a = it.params[0];
+        let arm = if a.is_nan() || a == 0.0 {
+            None
+        } else {
+            let (min, max) = (self.limits.arm_min, self.limits.arm_max);
+            // Params travel as f32: a bound sent over MAVLink arrives a hair
+            // off it (0.18 → 0.18000000715) and is still that bound.
+            let a = match finite(it, 1)? {
+                a if a as f32 == min as f32 => min,
+                a if a as f32 == max as f32 => max,
+                a => a,
+            };
+            if a < min || a > max {
+                return Err(MissionError::at(
+                    it.seq,
+                    K::ArmOutOfRange { value: a, min, max },
+                ));
+            }
+            Some(a)
+        };
+        self.pending.arm = Some((it.seq, arm));
+        Ok(())
+    }
+
+    fn finish(self, home: GeoPoint, items: &[MissionItem]) -> Result<Mission, MissionError> {
+        self.nothing_pending()?;
+        // Something to fly: a take-off (then hover, land or RTL), or a leg.
+        if self.takeoff.is_none()
+            && !self
+                .legs
+                .iter()
+                .any(|l| items[usize::from(l.item)].command != cmd::NAV_LAND)
+        {
+            return Err(MissionError::new(None, K::NoWaypoints));
+        }
+        Ok(Mission {
+            home,
+            takeoff: self.takeoff,
+            start: self.start,
+            start_hold: self.start_hold,
+            legs: self.legs,
+            ending: self.ending.unwrap_or(Ending::Hover),
+            items: items.to_vec(),
+            warnings: self.warnings,
+        })
+    }
+}
+
+/// A second morphing item of one kind for the same leg.
+fn duplicate(it: &MissionItem) -> MissionError {
+    MissionError::at(
+        it.seq,
+        K::DuplicateMorphing {
+            command: it.command,
+        },
+    )
+}
+
 impl Mission {
     /// Interpret and validate items (as from a file or a MAVLink upload).
     /// Home: item 0 if it is a home item, else [`GeoPoint::DEFAULT_HOME`].
@@ -276,240 +666,18 @@ impl Mission {
                 ));
             }
         }
-        let (home, rest) = match items.split_first() {
-            Some((first, rest)) if is_home_item(first) => {
-                let (lat, lon) = lat_lon(first)?;
-                let alt = finite(first, 7)?;
-                (GeoPoint { lat, lon, alt }, rest)
+        let (home, first) = match items.first() {
+            Some(h) if is_home_item(h) => {
+                let (lat, lon) = lat_lon(h)?;
+                let alt = finite(h, 7)?;
+                (GeoPoint { lat, lon, alt }, 1)
             }
-            _ => (home, items),
+            _ => (home, 0),
         };
-        let proj = LocalProjection::new(home);
-
-        let mut takeoff: Option<(u16, f64)> = None;
-        let mut start = Vector3::zeros();
-        let mut legs: Vec<Leg> = Vec::new();
-        let mut ending: Option<(u16, Ending)> = None;
-        let mut pending = Pending::default();
-        let mut speed: Option<f64> = None;
-        let mut last = start;
-
-        for it in rest {
-            let seq = it.seq;
-            if let Some((_, end)) = ending {
-                let ending_command = match end {
-                    Ending::ReturnToLaunch { .. } => cmd::NAV_RETURN_TO_LAUNCH,
-                    _ => cmd::NAV_LAND,
-                };
-                return Err(MissionError::at(seq, K::AfterEnding { ending_command }));
-            }
-            match it.command {
-                cmd::NAV_TAKEOFF => {
-                    if takeoff.is_some() || !legs.is_empty() || pending.first().is_some() {
-                        return Err(MissionError::at(seq, K::TakeoffOutOfOrder));
-                    }
-                    let (n, e) = optional_horizontal(it, &proj)?.unwrap_or((0.0, 0.0));
-                    // INTERFACES.md §3: param7 is the take-off altitude. In
-                    // LOCAL_NED a positive z is read as that altitude (a
-                    // take-off cannot go below ground), a negative z as NED down.
-                    let altitude = if it.frame == frame::LOCAL_NED && it.z > 0.0 {
-                        it.z
-                    } else {
-                        -down(it, &home)?
-                    };
-                    if altitude <= 0.0 {
-                        return Err(MissionError::at(seq, K::TakeoffAltitude { altitude }));
-                    }
-                    takeoff = Some((seq, altitude));
-                    start = in_range(seq, Vector3::new(n, e, -altitude))?;
-                    last = start;
-                }
-                cmd::NAV_WAYPOINT => {
-                    let to = in_range(seq, position(it, &proj)?)?;
-                    let hold = finite(it, 1)?;
-                    if hold < 0.0 {
-                        return Err(MissionError::at(seq, K::NegativeHold { value: hold }));
-                    }
-                    let yaw = match it.params[3] {
-                        y if y.is_nan() => None,
-                        _ => Some(finite(it, 4)?),
-                    };
-                    if legs.is_empty() {
-                        let distance = to.xy().norm();
-                        if distance > limits.max_first_waypoint_distance {
-                            return Err(MissionError::at(
-                                seq,
-                                K::FirstWaypointTooFar {
-                                    distance,
-                                    max: limits.max_first_waypoint_distance,
-                                },
-                            ));
-                        }
-                    }
-                    if (to - last).norm() < SAME_POINT {
-                        return Err(MissionError::at(seq, K::ZeroLengthLeg));
-                    }
-                    let p = std::mem::take(&mut pending);
-                    let corridor = p.corridor.map(|(_, c)| c);
-                    let arm_at_end = p.arm.and_then(|(_, a)| a);
-                    if let (Some(c), Some((arm_seq, Some(arm)))) = (corridor, p.arm) {
-                        // The leg ends on the centreline, so l ≤ δ there.
-                        if arm > c.half_width {
-                            return Err(MissionError::at(
-                                arm_seq,
-                                K::ArmExceedsCorridor {
-                                    arm,
-                                    half_width: c.half_width,
-                                },
-                            ));
-                        }
-                    }
-                    if let (Some(c), Some(prev)) = (corridor, legs.last()) {
-                        // ... and it starts on the centreline too.
-                        if let Some(arm) = prev.arm_at_end.filter(|&a| a > c.half_width) {
-                            return Err(MissionError::at(
-                                p.corridor.map_or(seq, |(s, _)| s),
-                                K::ArmExceedsCorridor {
-                                    arm,
-                                    half_width: c.half_width,
-                                },
-                            ));
-                        }
-                    }
-                    legs.push(Leg {
-                        item: seq,
-                        to,
-                        hold,
-                        yaw,
-                        corridor,
-                        duration: p.duration.and_then(|(_, d)| d),
-                        arm_at_end,
-                        speed,
-                    });
-                    last = to;
-                }
-                cmd::NAV_LAND => {
-                    if let Some(command) = pending.first() {
-                        return Err(MissionError::at(
-                            command.0,
-                            K::MorphingWithoutWaypoint { command: command.1 },
-                        ));
-                    }
-                    if let Some((n, e)) = optional_horizontal(it, &proj)? {
-                        let above = in_range(seq, Vector3::new(n, e, last.z))?;
-                        // A landing point of its own: fly there first, at the
-                        // last waypoint's altitude, then descend.
-                        if (above - last).norm() >= SAME_POINT {
-                            legs.push(Leg {
-                                item: seq,
-                                to: above,
-                                hold: 0.0,
-                                yaw: None,
-                                corridor: None,
-                                duration: None,
-                                arm_at_end: None,
-                                speed,
-                            });
-                            last = above;
-                        }
-                    }
-                    ending = Some((seq, Ending::Land { item: seq }));
-                }
-                cmd::NAV_RETURN_TO_LAUNCH => {
-                    if let Some(command) = pending.first() {
-                        return Err(MissionError::at(
-                            command.0,
-                            K::MorphingWithoutWaypoint { command: command.1 },
-                        ));
-                    }
-                    ending = Some((seq, Ending::ReturnToLaunch { item: seq }));
-                }
-                cmd::DO_CHANGE_SPEED => {
-                    let v = finite(it, 2)?;
-                    if v != -1.0 {
-                        if v <= 0.0 {
-                            return Err(MissionError::at(seq, K::BadSpeed { value: v }));
-                        }
-                        speed = Some(v);
-                    }
-                }
-                cmd::CORRIDOR => {
-                    if pending.corridor.is_some() {
-                        return Err(MissionError::at(
-                            seq,
-                            K::DuplicateMorphing {
-                                command: cmd::CORRIDOR,
-                            },
-                        ));
-                    }
-                    let c = corridor(it, limits)?;
-                    pending.corridor = Some((seq, c));
-                }
-                cmd::LEG_DURATION => {
-                    if pending.duration.is_some() {
-                        return Err(MissionError::at(
-                            seq,
-                            K::DuplicateMorphing {
-                                command: cmd::LEG_DURATION,
-                            },
-                        ));
-                    }
-                    let d = finite(it, 1)?;
-                    if d < 0.0 {
-                        return Err(MissionError::at(seq, K::NegativeDuration { value: d }));
-                    }
-                    pending.duration = Some((seq, (d > 0.0).then_some(d)));
-                }
-                cmd::ARM_LENGTH => {
-                    if pending.arm.is_some() {
-                        return Err(MissionError::at(
-                            seq,
-                            K::DuplicateMorphing {
-                                command: cmd::ARM_LENGTH,
-                            },
-                        ));
-                    }
-                    let a = it.params[0];
-                    let arm = if a.is_nan() || a == 0.0 {
-                        None
-                    } else {
-                        let a = finite(it, 1)?;
-                        if a < limits.arm_min || a > limits.arm_max {
-                            return Err(MissionError::at(
-                                seq,
-                                K::ArmOutOfRange {
-                                    value: a,
-                                    min: limits.arm_min,
-                                    max: limits.arm_max,
-                                },
-                            ));
-                        }
-                        Some(a)
-                    };
-                    pending.arm = Some((seq, arm));
-                }
-                command => return Err(MissionError::at(seq, K::UnsupportedCommand { command })),
-            }
+        let mut m = Interpreter::new(home, limits);
+        for it in unroll(items, first, limits.max_items)? {
+            m.item(&it)?;
         }
-        if let Some((seq, command)) = pending.first() {
-            return Err(MissionError::at(
-                seq,
-                K::MorphingWithoutWaypoint { command },
-            ));
-        }
-        if !legs
-            .iter()
-            .any(|l| items[usize::from(l.item)].command == cmd::NAV_WAYPOINT)
-        {
-            return Err(MissionError::new(None, K::NoWaypoints));
-        }
-        Ok(Mission {
-            home,
-            takeoff,
-            start,
-            legs,
-            ending: ending.map_or(Ending::Hover, |(_, e)| e),
-            items: items.to_vec(),
-        })
+        m.finish(home, items)
     }
 }

@@ -23,17 +23,29 @@
 //! - Home: item 0 if it is a home item ([`is_home_item`]), else the home
 //!   given ([`Mission::from_items_with_home`]), else
 //!   [`GeoPoint::DEFAULT_HOME`]. Global frames (0, 3, 5, 6) are projected
-//!   to local NED about it with PX4's projection ([`geo`]).
+//!   to local NED about it with PX4's projection ([`geo`]). Shipped files
+//!   are global ([`globalize`] says why); MAV_FRAME_LOCAL_NED still works.
+//! - DO_JUMP is unrolled first ([`jump`]): the items are read in the order
+//!   they are flown, bounded; a leg's `item` may then repeat.
 //! - NAV_TAKEOFF must come before any waypoint; the plan starts above the
 //!   take-off point at its altitude. In MAV_FRAME_LOCAL_NED its z is NED
 //!   down like every other item's (z = −1 → 1 m up); in global frames it is
 //!   the altitude (relative or AMSL). Without a take-off `start` is home
 //!   on the ground until [`Mission::starting_at`] gives the vehicle's hover.
+//!   A take-off alone is a mission: take off, hover, its ending.
+//! - NAV_WAYPOINT / NAV_LOITER_TIME: a leg to the point, resting param1 s
+//!   there. Unset coordinates mean "where the vehicle is" (NaN x/y; in
+//!   global frames lat = lon = 0, and an altitude of 0 keeps the last
+//!   one, ArduPilot's convention): a point equal to the last makes a rest
+//!   there instead of a leg (right after the take-off: `start_hold`).
 //! - NAV_LAND ends the plan above the last waypoint, or flies a leg to the
 //!   point above its own position if it gives one (x/y not NaN; in global
 //!   frames not 0/0). RTL ends it where it is; the commander flies both.
-//! - Positional commands (16, 21, 22) take frames 0, 1, 3, 5, 6; the others
-//!   ignore the frame (QGC writes them in MAV_FRAME_MISSION, 2).
+//! - DO_CHANGE_SPEED limits the legs after it (refused above the vehicle's
+//!   speed). CONDITION_YAW, DO_SET_SERVO, DO_SET_ACTUATOR are accepted with
+//!   a [`MissionWarning`]: nothing here acts on them.
+//! - Positional commands (16, 19, 21, 22) take frames 0, 1, 3, 5, 6; the
+//!   others ignore the frame (QGC writes them in MAV_FRAME_MISSION, 2).
 //! - `autocontinue` = 0 is carried but not acted on: the mission flies on.
 
 use nalgebra::Vector3;
@@ -42,7 +54,9 @@ use std::path::Path;
 
 pub mod error;
 pub mod geo;
+pub mod globalize;
 mod interpret;
+pub mod jump;
 pub mod plan;
 pub mod wire;
 pub mod wpl;
@@ -52,6 +66,7 @@ mod tests;
 
 pub use error::{MissionError, MissionErrorKind};
 pub use geo::LocalProjection;
+pub use globalize::to_global;
 pub use interpret::{MissionLimits, MAX_CORRIDOR_SAMPLES, MAX_RANGE};
 pub use plan::{parse_plan, write_plan};
 pub use wire::{MissionItemFloat, MissionItemInt};
@@ -63,7 +78,17 @@ pub mod cmd {
     pub const NAV_RETURN_TO_LAUNCH: u16 = 20;
     pub const NAV_LAND: u16 = 21;
     pub const NAV_TAKEOFF: u16 = 22;
+    /// Hover param1 s at its point: a rest point of the plan.
+    pub const NAV_LOITER_TIME: u16 = 19;
+    /// Accepted with a warning: the plan keeps heading 0.
+    pub const CONDITION_YAW: u16 = 115;
+    /// Unrolled: param1 target item, param2 repeats (bounded).
+    pub const DO_JUMP: u16 = 177;
     pub const DO_CHANGE_SPEED: u16 = 178;
+    /// Accepted with a warning: the MPC drives every output.
+    pub const DO_SET_SERVO: u16 = 183;
+    /// Accepted with a warning, as DO_SET_SERVO.
+    pub const DO_SET_ACTUATOR: u16 = 187;
     /// Corridor on the next leg: p1 δ (m), p2 D (m, 0 = δ), p3 samples h (0 = auto).
     pub const CORRIDOR: u16 = 31010;
     /// Duration of the next leg: p1 seconds (0 = automatic).
@@ -150,6 +175,23 @@ pub struct Leg {
     pub speed: Option<f64>,
 }
 
+impl Leg {
+    /// A plain leg to `to`: no hold, yaw, corridor, fixed duration or arm
+    /// length; `speed` the DO_CHANGE_SPEED in force.
+    pub fn straight(item: u16, to: Vector3<f64>, speed: Option<f64>) -> Leg {
+        Leg {
+            item,
+            to,
+            hold: 0.0,
+            yaw: None,
+            corridor: None,
+            duration: None,
+            arm_at_end: None,
+            speed,
+        }
+    }
+}
+
 /// How the mission ends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Ending {
@@ -171,10 +213,35 @@ pub struct Mission {
     /// Where the plan starts (hover, NED): the take-off point, or the
     /// vehicle's position when the mission has no take-off.
     pub start: Vector3<f64>,
+    /// Hover at `start` before the first leg, s (a NAV_LOITER_TIME, or a
+    /// waypoint with its position unset, right after the take-off). Flown
+    /// by the commander, like the take-off: the plan starts after it.
+    #[serde(default)]
+    pub start_hold: f64,
+    /// Legs in the order flown (DO_JUMPs unrolled: a leg's `item` may
+    /// repeat). Empty for a take-off-only mission.
     pub legs: Vec<Leg>,
     pub ending: Ending,
     /// The items as they came, home item included.
     pub items: Vec<MissionItem>,
+    /// Items accepted that do nothing on this vehicle, and why.
+    #[serde(default)]
+    pub warnings: Vec<MissionWarning>,
+}
+
+/// An item accepted but not acted on (e.g. DO_SET_SERVO): said to the
+/// ground station as a STATUSTEXT warning with the upload's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissionWarning {
+    pub item: u16,
+    pub command: u16,
+    pub why: String,
+}
+
+impl std::fmt::Display for MissionWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "item {}: {}", self.item, self.why)
+    }
 }
 
 /// Is this item a home item: item 0 NAV_WAYPOINT in MAV_FRAME_GLOBAL

@@ -73,9 +73,19 @@ pub fn parse_plan(text: &str) -> Result<Vec<MissionItem>, MissionError> {
     for (i, value) in plan.mission.items.iter().enumerate() {
         let kind = value.get("type").and_then(Value::as_str).unwrap_or("");
         if kind != "SimpleItem" {
+            // A survey, corridor scan or structure scan: QGC expands them
+            // itself only when it uploads; the file holds the pattern.
+            let what = match value.get("complexItemType").and_then(Value::as_str) {
+                Some(c) => format!("QGC {kind} {c:?}"),
+                None => format!("item type {kind:?}"),
+            };
             return Err(MissionError::format(
                 None,
-                format!("mission.items[{i}]: type {kind:?} unsupported (only SimpleItem)"),
+                format!(
+                    "mission.items[{i}] (item {}): {what} unsupported; \
+                     this vehicle flies SimpleItems only",
+                    items.len()
+                ),
             ));
         }
         let s: SimpleItem = serde_json::from_value(value.clone())

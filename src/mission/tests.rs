@@ -756,8 +756,9 @@ fn sequence_refusals() {
 fn mission_level_refusals_name_no_item() {
     assert_eq!(refusal(&[]), (None, 5, "mission has no waypoints".into()));
     assert_eq!(
-        refusal(&[home(), takeoff(1.0), land()]).2,
-        "mission has no waypoints"
+        refusal(&[home(), land()]).2,
+        "mission has no waypoints",
+        "neither a take-off nor a leg: nothing to fly"
     );
     let spec: Vec<_> = (0..1001).map(|i| wp(i as f64 + 1.0, 0.0, -1.0)).collect();
     assert_eq!(refusal(&spec), (None, 4, "1001 items > max 1000".into()));
@@ -942,4 +943,301 @@ fn local_takeoff_altitude_reads_either_sign() {
     ]);
     let e = Mission::from_items(&v, &MissionLimits::default()).unwrap_err();
     assert_eq!(e.mav_result(), 12);
+}
+
+// ------------------------------------------------ the commands real missions carry
+
+fn cmd_item(command: u16, p: [f64; 4]) -> (u8, u16, [f64; 7]) {
+    (
+        frame::MISSION,
+        command,
+        [p[0], p[1], p[2], p[3], 0.0, 0.0, 0.0],
+    )
+}
+
+#[test]
+fn takeoff_only_missions_are_a_takeoff_and_a_hover() {
+    let m = build(&[home(), takeoff(2.0)]).unwrap();
+    assert_eq!(
+        (m.legs.len(), m.start, m.ending),
+        (0, Vector3::new(0.0, 0.0, -2.0), Ending::Hover)
+    );
+    assert_eq!(m.start_hold, 0.0);
+    // Take off, hover 30 s (a loiter where it is), land.
+    let loiter = (
+        frame::GLOBAL_RELATIVE_ALT,
+        cmd::NAV_LOITER_TIME,
+        [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    let m = build(&[home(), takeoff(2.0), loiter, land()]).unwrap();
+    assert!(m.legs.is_empty());
+    assert_eq!(m.start_hold, 30.0);
+    assert_eq!(m.ending, Ending::Land { item: 3 });
+    let m = build(&[
+        home(),
+        takeoff(2.0),
+        (
+            frame::GLOBAL_RELATIVE_ALT,
+            cmd::NAV_RETURN_TO_LAUNCH,
+            [0.0; 7],
+        ),
+    ])
+    .unwrap();
+    assert_eq!(m.ending, Ending::ReturnToLaunch { item: 2 });
+}
+
+#[test]
+fn loiter_time_is_a_rest_point_at_its_position_or_where_the_vehicle_is() {
+    let here = (
+        frame::LOCAL_NED,
+        cmd::NAV_LOITER_TIME,
+        [4.0, 0.0, 0.0, 0.0, NAN, NAN, NAN],
+    );
+    let there = (
+        frame::LOCAL_NED,
+        cmd::NAV_LOITER_TIME,
+        [2.5, 0.0, 0.0, 0.0, 3.0, 1.0, -2.0],
+    );
+    let m = build(&[
+        home(),
+        takeoff(1.0),
+        wp(5.0, 0.0, -1.0),
+        here,
+        there,
+        land(),
+    ])
+    .unwrap();
+    assert_eq!(m.legs.len(), 2);
+    assert_eq!(
+        (m.legs[0].item, m.legs[0].hold),
+        (2, 4.0),
+        "a rest at the waypoint"
+    );
+    assert_eq!(
+        (m.legs[1].item, m.legs[1].to, m.legs[1].hold),
+        (4, Vector3::new(3.0, 1.0, -2.0), 2.5)
+    );
+    // Morphing items wait for a leg: a rest is not one.
+    assert_eq!(
+        refusal(&[
+            home(),
+            takeoff(1.0),
+            wp(5.0, 0.0, -1.0),
+            corridor(0.15, 0.2, 0.0),
+            here,
+            wp(9.0, 0.0, -1.0)
+        ])
+        .2,
+        "item 3: corridor not followed by waypoint"
+    );
+    let mut bad = here;
+    bad.2[0] = -1.0;
+    assert_eq!(
+        refusal(&[home(), takeoff(1.0), bad]),
+        (Some(2), 6, "item 2: hold -1 s < 0".into())
+    );
+}
+
+#[test]
+fn change_speed_limits_the_following_legs_up_to_the_vehicles_speed() {
+    let l = limits();
+    assert!(
+        (l.speed_max - 4.5).abs() < 1e-12,
+        "paper vehicle: |(3, 3, 1.5)| m/s"
+    );
+    let m = build(&[
+        home(),
+        takeoff(1.0),
+        wp(5.0, 0.0, -1.0),
+        cmd_item(cmd::DO_CHANGE_SPEED, [1.0, 1.5, -1.0, 0.0]),
+        wp(9.0, 0.0, -1.0),
+        cmd_item(cmd::DO_CHANGE_SPEED, [2.0, 0.5, -1.0, 0.0]),
+        wp(9.0, 4.0, -1.0),
+    ])
+    .unwrap();
+    let speeds: Vec<_> = m.legs.iter().map(|l| l.speed).collect();
+    assert_eq!(
+        speeds,
+        vec![None, Some(1.5), Some(1.5)],
+        "climb speed (type 2) is not a leg limit"
+    );
+    assert_eq!(m.warnings.len(), 1);
+    assert_eq!(
+        m.warnings[0].to_string(),
+        "item 5: climb/descent speed ignored"
+    );
+    assert_eq!(
+        refusal(&[
+            home(),
+            takeoff(1.0),
+            cmd_item(cmd::DO_CHANGE_SPEED, [1.0, 6.0, -1.0, 0.0]),
+            wp(5.0, 0.0, -1.0)
+        ]),
+        (Some(2), 7, "item 2: speed 6 m/s > vehicle's 4.5 m/s".into())
+    );
+}
+
+#[test]
+fn servo_actuator_and_yaw_items_are_accepted_with_a_warning() {
+    let m = build(&[
+        home(),
+        takeoff(1.0),
+        cmd_item(cmd::DO_SET_SERVO, [9.0, 1900.0, 0.0, 0.0]),
+        wp(5.0, 0.0, -1.0),
+        cmd_item(cmd::CONDITION_YAW, [90.0, 20.0, 1.0, 0.0]),
+        cmd_item(cmd::DO_SET_ACTUATOR, [0.5, NAN, NAN, NAN]),
+        wp(9.0, 0.0, -1.0),
+    ])
+    .unwrap();
+    assert_eq!(m.legs.len(), 2);
+    let texts: Vec<String> = m.warnings.iter().map(|w| w.to_string()).collect();
+    assert_eq!(
+        texts,
+        vec![
+            "item 2: servo/actuator ignored: MPC owns outputs",
+            "item 4: yaw cmd ignored: plan keeps heading 0",
+            "item 5: servo/actuator ignored: MPC owns outputs",
+        ]
+    );
+    assert!(texts.iter().all(|t| t.len() <= 50));
+}
+
+#[test]
+fn do_jump_is_unrolled_into_repeated_legs() {
+    let m = build(&[
+        home(),
+        takeoff(1.0),
+        wp(5.0, 0.0, -1.0),
+        wp(5.0, 5.0, -1.0),
+        wp(0.0, 5.0, -1.0),
+        cmd_item(cmd::DO_JUMP, [2.0, 2.0, 0.0, 0.0]),
+        land(),
+    ])
+    .unwrap();
+    let items: Vec<u16> = m.legs.iter().map(|l| l.item).collect();
+    assert_eq!(
+        items,
+        vec![2, 3, 4, 2, 3, 4, 2, 3, 4],
+        "the square flown 1 + 2 times"
+    );
+    assert_eq!(m.items.len(), 7, "the items as they came");
+    let square_jump = |repeat: f64| {
+        refusal(&[
+            home(),
+            takeoff(1.0),
+            wp(5.0, 0.0, -1.0),
+            wp(5.0, 5.0, -1.0),
+            cmd_item(cmd::DO_JUMP, [2.0, repeat, 0.0, 0.0]),
+        ])
+    };
+    assert_eq!(
+        square_jump(-1.0),
+        (
+            Some(4),
+            5,
+            "item 4: DO_JUMP forever: a plan must end".into()
+        )
+    );
+    assert_eq!(
+        square_jump(999.0),
+        (Some(4), 4, "item 4: DO_JUMP unrolls past 1000 items".into())
+    );
+    // Back over the take-off: it would be flown twice.
+    assert_eq!(
+        refusal(&[
+            home(),
+            takeoff(1.0),
+            wp(5.0, 0.0, -1.0),
+            cmd_item(cmd::DO_JUMP, [1.0, 1.0, 0.0, 0.0])
+        ])
+        .2,
+        "item 1: takeoff must come first, once"
+    );
+}
+
+/// ArduPilot's autotest `copter_mission.txt` in shape (our own numbers,
+/// about our home): take-off in the relative frame at home, waypoints with
+/// altitude 0 ("keep the altitude"), CONDITION_YAW, LOITER_TIME at the last
+/// point (lat/lon 0), a waypoint with a hold, DO_JUMP back, a waypoint at
+/// 0/0/0 ("where it is"), RTL.
+pub(crate) fn copter_mission_shape() -> Vec<MissionItem> {
+    let h = GeoPoint::DEFAULT_HOME;
+    let rel = frame::GLOBAL_RELATIVE_ALT;
+    let p = LocalProjection::new(h);
+    let at = |n: f64, e: f64| p.reproject(n, e);
+    let g = |cmd: u16, params: [f64; 4], (lat, lon): (f64, f64), alt: f64| {
+        (
+            rel,
+            cmd,
+            [params[0], params[1], params[2], params[3], lat, lon, alt],
+        )
+    };
+    items(&[
+        home(),
+        g(cmd::NAV_TAKEOFF, [0.0; 4], (h.lat, h.lon), 5.0),
+        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, -6.0), 0.0),
+        g(cmd::CONDITION_YAW, [640.0, 20.0, 1.0, 1.0], (0.0, 0.0), 0.0),
+        g(cmd::NAV_LOITER_TIME, [2.0, 0.0, 0.0, 1.0], (0.0, 0.0), 5.0),
+        g(
+            cmd::NAV_WAYPOINT,
+            [0.0, 3.0, 0.0, 0.0],
+            at(-12.0, -6.0),
+            0.0,
+        ),
+        g(
+            cmd::NAV_WAYPOINT,
+            [1.0, 0.0, 0.0, 0.0],
+            at(-12.0, -3.0),
+            7.0,
+        ),
+        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-12.0, 0.5), 5.0),
+        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, 0.5), 5.0),
+        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, -3.0), 5.0),
+        g(cmd::DO_JUMP, [8.0, 1.0, 0.0, 0.0], (0.0, 0.0), 0.0),
+        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], (0.0, 0.0), 0.0),
+        g(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 4], (0.0, 0.0), 5.0),
+    ])
+}
+
+#[test]
+fn a_copter_mission_shaped_like_ardupilots_autotest_is_accepted() {
+    let m = Mission::from_items(&copter_mission_shape(), &limits()).unwrap();
+    assert_eq!(m.takeoff, Some((1, 5.0)));
+    let flown: Vec<u16> = m.legs.iter().map(|l| l.item).collect();
+    assert_eq!(
+        flown,
+        vec![2, 5, 6, 7, 8, 9, 8, 9],
+        "items 8, 9 flown twice; 11 is a rest"
+    );
+    let close = |a: Vector3<f64>, b: [f64; 3]| (a - Vector3::from(b)).norm() < 1e-6;
+    assert!(
+        close(m.legs[0].to, [-8.0, -6.0, -5.0]),
+        "alt 0 keeps the take-off altitude"
+    );
+    assert_eq!(m.legs[0].hold, 2.0, "the loiter rests at item 2's point");
+    assert!(close(m.legs[1].to, [-12.0, -6.0, -5.0]));
+    assert!(close(m.legs[2].to, [-12.0, -3.0, -7.0]));
+    assert_eq!(m.legs[2].hold, 1.0);
+    assert_eq!(m.ending, Ending::ReturnToLaunch { item: 12 });
+    assert_eq!(m.warnings.len(), 1);
+    assert_eq!(m.warnings[0].item, 3);
+}
+
+#[test]
+fn a_qgc_complex_item_is_refused_naming_its_type() {
+    let plan = r#"{"fileType": "Plan", "version": 1, "mission": {"version": 2,
+        "plannedHomePosition": [47.397742, 8.545594, 488],
+        "items": [
+            {"type": "SimpleItem", "command": 22, "frame": 3, "doJumpId": 1,
+             "params": [0, 0, 0, null, 47.397742, 8.545594, 5]},
+            {"type": "ComplexItem", "complexItemType": "survey", "version": 5,
+             "polygon": [[47.3978, 8.5456], [47.3979, 8.5456], [47.3979, 8.5457]]}
+        ]}}"#;
+    let e = parse_plan(plan).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "mission.items[1] (item 2): QGC ComplexItem \"survey\" unsupported; \
+         this vehicle flies SimpleItems only"
+    );
+    assert_eq!(e.mav_result(), 1);
 }

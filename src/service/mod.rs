@@ -17,6 +17,7 @@ pub mod flight_log;
 pub mod home;
 pub mod params;
 pub mod replan;
+pub mod rest;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -1146,11 +1147,11 @@ impl Service {
             _ => {}
         }
         let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
-        let lp = planned.plan.legs[leg];
-        let start = if leg == 0 {
-            planned.plan.trajectory.position(0.0)
-        } else {
-            lp.from
+        // A take-off-only mission has no leg: its plan is a hover at the start.
+        let lp = planned.plan.legs.get(leg).copied();
+        let start = match lp {
+            Some(lp) if leg > 0 => lp.from,
+            _ => planned.plan.trajectory.position(0.0),
         };
         let xy = ((start.x - pos.x).powi(2) + (start.y - pos.y).powi(2)).sqrt();
         if self.mode == FlightMode::Armed && xy > 1.0 {
@@ -1162,7 +1163,7 @@ impl Service {
         let arm = planned
             .plan
             .trajectory
-            .arm(if leg == 0 { 0.0 } else { lp.t_start });
+            .arm(lp.filter(|_| leg > 0).map_or(0.0, |l| l.t_start));
         self.start_id += 1;
         let id = self.start_id;
         self.takeoff_to(start, arm, After::Mission { id })?;
@@ -1186,7 +1187,8 @@ impl Service {
             None
         };
         self.starting = Some(Starting { id, plan });
-        if self.mp.set_current(lp.item) {
+        let item = lp.map_or(self.mp.current(), |l| l.item);
+        if self.mp.set_current(item) {
             let m = self.mp.mission_current();
             self.to_gcs(&m);
         }
@@ -1452,8 +1454,13 @@ impl Service {
                 p.plan.report.arm_range.0,
                 p.plan.stats.plan_time_ms
             );
-            self.planned = Some(p);
             self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
+            // Items accepted that do nothing here (DO_SET_SERVO …): said once.
+            for w in &p.mission.warnings {
+                tracing::warn!("mission {w}");
+                self.text(MavSeverity::MAV_SEVERITY_WARNING, &w.to_string());
+            }
+            self.planned = Some(p);
         }
     }
 
@@ -1937,13 +1944,29 @@ fn validate_and_plan(
         }
         None => StartState::hover(mission.start, vehicle.arm.nominal),
     };
-    let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
-        let code = match e {
-            PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
-            _ => MavMissionResult::MAV_MISSION_INVALID,
-        };
-        (code, format!("mission refused: {e}"))
-    })?;
+    if mission.legs.is_empty() && in_flight.is_some() {
+        return Err((
+            MavMissionResult::MAV_MISSION_INVALID,
+            "mission refused: no leg to fly from here (in flight)".into(),
+        ));
+    }
+    // A take-off-only mission is a hover at its start; a rest after the
+    // take-off comes first when flown from the start (rest.rs).
+    let plan = if mission.legs.is_empty() {
+        rest::hover_plan(vehicle, &start, mission.start_hold)
+    } else {
+        let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
+            let code = match e {
+                PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
+                _ => MavMissionResult::MAV_MISSION_INVALID,
+            };
+            (code, format!("mission refused: {e}"))
+        })?;
+        match in_flight {
+            None => rest::rest_first(plan, mission.start_hold),
+            Some(_) => plan,
+        }
+    };
     Ok(Arc::new(Planned {
         mission,
         plan,

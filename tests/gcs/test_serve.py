@@ -66,6 +66,27 @@ def load_plan(name):
     return items
 
 
+def local_ned(item):
+    """An item's position in local NED about the plan's home (item 0), m:
+    the shipped files are MAV_FRAME_GLOBAL_RELATIVE_ALT; the projection is
+    the service's (PX4's azimuthal equidistant, src/mission/geo.rs)."""
+    seq, frame, cmd, p, x, y, z = item
+    if frame == L.MAV_FRAME_LOCAL_NED:
+        return (x, y, z)
+    r = 6371000.0
+    lat0, lon0 = math.radians(HOME[0]), math.radians(HOME[1])
+    lat, dlon = math.radians(x), math.radians(y) - lon0
+    c = math.acos(max(-1.0, min(1.0, math.sin(lat0) * math.sin(lat)
+                                + math.cos(lat0) * math.cos(lat) * math.cos(dlon))))
+    k = c / math.sin(c) if c > 1e-12 else 1.0
+    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * math.cos(dlon)) * r
+    east = k * math.cos(lat) * math.sin(dlon) * r
+    return (north, east, -z)
+
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
 def upload(m, items, timeout=300):
     m.mav.mission_count_send(1, 1, len(items), L.MAV_MISSION_TYPE_MISSION)
     texts = []
@@ -184,9 +205,7 @@ def test_out_of_sequence_item_is_asked_again(vehicle):
     items = load_plan("paper_corridor.plan")
     m.mav.mission_count_send(1, 1, len(items), L.MAV_MISSION_TYPE_MISSION)
     assert wait(m, "MISSION_REQUEST_INT", 10).seq == 0
-    seq, frame, cmd, p, x, y, z = items[3]
-    m.mav.mission_item_int_send(1, 1, 3, frame, cmd, 0, 1, *p, int(x * 1e4), int(y * 1e4), z,
-                                L.MAV_MISSION_TYPE_MISSION)
+    send_item(m, items[3])
     assert wait(m, "MISSION_REQUEST_INT", 10).seq == 0
 
 
@@ -235,7 +254,8 @@ def test_paper_mission_flown_end_to_end(vehicle):
     with open(vehicle.tmp / "truth.csv") as f:
         rows = [r for r in csv.DictReader(f) if r.get("arm") not in (None, "")]
     pos = [(float(r["x"]), float(r["y"]), float(r["z"])) for r in rows]
-    a, b = good[3][4:7], good[5][4:7]
+    assert good[0][4:7] == HOME
+    a, b = local_ned(good[3]), local_ned(good[5])
     d_phys = good[4][3][1]
     ia = min(range(len(pos)), key=lambda i: math.dist(pos[i], a))
     ib = min(range(len(pos)), key=lambda i: math.dist(pos[i], b))
