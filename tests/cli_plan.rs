@@ -208,3 +208,42 @@ fn bad_paths_and_files_give_errors_not_panics() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("vehicle"));
 }
+
+#[test]
+fn timing_option_selects_the_reference_search_and_refuses_unknown_methods() {
+    let run = |timing: &str| {
+        let out = out_dir(&format!("timing-{timing}"));
+        let o = morphlink()
+            .args([
+                "plan",
+                &mission("paper_corridor.plan"),
+                "--json",
+                "--timing",
+            ])
+            .arg(timing)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        (
+            s["total_time_s"].as_f64().unwrap(),
+            s["qp_solves"].as_u64().unwrap(),
+        )
+    };
+    let (fast, fast_solves) = run("fast");
+    let (search, search_solves) = run("search");
+    assert!(fast <= search * 1.02, "fast {fast} s, search {search} s");
+    assert!(
+        fast_solves < search_solves,
+        "{fast_solves} vs {search_solves}"
+    );
+    let o = morphlink()
+        .args(["plan", &mission("paper_corridor.plan"), "--timing", "guess"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("expected fast or search"), "{err}");
+}

@@ -6,7 +6,9 @@
 //! verification report.
 
 use morphlink::mission::{Corridor, Leg};
-use morphlink::planner::{plan, CorridorMode, Limit, Plan, PlanError, PlannerConfig, StartState};
+use morphlink::planner::{
+    plan, CorridorMode, Limit, Plan, PlanError, PlannerConfig, StartState, TimingMethod,
+};
 use morphlink::vehicle::{FlatState, Vehicle};
 use nalgebra::Vector3;
 use proptest::prelude::*;
@@ -618,4 +620,116 @@ fn a_plan_from_hover_starts_without_a_body_rate_step() {
         ),
         Err(PlanError::BadStart(_))
     ));
+}
+
+/// Every mission file in `mission/` that leaves some leg duration to the
+/// planner, loaded as `morphlink plan` loads it.
+fn automatically_timed_missions(v: &Vehicle) -> Vec<(String, morphlink::mission::Mission)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("mission");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| e == "plan" || e == "waypoints")
+        })
+        .collect();
+    files.sort();
+    let out: Vec<_> = files
+        .iter()
+        .filter_map(|f| {
+            let m = morphlink::cmd::plan::load_mission(f, v).ok()?;
+            m.legs
+                .iter()
+                .any(|l| l.duration.is_none())
+                .then(|| (f.display().to_string(), m))
+        })
+        .collect();
+    assert!(
+        out.iter().any(|(f, _)| f.ends_with("paper_corridor.plan")),
+        "{out:?}"
+    );
+    out
+}
+
+fn with_timing(timing: TimingMethod) -> PlannerConfig {
+    PlannerConfig {
+        timing,
+        ..PlannerConfig::default()
+    }
+}
+
+/// The fast timing, then the search, on one mission: total durations.
+fn fast_and_search(v: &Vehicle, m: &morphlink::mission::Mission) -> (Plan, Plan) {
+    let plan_with = |t| morphlink::cmd::plan::plan_mission(v, m, &with_timing(t)).unwrap();
+    (
+        plan_with(TimingMethod::Fast),
+        plan_with(TimingMethod::Search),
+    )
+}
+
+#[test]
+fn fast_timing_keeps_every_limit_on_every_mission_file() {
+    let v = Vehicle::paper();
+    for (file, m) in automatically_timed_missions(&v) {
+        let p = morphlink::cmd::plan::plan_mission(&v, &m, &PlannerConfig::default())
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        assert!(
+            p.report.violations.is_empty(),
+            "{file}: {:?}",
+            p.report.violations
+        );
+        assert_every_limit_holds(&v, &p);
+        for (i, lp) in p.legs.iter().enumerate() {
+            if lp.corridor.is_some() {
+                assert_eq!(corridor_excess(&p, i).1, 0, "{file}: corridor leg {i}");
+            }
+        }
+        let start = StartState::hover(m.start, v.arm.nominal);
+        assert_waypoints_and_continuity(&p, &start);
+        println!("{file}: fast timing {:.3} s", p.duration());
+    }
+}
+
+#[test]
+fn fast_timing_flies_the_paper_mission_no_slower_than_the_search() {
+    // The paper mission as its file gives it; the search found 14.843 s
+    // when it was the only method (issue 13).
+    let v = Vehicle::paper();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
+    let m = morphlink::cmd::plan::load_mission(std::path::Path::new(path), &v).unwrap();
+    let (fast, search) = fast_and_search(&v, &m);
+    println!(
+        "paper: fast {:.3} s ({} solves), search {:.3} s ({} solves)",
+        fast.duration(),
+        fast.stats.qp_solves,
+        search.duration(),
+        search.stats.qp_solves
+    );
+    assert!(fast.duration() <= 14.843, "fast {:.3} s", fast.duration());
+    assert!(fast.duration() <= search.duration() * 1.02);
+    assert!(fast.stats.qp_solves < search.stats.qp_solves / 2);
+}
+
+/// The search takes seconds on the longer files: run with `--ignored`.
+#[test]
+#[ignore]
+fn fast_timing_is_within_2_percent_of_the_search_on_every_mission_file() {
+    let v = Vehicle::paper();
+    for (file, m) in automatically_timed_missions(&v) {
+        let (fast, search) = fast_and_search(&v, &m);
+        println!(
+            "{file}: fast {:.3} s ({} solves), search {:.3} s ({} solves)",
+            fast.duration(),
+            fast.stats.qp_solves,
+            search.duration(),
+            search.stats.qp_solves
+        );
+        assert!(
+            fast.duration() <= search.duration() * 1.02,
+            "{file}: fast {:.3} s, search {:.3} s",
+            fast.duration(),
+            search.duration()
+        );
+    }
 }

@@ -3,7 +3,9 @@
 //! seed's Figs. 4–5 (the plan with and without its corridors).
 
 use crate::mission::{self, Mission, MissionLimits};
-use crate::planner::{self, CorridorMode, Plan, PlannerConfig, StartState};
+use crate::planner::{
+    self, CorridorMode, Plan, PlanProgress, PlannerConfig, StartState, TimingMethod,
+};
 use crate::report::plot::{self, palette, Panel, Series, Series3};
 use crate::report::CsvTable;
 use crate::vehicle::{FlatState, Vehicle};
@@ -45,6 +47,10 @@ pub struct PlanArgs {
     /// Weight of the arm-acceleration term μl.
     #[arg(long)]
     pub mu_l: Option<f64>,
+    /// How durations the mission leaves open are chosen: `fast` (a few
+    /// trial solves) or `search` (the slow reference search, to compare).
+    #[arg(long, default_value_t = TimingMethod::Fast)]
+    pub timing: TimingMethod,
 }
 
 /// Why `plan` failed.
@@ -92,6 +98,7 @@ pub fn planner_config(args: &PlanArgs) -> PlannerConfig {
     }
     cfg.ignore_dynamics = args.ignore_dynamics;
     cfg.export_qp = args.export_qp.is_some();
+    cfg.timing = args.timing;
     cfg
 }
 
@@ -110,8 +117,67 @@ pub fn plan_mission(
     mission: &Mission,
     cfg: &PlannerConfig,
 ) -> Result<Plan, planner::PlanError> {
+    plan_mission_with_progress(vehicle, mission, cfg, &mut |_| {})
+}
+
+/// [`plan_mission`], reporting the automatic timing's trials to `progress`.
+pub fn plan_mission_with_progress(
+    vehicle: &Vehicle,
+    mission: &Mission,
+    cfg: &PlannerConfig,
+    progress: &mut dyn FnMut(PlanProgress),
+) -> Result<Plan, planner::PlanError> {
     let start = StartState::hover(mission.start, vehicle.arm.nominal);
-    planner::plan(vehicle, &start, &mission.legs, cfg)
+    planner::plan_with_progress(vehicle, &start, &mission.legs, cfg, progress)
+}
+
+/// Planning this long shows a progress bar (a fast plan stays quiet).
+const PROGRESS_AFTER: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// A progress bar on stderr while planning, shown only once planning has
+/// taken [`PROGRESS_AFTER`] (a fast plan prints nothing): a spinner with the
+/// elapsed time, and the automatic timing's trials when there are any.
+struct PlanBar {
+    bar: indicatif::ProgressBar,
+    done: std::sync::mpsc::Sender<()>,
+    shower: std::thread::JoinHandle<()>,
+}
+
+impl PlanBar {
+    fn start() -> Self {
+        let bar =
+            indicatif::ProgressBar::with_draw_target(None, indicatif::ProgressDrawTarget::hidden());
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} planning {elapsed} {pos}/{len} timing trials {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+        );
+        let (done, wait) = std::sync::mpsc::channel();
+        let shown = bar.clone();
+        let shower = std::thread::spawn(move || {
+            if wait.recv_timeout(PROGRESS_AFTER).is_err() {
+                shown.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+                shown.enable_steady_tick(std::time::Duration::from_millis(100));
+            }
+        });
+        Self { bar, done, shower }
+    }
+
+    fn update(&self, p: PlanProgress) {
+        self.bar.set_length(p.max_trials as u64);
+        self.bar.set_position(p.trials as u64);
+        self.bar.set_message(match p.best_total_s {
+            Some(s) => format!("(best {s:.2} s)"),
+            None => "(no timing kept every limit yet)".into(),
+        });
+    }
+
+    fn finish(self) {
+        let _ = self.done.send(());
+        let _ = self.shower.join();
+        self.bar.finish_and_clear();
+    }
 }
 
 /// The same legs without corridors, flown on `timing`'s leg durations: the
@@ -243,7 +309,10 @@ pub fn run(args: &PlanArgs) -> Result<(), PlanCmdError> {
     let vehicle = Vehicle::load(args.vehicle.as_deref())?;
     let mission = load_mission(&args.mission, &vehicle)?;
     let cfg = planner_config(args);
-    let plan = plan_mission(&vehicle, &mission, &cfg)?;
+    let bar = PlanBar::start();
+    let plan = plan_mission_with_progress(&vehicle, &mission, &cfg, &mut |p| bar.update(p));
+    bar.finish();
+    let plan = plan?;
     tracing::info!(
         legs = plan.legs.len(),
         total_s = plan.duration(),

@@ -27,6 +27,7 @@ pub mod trajectory;
 mod verify;
 
 pub use error::{Limit, PlanError, Violation};
+pub use timing::TimingMethod;
 pub use trajectory::{Segment, Trajectory};
 
 use crate::mission::{Corridor, Leg};
@@ -71,6 +72,9 @@ pub struct PlannerConfig {
     pub verify_step: f64,
     /// Keep the final QP (as JSON) in [`Plan::qp`].
     pub export_qp: bool,
+    /// How durations the mission leaves open are chosen.
+    #[serde(default)]
+    pub timing: TimingMethod,
 }
 
 impl Default for PlannerConfig {
@@ -83,6 +87,7 @@ impl Default for PlannerConfig {
             ignore_dynamics: false,
             verify_step: 1e-3,
             export_qp: false,
+            timing: TimingMethod::Fast,
         }
     }
 }
@@ -206,6 +211,17 @@ impl Plan {
     }
 }
 
+/// How far the automatic timing has got (for a progress display).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanProgress {
+    /// Trial timings solved and verified so far.
+    pub trials: usize,
+    /// The most the method will try.
+    pub max_trials: usize,
+    /// Total duration of the shortest timing that kept every limit so far, s.
+    pub best_total_s: Option<f64>,
+}
+
 /// Plan `legs` from `start` for `vehicle`.
 pub fn plan(
     vehicle: &Vehicle,
@@ -213,13 +229,25 @@ pub fn plan(
     legs: &[Leg],
     cfg: &PlannerConfig,
 ) -> Result<Plan, PlanError> {
+    plan_with_progress(vehicle, start, legs, cfg, &mut |_| {})
+}
+
+/// [`plan`], calling `progress` after each trial timing of the automatic
+/// timing (fixed timing has none).
+pub fn plan_with_progress(
+    vehicle: &Vehicle,
+    start: &StartState,
+    legs: &[Leg],
+    cfg: &PlannerConfig,
+    progress: &mut dyn FnMut(PlanProgress),
+) -> Result<Plan, PlanError> {
     let t0 = Instant::now();
     let setup = validate(vehicle, start, legs, cfg)?;
     let mut out = if setup.legs.iter().all(|l| l.duration.is_some()) {
         let durations: Vec<f64> = setup.legs.iter().filter_map(|l| l.duration).collect();
         fixed_timing(&setup, &durations)?
     } else {
-        timing::allocate(&setup)?
+        timing::allocate(&setup, progress)?
     };
     out.stats.plan_time_ms = t0.elapsed().as_secs_f64() * 1e3;
     Ok(out)
@@ -273,7 +301,27 @@ pub(crate) fn evaluate(
     factors: bool,
     counts: &mut Counts,
 ) -> Result<(Plan, Vec<f64>), SolveError> {
-    let sol = match qp::solve(setup, durations, kinematic) {
+    evaluate_warm(
+        setup,
+        durations,
+        kinematic,
+        factors,
+        counts,
+        &mut Vec::new(),
+    )
+}
+
+/// [`evaluate`] starting from the grid rows `warm` (a previous trial's),
+/// which it replaces with this solve's on success.
+pub(crate) fn evaluate_warm(
+    setup: &Setup,
+    durations: &[f64],
+    kinematic: bool,
+    factors: bool,
+    counts: &mut Counts,
+    warm: &mut Vec<qp::GridRow>,
+) -> Result<(Plan, Vec<f64>), SolveError> {
+    let sol = match qp::solve(setup, durations, kinematic, warm) {
         Ok(s) => s,
         Err(e) => {
             if let SolveError::Infeasible {
@@ -288,6 +336,7 @@ pub(crate) fn evaluate(
     };
     counts.solves += sol.solves;
     counts.solve_ms += sol.solve_ms;
+    warm.clone_from(&sol.grid_rows);
     let (trajectory, legs, leg_of_segment) = build(setup, durations, &sol.control);
     let ver = verify::verify(
         setup,

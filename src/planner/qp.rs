@@ -29,6 +29,9 @@ const RATE_MARGIN: f64 = 1e-6;
 const CHECK_TOL: f64 = 1e-10;
 /// Rounds of "solve, check, add" before every candidate row goes in at once.
 const MAX_ROUNDS: usize = 12;
+/// A grid row is handed on to the next trial timing when its value is
+/// within this fraction of its bound.
+const WARM_NEAR: f64 = 0.02;
 /// Eliminate every equality from this many control points on (≈ 20 legs of
 /// degree 11). Below it the extra unconstrained solve and the projections
 /// cost about what the smaller KKT system saves (paper mission, 5 legs:
@@ -116,6 +119,24 @@ struct Ineq {
     limit: Limit,
 }
 
+/// A row `grid_refinement` added at one instant of one leg: where the
+/// check found a breach. Trial timings of the automatic timing start from
+/// the previous trial's rows (at the same normalized time), so that each
+/// solve does not rediscover them a round at a time. Any such row holds for
+/// every plan that keeps its limit at that instant, so starting with it
+/// loses no plan that keeps every limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GridRow {
+    pub leg: usize,
+    /// Channel of `grid_refinement` (0..6 velocity, acceleration; 6 cruise
+    /// speed; 7..10 corridor samples).
+    pub channel: usize,
+    /// Normalized time on the leg, 0..1.
+    pub s: f64,
+    /// Sign of the value bounded.
+    pub sign: f64,
+}
+
 /// What the QP solved for.
 pub(crate) struct Solution {
     /// Control points per leg: x, y, z, l.
@@ -126,6 +147,8 @@ pub(crate) struct Solution {
     pub equalities: usize,
     pub inequalities: usize,
     pub qp: Option<QpJson>,
+    /// Every grid row in the final QP (see [`GridRow`]).
+    pub grid_rows: Vec<GridRow>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -134,6 +157,9 @@ pub(crate) enum SolveError {
     Infeasible {
         leg: Option<usize>,
         limit: Option<Limit>,
+        /// Every leg with a bound row of weight in the certificate (at
+        /// least 1 % of the heaviest's), sorted: the legs that conflict.
+        implicated: Vec<usize>,
         solves: usize,
         solve_ms: f64,
     },
@@ -147,19 +173,36 @@ pub(crate) fn solve(
     setup: &Setup,
     durations: &[f64],
     kinematic: bool,
+    warm: &[GridRow],
 ) -> Result<Solution, SolveError> {
     let eqs = equalities(setup, durations);
     let mut cands = candidates(setup, durations);
     let mut sampled = std::collections::HashSet::new();
+    // Each grid row with its index among the candidates.
+    let mut grid_rows: Vec<(GridRow, usize)> = Vec::new();
+    for &w in warm {
+        let steps = grid_steps(setup, durations[w.leg]);
+        let j = (w.s * steps as f64).round() as usize;
+        if w.leg < setup.legs.len() && sampled.insert((w.leg, w.channel, j)) {
+            let s = j as f64 / steps as f64;
+            if let Some(c) = grid_row(setup, durations, w.leg, w.channel, s, w.sign) {
+                grid_rows.push((GridRow { s, ..w }, cands.len()));
+                cands.push(c);
+            }
+        }
+    }
+    let n_warm = grid_rows.len();
     // Start with the corridor rows and every arm-range row. Arm rows only
     // near corridors were fewer, but the arm's minimum-l̈ spline then rings
     // past its range on the legs in between, and each round of adding them
     // cost a whole re-solve (3 rounds at 100 and 200 legs); with them all in
     // from the start one solve suffices (callgrind: 100 legs 6.3 → 4.1 G
     // instructions, 200 legs 12.9 → 8.2 G).
+    let n_base = cands.len() - n_warm;
     let mut active: Vec<bool> = cands
         .iter()
-        .map(|c| matches!(c.limit, Limit::Corridor | Limit::ArmRange))
+        .enumerate()
+        .map(|(k, c)| k >= n_base || matches!(c.limit, Limit::Corridor | Limit::ArmRange))
         .collect();
     let p = hessian(setup, durations);
     let q = vec![0.0; setup.n_vars()];
@@ -254,9 +297,19 @@ pub(crate) fn solve(
                     }
                     _ => (None, None),
                 };
+                let z_max = heaviest.map_or(0.0, |(_, z)| z.abs());
+                let mut implicated: Vec<usize> = z_ineq
+                    .iter()
+                    .zip(&rows)
+                    .filter(|(z, _)| leg.is_some() && z.abs() >= 0.01 * z_max)
+                    .map(|(_, r)| r.leg)
+                    .collect();
+                implicated.sort_unstable();
+                implicated.dedup();
                 return Err(SolveError::Infeasible {
                     leg,
                     limit,
+                    implicated,
                     solves,
                     solve_ms,
                 });
@@ -271,7 +324,8 @@ pub(crate) fn solve(
             }
         }
         if let Some(extra) = grid_refinement(setup, durations, &x, kinematic, &mut sampled) {
-            for c in extra {
+            for (c, g) in extra {
+                grid_rows.push((g, cands.len()));
                 cands.push(c);
                 active.push(true);
             }
@@ -299,6 +353,15 @@ pub(crate) fn solve(
                 equalities: eqs.len(),
                 inequalities: n_ineq,
                 qp: setup.cfg.export_qp.then(|| out.export(x.clone())).flatten(),
+                // Only the rows that (nearly) bind are worth starting from.
+                grid_rows: grid_rows
+                    .iter()
+                    .filter(|(_, k)| {
+                        let c = &cands[*k];
+                        c.row.value(&x) >= c.bound - WARM_NEAR * c.bound.abs()
+                    })
+                    .map(|(g, _)| *g)
+                    .collect(),
             });
         }
     }
@@ -881,8 +944,7 @@ fn grid_refinement(
     x: &[f64],
     kinematic: bool,
     seen: &mut std::collections::HashSet<(usize, usize, usize)>,
-) -> Option<Vec<Ineq>> {
-    let n = setup.degree;
+) -> Option<Vec<(Ineq, GridRow)>> {
     let np1 = setup.np1();
     let v = setup.vehicle;
     let mut extra = Vec::new();
@@ -896,7 +958,7 @@ fn grid_refinement(
         let control: [Vec<f64>; 4] =
             std::array::from_fn(|d| x[setup.var(i, d, 0)..][..np1].to_vec());
         let poly = PolySeg::new(0.0, t, &control, 2);
-        let steps = (t / setup.cfg.verify_step).ceil().max(1.0) as usize;
+        let steps = grid_steps(setup, t);
         let grid = |j: usize| j as f64 / steps as f64;
         // Channels: 0..3 velocity, 3..6 acceleration per axis, 6 cruise
         // speed along the leg, 7..10 corridor per axis. Each gives (value,
@@ -967,29 +1029,69 @@ fn grid_refinement(
                 }
                 let s = grid(j);
                 let sign = vals[j].0.signum();
-                let row = match ch {
-                    0..=6 => {
-                        let order = if (3..=5).contains(&ch) { 2 } else { 1 };
-                        let dims: Vec<(usize, f64)> = match ch {
-                            0..=2 => vec![(ch, 1.0)],
-                            3..=5 => vec![(ch - 3, 1.0)],
-                            _ => (0..3).map(|a| (a, g.dir[a])).collect(),
-                        };
-                        kinematic_row(setup, i, t, s, order, &dims, sign, vals[j].1)
-                    }
-                    _ => {
-                        let c = samples_corridor.expect("corridor channel");
-                        match corridor_row(setup, i, &basis(n, s), c.half_width, ch - 7, sign) {
-                            Some(r) => r,
-                            None => continue,
-                        }
-                    }
-                };
-                extra.push(row);
+                if let Some(row) = grid_row(setup, durations, i, ch, s, sign) {
+                    let g = GridRow {
+                        leg: i,
+                        channel: ch,
+                        s,
+                        sign,
+                    };
+                    extra.push((row, g));
+                }
             }
         }
     }
     (broken && !extra.is_empty()).then_some(extra)
+}
+
+/// Steps of the verification grid on a leg of duration `t`.
+fn grid_steps(setup: &Setup, t: f64) -> usize {
+    (t / setup.cfg.verify_step).ceil().max(1.0) as usize
+}
+
+/// The row of `grid_refinement`'s channel `ch` at normalized time `s` of
+/// leg `i`, bounding the value of sign `sign`; `None` for a corridor axis
+/// the leg runs along.
+fn grid_row(
+    setup: &Setup,
+    durations: &[f64],
+    i: usize,
+    ch: usize,
+    s: f64,
+    sign: f64,
+) -> Option<Ineq> {
+    let g = &setup.legs[i];
+    let v = setup.vehicle;
+    let t = durations[i];
+    match ch {
+        0..=6 => {
+            let order = if (3..=5).contains(&ch) { 2 } else { 1 };
+            let dims: Vec<(usize, f64)> = match ch {
+                0..=2 => vec![(ch, 1.0)],
+                3..=5 => vec![(ch - 3, 1.0)],
+                _ => (0..3).map(|a| (a, g.dir[a])).collect(),
+            };
+            let bound = match ch {
+                0..=2 => g.speed.map_or(v.limits.velocity_max[ch], |sp| {
+                    sp.min(v.limits.velocity_max[ch])
+                }),
+                3..=5 => v.limits.acceleration_max[ch - 3],
+                _ => g.speed?,
+            };
+            Some(kinematic_row(setup, i, t, s, order, &dims, sign, bound))
+        }
+        _ => {
+            let c = g.corridor.filter(|c| setup.samples_for(c).is_some())?;
+            corridor_row(
+                setup,
+                i,
+                &basis(setup.degree, s),
+                c.half_width,
+                ch - 7,
+                sign,
+            )
+        }
+    }
 }
 
 /// sign·Σ_dims w·x_dim^{(order)}(s) ≤ bound at one instant, written on the

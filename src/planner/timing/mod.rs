@@ -1,0 +1,197 @@
+//! Automatic time allocation: the shortest leg durations whose plan keeps
+//! every limit on the verification grid.
+//!
+//! Two methods share the trapezoid estimate they start from and the final
+//! confirmation on the configured grid:
+//! - [`fast`] (the default): a few solves, each leg's duration scaled by
+//!   how far its own tightest limit is from binding;
+//! - [`search`] (`--timing search`): the reference search over ~50 trial
+//!   timings, kept to compare against.
+//!
+//! Either way the plan returned is the QP's for its durations, verified like
+//! any fixed-timing plan: corridor, arm range and arm rate for every t by
+//! the Bernstein rows, everything else on the 1 ms grid.
+
+mod fast;
+mod search;
+
+use super::error::PlanError;
+use super::qp::Setup;
+use super::{evaluate, refusals, to_plan_error, Counts, Plan, PlanProgress, PlannerConfig};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// How leg durations the mission leaves open are chosen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimingMethod {
+    /// Per-leg scaling against each leg's tightest limit: a handful of QP
+    /// solves (milliseconds for the paper mission).
+    #[default]
+    Fast,
+    /// The reference search: ~50 trial timings, hundreds of QP solves.
+    Search,
+}
+
+impl fmt::Display for TimingMethod {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            TimingMethod::Fast => "fast",
+            TimingMethod::Search => "search",
+        })
+    }
+}
+
+impl FromStr for TimingMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "fast" => Ok(TimingMethod::Fast),
+            "search" => Ok(TimingMethod::Search),
+            other => Err(format!(
+                "unknown timing method {other:?} (expected fast or search)"
+            )),
+        }
+    }
+}
+
+/// Durations for the legs that have none, by the configured method.
+pub(crate) fn allocate(
+    setup: &Setup,
+    progress: &mut dyn FnMut(PlanProgress),
+) -> Result<Plan, PlanError> {
+    match setup.cfg.timing {
+        TimingMethod::Fast => fast::allocate(setup, progress),
+        TimingMethod::Search => search::allocate(setup, progress),
+    }
+}
+
+/// Verification grid of the trial timings, s (the result is confirmed on
+/// the configured grid).
+const TRIAL_STEP: f64 = 5e-3;
+
+/// The configuration trial timings are solved and verified with: a coarser
+/// grid (cheaper verification, fewer sampled rows), no QP export.
+fn coarse_config(cfg: &PlannerConfig) -> PlannerConfig {
+    PlannerConfig {
+        verify_step: cfg.verify_step.max(TRIAL_STEP),
+        export_qp: false,
+        ..cfg.clone()
+    }
+}
+
+/// The same problem with another configuration.
+fn with_config<'a>(setup: &Setup<'a>, cfg: &'a PlannerConfig) -> Setup<'a> {
+    Setup {
+        vehicle: setup.vehicle,
+        start: setup.start,
+        legs: setup.legs.clone(),
+        cfg,
+        degree: setup.degree,
+    }
+}
+
+/// Rest-to-rest time over `d` with speed `v` and acceleration `a` (trapezoid).
+fn trapezoid(d: f64, v: f64, a: f64) -> f64 {
+    let d = d.abs();
+    if d * a <= v * v {
+        2.0 * (d / a).sqrt()
+    } else {
+        d / v + v / a
+    }
+}
+
+/// Each leg's given duration, or a kinematic estimate: the slowest axis
+/// flown rest to rest at the velocity and acceleration bounds (never below
+/// 1.2× the average-speed bound).
+fn initial(setup: &Setup) -> Vec<f64> {
+    let lim = &setup.vehicle.limits;
+    setup
+        .legs
+        .iter()
+        .map(|g| {
+            g.duration.unwrap_or_else(|| {
+                let delta = g.to - g.from;
+                let t = (0..3)
+                    .map(|a| {
+                        let v = g
+                            .speed
+                            .map_or(lim.velocity_max[a], |s| s.min(lim.velocity_max[a]));
+                        trapezoid(delta[a], v, lim.acceleration_max[a])
+                    })
+                    .fold(0.0f64, f64::max);
+                let avg = (0..3)
+                    .map(|a| delta[a].abs() / lim.velocity_max[a])
+                    .fold(0.0f64, f64::max);
+                t.max(1.2 * avg).max(0.2)
+            })
+        })
+        .collect()
+}
+
+/// The trial grid's durations on the configured grid; a leg that now
+/// breaks a limit between the coarse points is stretched a little.
+fn confirm(
+    fine: &Setup,
+    free: &[bool],
+    mut t: Vec<f64>,
+    counts: &mut Counts,
+) -> Result<Plan, PlanError> {
+    let mut reason = String::new();
+    for _ in 0..8 {
+        match evaluate(fine, &t, true, false, counts) {
+            Ok((mut p, _)) if p.report.violations.is_empty() => {
+                p.stats.qp_solves = counts.solves;
+                p.stats.solve_time_ms = counts.solve_ms;
+                return Ok(p);
+            }
+            Ok((p, _)) => {
+                reason = p.report.violations[0].to_string();
+                for v in &p.report.violations {
+                    if free[v.leg] {
+                        t[v.leg] *= 1.01;
+                    }
+                }
+            }
+            Err(e) => {
+                reason = to_plan_error(fine, e).to_string();
+                t.iter_mut()
+                    .zip(free)
+                    .filter(|(_, f)| **f)
+                    .for_each(|(x, _)| *x *= 1.01);
+            }
+        }
+    }
+    Err(PlanError::TimingNotFound {
+        iterations: counts.solves,
+        last: reason,
+    })
+}
+
+/// No timing kept every limit: with `ignore_dynamics` the last plan tried
+/// is still returned (on the configured grid, its breaches reported) when
+/// it breaks dynamic limits only; otherwise the refusal names `reason`.
+fn give_up(
+    fine: &Setup,
+    last: Option<Plan>,
+    counts: &mut Counts,
+    trials: usize,
+    reason: String,
+) -> Result<Plan, PlanError> {
+    let last = last.and_then(|p| {
+        let t: Vec<f64> = p.legs.iter().map(|l| l.t_end - l.t_start).collect();
+        evaluate(fine, &t, true, false, counts).ok().map(|(p, _)| p)
+    });
+    match last {
+        Some(mut p) if refusals(fine, &p.report).is_empty() => {
+            p.stats.qp_solves = counts.solves;
+            p.stats.solve_time_ms = counts.solve_ms;
+            Ok(p)
+        }
+        _ => Err(PlanError::TimingNotFound {
+            iterations: trials,
+            last: reason,
+        }),
+    }
+}
