@@ -1353,6 +1353,52 @@ mod tests {
     }
 
     #[test]
+    fn a_final_item_resent_during_a_long_plan_neither_restarts_it_nor_times_out() {
+        // A 100-leg upload planned for longer than any ground station's
+        // final-ACK timeout (MAVSDK 2.5 s, QGC 1.5 s: docs/benchmarks.md,
+        // Planner): the GCS re-sends its final item, and even its
+        // MISSION_COUNT, while the plan runs. Planning starts once (one
+        // UploadComplete), nothing is answered or timed out meanwhile, and
+        // the ACK goes out the moment the plan is done.
+        let mut p = proto();
+        let g = gcs(1);
+        let n = 100;
+        p.handle(Duration::ZERO, g, &mission_count(n));
+        let mut completes = 0;
+        for s in 0..n {
+            completes += p.handle(Duration::ZERO, g, &item_msg(s)).events.len();
+        }
+        assert_eq!(completes, 1);
+        for k in 1..=20u32 {
+            let now = k * 500 * MS;
+            let resend = if k % 5 == 0 {
+                mission_count(n)
+            } else {
+                item_msg(n - 1)
+            };
+            let out = p.handle(now, g, &resend);
+            assert!(out.send.is_empty() && out.events.is_empty(), "{out:?}");
+            let out = p.poll(now);
+            assert!(out.send.is_empty() && out.events.is_empty(), "{out:?}");
+        }
+        let out = p.finish_upload(Ok(())).unwrap();
+        let accepted: Vec<_> = out
+            .send
+            .iter()
+            .filter(|o| {
+                matches!(&o.msg, MavMessage::MISSION_ACK(a)
+                    if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)
+            })
+            .collect();
+        assert_eq!(accepted.len(), 1, "{out:?}");
+        assert_eq!(accepted[0].to, g);
+        assert_eq!(p.mission().len(), usize::from(n));
+        // Its repeat after the ACK (the ACK was lost) gets the same ACK.
+        let again = p.handle(11_000 * MS, g, &item_msg(n - 1));
+        assert_eq!(acks(&again), acks(&out));
+    }
+
+    #[test]
     fn legacy_mission_item_and_request() {
         let mut p = proto();
         let g = gcs(1);
