@@ -110,6 +110,40 @@ pub fn smooth_move_morph(
     }
 }
 
+/// A degree-7 Bernstein segment that brakes from position `p0` moving at
+/// `v0` to rest, decelerating at most `a_max`: hold entered at speed. Its
+/// control points are `p0` and three more along `v0·T/7` (velocity `v0`,
+/// zero acceleration and jerk at the start), then four at the stop point
+/// `p0 + v0·T/2`; the velocity points are v0, v0, v0, v0/2, 0, 0, 0 and
+/// the acceleration points at most 3·|v0|/T, so T = 3·|v0|/a_max (at least
+/// 1 s) keeps the braking within `a_max`. A reference at rest under a
+/// vehicle at mission speed would instead overshoot by metres.
+pub fn smooth_stop(
+    t0: f64,
+    p0: Vector3<f64>,
+    v0: Vector3<f64>,
+    arm: f64,
+    yaw: f64,
+    a_max: f64,
+) -> Trajectory {
+    let duration = (3.0 * v0.norm() / a_max.max(1e-3)).max(1.0);
+    let step = v0 * duration / 7.0;
+    let stop = p0 + v0 * duration / 2.0;
+    let dim = |i: usize| {
+        let mut c: Vec<f64> = (0..4).map(|k| p0[i] + step[i] * k as f64).collect();
+        c.extend([stop[i]; 4]);
+        c
+    };
+    Trajectory {
+        segments: vec![Segment {
+            t0,
+            duration,
+            control: [dim(0), dim(1), dim(2), vec![arm; 8]],
+        }],
+        yaw,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -142,6 +176,32 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(peak <= 0.1 + 1e-6, "arm rate {peak}");
         assert!((tr.position(t1 / 2.0) - a).norm() < 1e-12);
+    }
+
+    #[test]
+    fn smooth_stop_continues_the_motion_and_brakes_within_a_max() {
+        let p0 = Vector3::new(8.0, 5.6, -2.0);
+        let v0 = Vector3::new(2.4, 2.6, -0.3);
+        let tr = smooth_stop(10.0, p0, v0, 0.12, 0.0, 2.0);
+        let t1 = tr.end_time();
+        assert!((tr.position(10.0) - p0).norm() < 1e-12);
+        let v = tr.eval(10.0, 1);
+        assert!((Vector3::new(v[0], v[1], v[2]) - v0).norm() < 1e-9);
+        assert!(tr.eval(10.0, 2).norm() < 1e-9, "no acceleration step");
+        assert!(tr.eval(t1, 1).norm() < 1e-12);
+        let peak = (0..=200)
+            .map(|k| {
+                let a = tr.eval(10.0 + (t1 - 10.0) * k as f64 / 200.0, 2);
+                Vector3::new(a[0], a[1], a[2]).norm()
+            })
+            .fold(0.0, f64::max);
+        assert!(peak <= 2.0 + 1e-9, "peak deceleration {peak}");
+        // Straight on along the motion, to rest.
+        let d = tr.position(t1) - p0;
+        assert!(d.cross(&v0).norm() < 1e-9 && d.dot(&v0) > 0.0);
+        // At rest it is a hold in place.
+        let still = smooth_stop(0.0, p0, Vector3::zeros(), 0.12, 0.0, 2.0);
+        assert!((still.position(0.5) - p0).norm() < 1e-12);
     }
 
     #[test]

@@ -56,7 +56,7 @@ use crate::link::{
 use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
 use crate::planner::trajectory::Trajectory;
 use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
-use commander::{smooth_move, smooth_move_morph, FlightMode, Refusal};
+use commander::{smooth_move, smooth_move_morph, smooth_stop, FlightMode, Refusal};
 use px4_mode::{ModeRequest, Px4Mode};
 
 /// PX4's force-disarm magic (param2 of COMPONENT_ARM_DISARM).
@@ -1292,7 +1292,24 @@ impl Service {
     fn hold_here(&mut self) {
         let Some(pos) = self.fc_pos() else { return };
         let t = self.fc_time();
-        let traj = smooth_move(t, pos, pos, self.current_arm(), 0.0, 1.0);
+        // Brake from the reference's own motion (hold asked at mission
+        // speed): a reference at rest there overshoots and trips
+        // FS_TRACK_ERR. Without a reference (FC state was stale), hold at
+        // the vehicle's position.
+        let (p0, v0) = match &self.reference {
+            Some(r) => {
+                let s = replan::state_at(&r.traj, t - r.offset);
+                (s.pos, s.vel)
+            }
+            None => (pos, Vector3::zeros()),
+        };
+        let a_max = self
+            .vehicle
+            .limits
+            .acceleration_max
+            .iter()
+            .fold(f64::INFINITY, |a, &b| a.min(b));
+        let traj = smooth_stop(t, p0, v0, self.current_arm(), 0.0, a_max);
         self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
     }
 

@@ -30,6 +30,7 @@ class Vehicle:
             f = self.serve.stdout.readline().split()
             assert f[0] == "LISTEN", f
             addrs[f[1]] = f[3]
+        self.addrs = addrs
         self.sitl = subprocess.Popen(
             [os.path.join(BIN, "morphlink-sitl"), "--fc", "udpout:" + addrs["fc"], "--lockstep",
              "--truth-log", str(self.tmp / "truth.csv")],
