@@ -163,9 +163,10 @@ def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tm
         assert par.get_param_float("TKO_ALT") == 1.5
 
         # QGC .plan import, upload, download: the same items come back.
-        path, _ = global_plan(tmp_path)
+        path, plan = global_plan(tmp_path)
         items = mr.import_qgroundcontrol_mission(str(path)).mission_items
-        assert [i.command for i in items] == [22, 16, 16, 31010, 16, 16, 16, 21]
+        assert [(i.command, i.frame) for i in items] == [(it["command"], it["frame"])
+                                                         for it in plan["mission"]["items"]]
         mr.upload_mission(items)
         down = mr.download_mission()
         key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
@@ -325,6 +326,8 @@ class MavProxy:
 def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
     obs = Observer(vehicle.m)
     wp, n = global_waypoints(tmp_path)
+    _, plan = global_plan(tmp_path)
+    want = [(16, 0)] + [(it["command"], it["frame"]) for it in plan["mission"]["items"]]
     mp = MavProxy(vehicle.addrs["gcs"], tmp_path)
     try:
         mp.expect("online system 1", 20)
@@ -335,8 +338,7 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         mp.expect(f"Requesting {n} waypoints", 10)
         # One line per item downloaded: "COMMAND FRAME X Y Z p1=...".
         listed = [mp.expect(" cur=", 30).split() for _ in range(n)]
-        assert [int(f[0]) for f in listed] == [16, 22, 16, 16, 31010, 16, 16, 16, 21], listed
-        assert [int(f[1]) for f in listed] == [0, 3, 3, 3, 2, 3, 3, 3, 3], listed
+        assert [(int(f[0]), int(f[1])) for f in listed] == want, listed
         # MAVProxy 1.8.75's `mode NAME` cannot send a PX4 mode (it passes
         # pymavlink's px4_map tuple as one float: "required argument is not
         # a float"), so the same DO_SET_MODE it would send goes by `long`.
