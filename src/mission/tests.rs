@@ -1160,43 +1160,11 @@ fn do_jump_is_unrolled_into_repeated_legs() {
 /// altitude 0 ("keep the altitude"), CONDITION_YAW, LOITER_TIME at the last
 /// point (lat/lon 0), a waypoint with a hold, DO_JUMP back, a waypoint at
 /// 0/0/0 ("where it is"), RTL.
-pub(crate) fn copter_mission_shape() -> Vec<MissionItem> {
-    let h = GeoPoint::DEFAULT_HOME;
-    let rel = frame::GLOBAL_RELATIVE_ALT;
-    let p = LocalProjection::new(h);
-    let at = |n: f64, e: f64| p.reproject(n, e);
-    let g = |cmd: u16, params: [f64; 4], (lat, lon): (f64, f64), alt: f64| {
-        (
-            rel,
-            cmd,
-            [params[0], params[1], params[2], params[3], lat, lon, alt],
-        )
-    };
-    items(&[
-        home(),
-        g(cmd::NAV_TAKEOFF, [0.0; 4], (h.lat, h.lon), 5.0),
-        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, -6.0), 0.0),
-        g(cmd::CONDITION_YAW, [640.0, 20.0, 1.0, 1.0], (0.0, 0.0), 0.0),
-        g(cmd::NAV_LOITER_TIME, [2.0, 0.0, 0.0, 1.0], (0.0, 0.0), 5.0),
-        g(
-            cmd::NAV_WAYPOINT,
-            [0.0, 3.0, 0.0, 0.0],
-            at(-12.0, -6.0),
-            0.0,
-        ),
-        g(
-            cmd::NAV_WAYPOINT,
-            [1.0, 0.0, 0.0, 0.0],
-            at(-12.0, -3.0),
-            7.0,
-        ),
-        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-12.0, 0.5), 5.0),
-        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, 0.5), 5.0),
-        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], at(-8.0, -3.0), 5.0),
-        g(cmd::DO_JUMP, [8.0, 1.0, 0.0, 0.0], (0.0, 0.0), 0.0),
-        g(cmd::NAV_WAYPOINT, [0.0, 3.0, 0.0, 0.0], (0.0, 0.0), 0.0),
-        g(cmd::NAV_RETURN_TO_LAUNCH, [0.0; 4], (0.0, 0.0), 5.0),
-    ])
+fn copter_mission_shape() -> Vec<MissionItem> {
+    parse_waypoints(include_str!(
+        "../../tests/data/copter_mission_shape.waypoints"
+    ))
+    .unwrap()
 }
 
 #[test]
@@ -1209,7 +1177,8 @@ fn a_copter_mission_shaped_like_ardupilots_autotest_is_accepted() {
         vec![2, 5, 6, 7, 8, 9, 8, 9],
         "items 8, 9 flown twice; 11 is a rest"
     );
-    let close = |a: Vector3<f64>, b: [f64; 3]| (a - Vector3::from(b)).norm() < 1e-6;
+    // The file's lat/lon are at the wire's 1e-7°: ≤ 6.7 mm off.
+    let close = |a: Vector3<f64>, b: [f64; 3]| (a - Vector3::from(b)).norm() < 0.0068;
     assert!(
         close(m.legs[0].to, [-8.0, -6.0, -5.0]),
         "alt 0 keeps the take-off altitude"
