@@ -17,8 +17,13 @@ fn repo(p: &str) -> String {
     format!("{}/{p}", env!("CARGO_MANIFEST_DIR"))
 }
 
+/// `morphlink demo --out OUT …` run from OUT's parent, a temporary
+/// directory (the defaults must not need the repository).
 fn demo(out: &Path, extra: &[&str]) -> Output {
+    let cwd = out.parent().unwrap();
+    std::fs::create_dir_all(cwd).unwrap();
     Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .current_dir(cwd)
         .args(["demo", "--out"])
         .arg(out)
         .args(extra)
@@ -33,13 +38,18 @@ fn is_png(path: &Path) -> bool {
 #[test]
 fn paper_mission_flown_through_the_service_with_a_report() {
     let out = out_dir("paper");
+    // No --mission, out of the repository: the built-in paper mission.
     let mission = repo("mission/paper_corridor.plan");
-    let o = demo(&out, &["--mission", &mission, "--seed", "3"]);
+    let o = demo(&out, &["--seed", "3"]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success(),
         "{stdout}\n{}",
         String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        stdout.contains("flew mission/paper_corridor.plan (built in)"),
+        "{stdout}"
     );
     let report = out.join("report.html");
     assert!(

@@ -380,3 +380,9 @@ fn the_global_paper_file_plans_as_the_local_one_did() {
     );
     assert!(clear_b >= 0.0);
 }
+
+#[test]
+fn the_built_in_paper_mission_is_the_shipped_file() {
+    let file = load_mission_file(&file("paper_corridor.plan")).unwrap();
+    assert!(same_items(&mission::paper_corridor(), &file));
+}

@@ -12,9 +12,10 @@ use crate::vehicle::Vehicle;
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Mission to upload (QGC .plan or QGC WPL 110 .waypoints).
-    #[arg(long, default_value = "mission/paper_corridor.plan")]
-    pub mission: PathBuf,
+    /// Mission to upload (QGC .plan or QGC WPL 110 .waypoints; default:
+    /// the built-in copy of mission/paper_corridor.plan).
+    #[arg(long)]
+    pub mission: Option<PathBuf>,
     /// Output directory: report.html, plots, flight.csv, truth.csv, flight.tlog.
     #[arg(long, default_value = "out/demo")]
     pub out: PathBuf,
@@ -91,7 +92,7 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
     let f = &o.figures;
     println!(
         "flew {} in {:.1} s of FC time ({:.1} s wall): {} of {} waypoints reached",
-        cfg.mission.display(),
+        cfg.mission_name(),
         f.flight_end_s - f.flight_start_s,
         o.wall_time_s,
         o.reached.len(),

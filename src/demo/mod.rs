@@ -39,7 +39,9 @@ use station::{Notice, Station, StationError};
 /// What to fly and where to put the results.
 #[derive(Debug, Clone)]
 pub struct DemoConfig {
-    pub mission: PathBuf,
+    /// The mission file; `None` flies the built-in paper mission
+    /// ([`mission::PAPER_CORRIDOR_PLAN`]), so the demo runs from any directory.
+    pub mission: Option<PathBuf>,
     pub out: PathBuf,
     pub vehicle: Vehicle,
     /// Seed of the SITL's random draws.
@@ -49,6 +51,16 @@ pub struct DemoConfig {
     /// Wall-clock limit for the whole flight, from MISSION_START to the
     /// landing (the flight itself runs in lockstep, much faster).
     pub flight_timeout: Duration,
+}
+
+impl DemoConfig {
+    /// The mission's name for people: its path, or the built-in one's.
+    pub fn mission_name(&self) -> String {
+        self.mission.as_ref().map_or_else(
+            || mission::PAPER_CORRIDOR_NAME.to_string(),
+            |p| p.display().to_string(),
+        )
+    }
 }
 
 #[derive(Debug, Error)]
@@ -121,7 +133,10 @@ pub fn run(cfg: &DemoConfig, progress: &mut dyn Progress) -> Result<DemoOutcome,
         path: cfg.out.display().to_string(),
         source,
     })?;
-    let items = mission::load_mission_file(&cfg.mission)?;
+    let items = match &cfg.mission {
+        Some(path) => mission::load_mission_file(path)?,
+        None => mission::paper_corridor(),
+    };
     // The SITL's home is the local origin; the same one the service uses.
     let sitl_home = morphlink_sim::sitl::Home::default();
     let home = GeoPoint {

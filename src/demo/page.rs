@@ -255,7 +255,7 @@ pub fn write(
     let out = &cfg.out;
     plots(out, series, corridors)?;
     let f = &outcome.figures;
-    let mission_name = cfg.mission.display().to_string();
+    let mission_name = cfg.mission_name();
     let summary = Summary {
         mission: mission_name.clone(),
         legs: mission.legs.len(),

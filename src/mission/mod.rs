@@ -294,6 +294,18 @@ pub fn home_of(items: &[MissionItem]) -> Option<GeoPoint> {
         })
 }
 
+/// The paper scenario, `mission/paper_corridor.plan`, built in: what
+/// `morphlink demo` flies when no `--mission` is given, from any directory.
+pub const PAPER_CORRIDOR_PLAN: &str = include_str!("../../mission/paper_corridor.plan");
+
+/// The name the built-in paper mission goes by in messages and reports.
+pub const PAPER_CORRIDOR_NAME: &str = "mission/paper_corridor.plan (built in)";
+
+/// The items of the built-in paper mission ([`PAPER_CORRIDOR_PLAN`]).
+pub fn paper_corridor() -> Vec<MissionItem> {
+    parse_plan(PAPER_CORRIDOR_PLAN).expect("the built-in paper mission parses (tested)")
+}
+
 /// Mission file formats.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FileFormat {
