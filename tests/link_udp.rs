@@ -130,7 +130,31 @@ async fn two_ground_stations_are_each_answered_on_their_own_address() {
         "station A must not get B's reply"
     );
 
-    // A broadcast on the link reaches both, with our own rising sequence.
+    // A broadcast (telemetry) goes only to peers that sent a HEARTBEAT:
+    // A, not yet B.
+    hub.send(
+        Target::Link(link),
+        VEHICLE,
+        &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+    )
+    .unwrap();
+    assert_eq!(recv_frame(&a).await.header.sequence, 1);
+    assert!(
+        tokio::time::timeout(Duration::from_millis(200), b.recv(&mut buf))
+            .await
+            .is_err(),
+        "no telemetry before a HEARTBEAT"
+    );
+    assert_eq!(hub.stats(link).unwrap().telemetry_peers, 1);
+    b.send(&encode_v1(
+        gcs_header(191, 8),
+        &heartbeat(MavType::MAV_TYPE_GCS),
+    ))
+    .await
+    .unwrap();
+    assert_eq!(next_event(&mut rx).await.peer, ev_b.peer);
+
+    // Now a broadcast reaches both, with our own rising sequence.
     hub.send(
         Target::Link(link),
         VEHICLE,
@@ -139,8 +163,8 @@ async fn two_ground_stations_are_each_answered_on_their_own_address() {
     .unwrap();
     let fa = recv_frame(&a).await;
     let fb = recv_frame(&b).await;
-    assert_eq!(fa.header.sequence, 1);
-    assert_eq!(fb.header.sequence, 1);
+    assert_eq!(fa.header.sequence, 2);
+    assert_eq!(fb.header.sequence, 2);
 
     // Routing onwards: everyone but the sender.
     hub.send_raw(Target::AllExcept(ev_a.peer), &ev_a.raw)
@@ -149,9 +173,10 @@ async fn two_ground_stations_are_each_answered_on_their_own_address() {
     assert_eq!(fwd.raw, ev_a.raw, "forwarded unchanged");
 
     let s = hub.stats(link).unwrap();
-    assert_eq!(s.frames_in, 2);
-    assert_eq!(s.frames_out, 4);
+    assert_eq!(s.frames_in, 3);
+    assert_eq!(s.frames_out, 5);
     assert_eq!(s.peers, 2);
+    assert_eq!(s.telemetry_peers, 2);
     assert_eq!(s.parse_errors, 0);
     hub.close();
 }
@@ -536,4 +561,70 @@ async fn a_separate_link_is_not_queued_behind_a_full_shared_queue() {
     assert!(
         matches!(ev.msg, Ok(MavMessage::HEARTBEAT(h)) if h.mavtype == MavType::MAV_TYPE_QUADROTOR)
     );
+}
+
+#[tokio::test]
+async fn junk_makes_no_peer_and_many_source_ports_stay_within_the_cap() {
+    use morphlink::link::PeerPolicy;
+    let (hub, mut rx, addr) = udpin_hub().await;
+    let link = morphlink::link::LinkId(0);
+    hub.set_peer_policy(PeerPolicy {
+        timeout: Duration::from_secs(10),
+        max: 4,
+    });
+    // Junk and bad-CRC datagrams from 20 source ports: no peer at all.
+    let mut bad = encode_v2(gcs_header(190, 1), &heartbeat(MavType::MAV_TYPE_GCS));
+    let n = bad.len();
+    bad[n - 1] ^= 0x33;
+    for _ in 0..20 {
+        let s = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        s.send_to(b"\xfd\x09 junk junk junk", addr).await.unwrap();
+        s.send_to(&bad, addr).await.unwrap();
+    }
+    // Then 12 ports with one valid frame each (a request, no heartbeat).
+    let req = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+        target_system: 1,
+        ..Default::default()
+    });
+    let mut socks = Vec::new();
+    for seq in 0..12u8 {
+        let s = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        s.send_to(&encode_v2(gcs_header(190, seq), &req), addr)
+            .await
+            .unwrap();
+        let ev = next_event(&mut rx).await;
+        assert_eq!(ev.header.sequence, seq);
+        socks.push(s);
+    }
+    let st = hub.stats(link).unwrap();
+    assert_eq!(st.peers, 4, "{st:?}");
+    assert_eq!(st.peers_evicted, 8);
+    assert_eq!(st.telemetry_peers, 0);
+    assert!(st.crc_errors >= 20 && st.frames_in == 12, "{st:?}");
+    // Nobody sent a heartbeat: a broadcast goes nowhere.
+    hub.send(
+        Target::Link(link),
+        VEHICLE,
+        &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+    )
+    .unwrap();
+    // The newest peer still gets a reply addressed to it.
+    let last = hub.peers(link).unwrap().last().copied().unwrap();
+    assert_eq!(last.1, socks[11].local_addr().unwrap());
+    hub.send(
+        Target::Peer(last.0),
+        VEHICLE,
+        &heartbeat(MavType::MAV_TYPE_QUADROTOR),
+    )
+    .unwrap();
+    let mut buf = [0u8; 512];
+    let n = tokio::time::timeout(WAIT, socks[11].recv(&mut buf))
+        .await
+        .unwrap()
+        .unwrap();
+    let f = parse_datagram(&buf[..n]);
+    // The broadcast was queued first: had it gone out, it would be here.
+    assert_eq!(f.len(), 1);
+    assert!(matches!(&f[0], Parsed::Frame(fr) if fr.header.sequence == 1));
+    hub.close();
 }

@@ -748,6 +748,8 @@ fn signing_key_signs_the_ground_station_link_only() {
     g.signer = Some(SigningData::from_config(SigningConfig::new(
         key, 1, true, false,
     )));
+    // Telemetry goes only to a peer that sent a correctly signed HEARTBEAT.
+    g.heartbeat();
     assert_eq!(
         ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0),
         Some(MavResult::MAV_RESULT_ACCEPTED)

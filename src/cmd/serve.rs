@@ -34,6 +34,12 @@ pub struct ServeArgs {
     /// The same for the flight-controller link (unsigned without it).
     #[arg(long)]
     pub fc_signing_key: Option<PathBuf>,
+    /// Where signing timestamps are kept across restarts (saved every 10 s
+    /// and at shutdown), so a frame captured before a restart is refused
+    /// as a replay after it. Default: beside --params (`params.toml` →
+    /// `params.signing.toml`); without either, not persisted.
+    #[arg(long)]
+    pub signing_state: Option<PathBuf>,
     /// MAVLink system id of the vehicle.
     #[arg(long, default_value_t = 1)]
     pub sysid: u8,
@@ -102,6 +108,7 @@ pub fn config(args: &ServeArgs) -> Result<ServeConfig, ServeCmdError> {
         system_id: args.sysid,
         home: args.home.as_deref().map(parse_home).transpose()?,
         flight_log: args.flight_log.clone(),
+        signing_state: args.signing_state.clone(),
     })
 }
 

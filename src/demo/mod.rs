@@ -188,6 +188,7 @@ async fn fly(
         // same mission offline in the same frame.
         home: Some(home),
         flight_log: Some(out.join(files::FLIGHT_LOG)),
+        signing_state: None,
     };
     let (stop_serve, stopped) = tokio::sync::oneshot::channel::<()>();
     let (bound_tx, bound_rx) = tokio::sync::oneshot::channel();

@@ -1,12 +1,21 @@
-//! COMMAND_LONG / COMMAND_INT retry de-duplication.
+//! COMMAND_LONG / COMMAND_INT retry de-duplication and parameter checks.
 //!
 //! Senders repeat a command until they see its COMMAND_ACK, raising
 //! COMMAND_LONG's `confirmation` on each retry. Acting twice on a retry
 //! (taking off twice, restarting a mission) is a bug, so the last executed
 //! command of each sender is remembered with its ACK: a retry gets the
-//! same ACK again without being acted on. COMMAND_INT has no
+//! same ACK again without being acted on. The same datagram twice (same
+//! confirmation and MAVLink sequence number: a duplicate on the network,
+//! or a replay) within [`DUPLICATE_WINDOW`] is a retry too; the same
+//! command sent again by the ground station has a new sequence number and
+//! is a new command. COMMAND_INT has no
 //! `confirmation`; an identical COMMAND_INT from the same sender within
 //! the retry window counts as a retry.
+//!
+//! [`ParamRule`]s say what each parameter a command reads may hold, so a
+//! NaN, an infinity or a value out of range is refused with its reason
+//! before anything acts on it (a NaN cast to an integer is 0, a real
+//! command).
 
 use std::collections::HashMap;
 use std::time::Duration;
@@ -60,6 +69,68 @@ pub fn raw_command_ack(header: MavHeader, command: u16, result: u8, to: Remote) 
     payload[8] = to.system_id;
     payload[9] = to.component_id;
     encode_v2_raw(header, COMMAND_ACK_ID, crc_extra(COMMAND_ACK_ID), &payload)
+}
+
+/// An identical COMMAND_LONG (same confirmation and sequence number)
+/// within this long of the original is the same datagram again, not a new
+/// request.
+pub const DUPLICATE_WINDOW: Duration = Duration::from_secs(2);
+
+/// What a command parameter may hold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRule {
+    /// Any finite value.
+    Finite,
+    /// A finite value in `[min, max]`.
+    Range(f32, f32),
+    /// A whole number in `[min, max]`.
+    Integer(f32, f32),
+    /// NaN (unset, "use the default") or a value in `[min, max]`.
+    UnsetOr(f32, f32),
+    /// Exactly one of these values.
+    OneOf(&'static [f32]),
+}
+
+impl ParamRule {
+    /// Why `v` breaks the rule, if it does.
+    pub fn check(self, v: f32) -> Result<(), String> {
+        let in_range = |lo: f32, hi: f32| v >= lo && v <= hi;
+        let ok = match self {
+            ParamRule::Finite => v.is_finite(),
+            ParamRule::Range(lo, hi) => v.is_finite() && in_range(lo, hi),
+            ParamRule::Integer(lo, hi) => v.is_finite() && v.fract() == 0.0 && in_range(lo, hi),
+            ParamRule::UnsetOr(lo, hi) => v.is_nan() || (v.is_finite() && in_range(lo, hi)),
+            ParamRule::OneOf(set) => set.contains(&v),
+        };
+        if ok {
+            return Ok(());
+        }
+        Err(match self {
+            _ if v.is_nan() => "NaN".to_string(),
+            _ if v.is_infinite() => format!("{v} (not finite)"),
+            ParamRule::Finite => unreachable!("finite values pass"),
+            ParamRule::Range(lo, hi) | ParamRule::UnsetOr(lo, hi) => {
+                format!("{v} outside [{lo}, {hi}]")
+            }
+            ParamRule::Integer(lo, hi) if v.fract() != 0.0 => {
+                format!("{v} is not a whole number in [{lo}, {hi}]")
+            }
+            ParamRule::Integer(lo, hi) => format!("{v} outside [{lo}, {hi}]"),
+            ParamRule::OneOf(set) => format!("{v} is not one of {set:?}"),
+        })
+    }
+}
+
+/// Check the parameters (param1 = index 0 … param7 = index 6) a command
+/// reads; the first broken rule is the reason, e.g. `param7 (altitude):
+/// NaN`.
+pub fn check_params(rules: &[(usize, &str, ParamRule)], p: &[f32; 7]) -> Result<(), String> {
+    for (i, what, rule) in rules {
+        let v = p.get(*i).copied().unwrap_or(f32::NAN);
+        rule.check(v)
+            .map_err(|why| format!("param{} ({what}): {why}", i + 1))?;
+    }
+    Ok(())
 }
 
 /// What a command is, for comparing a retry with the original.
@@ -124,6 +195,8 @@ pub enum CommandCheck {
 #[derive(Debug, Clone)]
 struct Last {
     key: CommandKey,
+    /// The frame's MAVLink sequence number.
+    seq: u8,
     confirmation: u8,
     at: Duration,
     ack: Option<COMMAND_ACK_DATA>,
@@ -154,21 +227,24 @@ impl CommandDedup {
     }
 
     /// Classify a COMMAND_LONG. A retry has the same command and
-    /// parameters and a higher `confirmation` than the one executed;
-    /// `confirmation` 0 is always a fresh command.
+    /// parameters and a higher `confirmation` than the one executed (within
+    /// the retry window), or the same `confirmation` and frame sequence
+    /// number `seq` within [`DUPLICATE_WINDOW`] (the datagram again).
     pub fn check_long(
         &mut self,
         now: Duration,
         from: Remote,
+        seq: u8,
         c: &COMMAND_LONG_DATA,
     ) -> CommandCheck {
         let key = CommandKey::of_long(c);
         let retry = self.last.get(&from).is_some_and(|l| {
+            let age = now.saturating_sub(l.at);
             l.key == key
-                && c.confirmation > l.confirmation
-                && now.saturating_sub(l.at) <= self.window
+                && ((c.confirmation == l.confirmation && seq == l.seq && age <= DUPLICATE_WINDOW)
+                    || (c.confirmation > l.confirmation && age <= self.window))
         });
-        self.classify(now, from, key, c.confirmation, retry)
+        self.classify(now, from, key, seq, c.confirmation, retry)
     }
 
     /// Classify a COMMAND_INT (no `confirmation`: an identical command
@@ -179,7 +255,7 @@ impl CommandDedup {
             .last
             .get(&from)
             .is_some_and(|l| l.key == key && now.saturating_sub(l.at) <= self.window);
-        self.classify(now, from, key, 0, retry)
+        self.classify(now, from, key, 0, 0, retry)
     }
 
     fn classify(
@@ -187,6 +263,7 @@ impl CommandDedup {
         now: Duration,
         from: Remote,
         key: CommandKey,
+        seq: u8,
         confirmation: u8,
         retry: bool,
     ) -> CommandCheck {
@@ -202,6 +279,7 @@ impl CommandDedup {
             from,
             Last {
                 key,
+                seq,
                 confirmation,
                 at: now,
                 ack: None,
@@ -264,34 +342,47 @@ mod tests {
         let g = gcs(0);
         let t = Duration::from_millis;
         assert_eq!(
-            d.check_long(t(0), g, &takeoff(0, 5.0)),
+            d.check_long(t(0), g, 0, &takeoff(0, 5.0)),
             CommandCheck::Execute
         );
         // A retry before the ACK is recorded: in progress, not executed.
         assert_eq!(
-            d.check_long(t(100), g, &takeoff(1, 5.0)),
+            d.check_long(t(100), g, 0, &takeoff(1, 5.0)),
             CommandCheck::InProgress
         );
         d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
         assert_eq!(
-            d.check_long(t(200), g, &takeoff(2, 5.0)),
+            d.check_long(t(200), g, 0, &takeoff(2, 5.0)),
             CommandCheck::Repeat(ack(MavResult::MAV_RESULT_ACCEPTED))
         );
-        // Confirmation 0 is a fresh command by definition (the user asked
-        // again), even with the same parameters.
+        // Confirmation 0 in a new frame is a fresh command (the user
+        // asked again), even with the same parameters.
         assert_eq!(
-            d.check_long(t(300), g, &takeoff(0, 5.0)),
+            d.check_long(t(300), g, 1, &takeoff(0, 5.0)),
+            CommandCheck::Execute
+        );
+        d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
+        // That frame again (same sequence number and confirmation) within
+        // the duplicate window: the same ACK, not a second take-off ...
+        assert_eq!(
+            d.check_long(t(350), g, 1, &takeoff(0, 5.0)),
+            CommandCheck::Repeat(ack(MavResult::MAV_RESULT_ACCEPTED))
+        );
+        // ... and after it, a command again.
+        assert_eq!(
+            d.check_long(t(300) + DUPLICATE_WINDOW + t(1), g, 1, &takeoff(0, 5.0)),
             CommandCheck::Execute
         );
         // Different parameters: a new command.
+        let t = |ms| Duration::from_millis(ms) + DUPLICATE_WINDOW;
         d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
         assert_eq!(
-            d.check_long(t(400), g, &takeoff(1, 8.0)),
+            d.check_long(t(400), g, 0, &takeoff(1, 8.0)),
             CommandCheck::Execute
         );
         // Another sender with the same command is independent.
         assert_eq!(
-            d.check_long(t(400), gcs(1), &takeoff(1, 8.0)),
+            d.check_long(t(400), gcs(1), 0, &takeoff(1, 8.0)),
             CommandCheck::Execute
         );
     }
@@ -345,13 +436,41 @@ mod tests {
     }
 
     #[test]
+    fn parameter_rules_name_the_parameter_and_the_reason() {
+        let rules = [
+            (0, "arm", ParamRule::OneOf(&[0.0, 1.0])),
+            (6, "altitude", ParamRule::UnsetOr(0.0, 120.0)),
+        ];
+        let mut p = [0.0f32; 7];
+        p[0] = 1.0;
+        p[6] = f32::NAN;
+        assert_eq!(check_params(&rules, &p), Ok(()));
+        p[6] = 1e6;
+        assert_eq!(
+            check_params(&rules, &p).unwrap_err(),
+            "param7 (altitude): 1000000 outside [0, 120]"
+        );
+        p[6] = f32::INFINITY;
+        assert_eq!(
+            check_params(&rules, &p).unwrap_err(),
+            "param7 (altitude): inf (not finite)"
+        );
+        p[0] = f32::NAN;
+        assert_eq!(check_params(&rules, &p).unwrap_err(), "param1 (arm): NaN");
+        assert!(ParamRule::Integer(0.0, 10.0).check(2.5).is_err());
+        assert!(ParamRule::Integer(0.0, 10.0).check(-0.0).is_ok());
+        assert!(ParamRule::Finite.check(f32::NEG_INFINITY).is_err());
+        assert!(ParamRule::Range(-1.0, 1.0).check(f32::NAN).is_err());
+    }
+
+    #[test]
     fn retry_after_the_window_executes() {
         let mut d = CommandDedup::new(Duration::from_secs(2));
         let g = gcs(0);
-        d.check_long(Duration::ZERO, g, &takeoff(0, 5.0));
+        d.check_long(Duration::ZERO, g, 0, &takeoff(0, 5.0));
         d.record(g, ack(MavResult::MAV_RESULT_ACCEPTED));
         assert_eq!(
-            d.check_long(Duration::from_secs(3), g, &takeoff(1, 5.0)),
+            d.check_long(Duration::from_secs(3), g, 0, &takeoff(1, 5.0)),
             CommandCheck::Execute
         );
     }

@@ -191,6 +191,11 @@ impl MissionProtocol {
         }
     }
 
+    /// Most items an upload may have from now on (larger: NO_SPACE).
+    pub fn set_max_items(&mut self, n: u16) {
+        self.cfg.max_items = n.max(1);
+    }
+
     /// The mission held now: the items as they came, home item included.
     pub fn mission(&self) -> &[MissionItem] {
         &self.items

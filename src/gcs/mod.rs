@@ -6,9 +6,12 @@
 //!
 //! - [`mission_protocol`]: mission upload / download / clear / set current.
 //! - [`params`]: the parameter table and the parameter protocol.
-//! - [`command`]: COMMAND_LONG / COMMAND_INT retry de-duplication.
+//! - [`command`]: COMMAND_LONG / COMMAND_INT retry de-duplication and
+//!   parameter checks.
+//! - [`item_check`]: numbers no mission item may carry.
 
 pub mod command;
+pub mod item_check;
 pub mod mission_protocol;
 pub mod params;
 

@@ -448,6 +448,14 @@ impl ParamProtocol {
         })
     }
 
+    /// A STATUSTEXT warning to `to`.
+    fn tell(&mut self, out: &mut Output<ParamEvent>, to: Remote, text: &str) {
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
+            out.push(to, m);
+        }
+    }
+
     /// Handle one received message.
     pub fn handle(&mut self, from: Remote, msg: &MavMessage) -> Output<ParamEvent> {
         let mut out = Output::new();
@@ -479,7 +487,14 @@ impl ParamProtocol {
             MavMessage::PARAM_SET(d) if self.for_us(d.target_system, d.target_component) => {
                 let name = char_array_text(&d.param_id[..]);
                 let Some(index) = self.table.index_of(&name) else {
+                    // PARAM_ERROR is the protocol's answer; the text is for
+                    // ground stations that do not know it yet.
                     out.push(from, self.not_found(from, &name, -1));
+                    self.tell(
+                        &mut out,
+                        from,
+                        &format!("PARAM_SET refused: no parameter {name:?}"),
+                    );
                     return out;
                 };
                 let refusal = match self.table.set(&name, d.param_value) {
@@ -507,10 +522,7 @@ impl ParamProtocol {
                     out.push(from, m);
                 }
                 if let Some((name, reason)) = refusal {
-                    self.text_id = self.text_id.wrapping_add(1).max(1);
-                    for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, &reason, self.text_id) {
-                        out.push(from, m);
-                    }
+                    self.tell(&mut out, from, &reason);
                     out.events.push(ParamEvent::Refused {
                         from,
                         name,
@@ -689,6 +701,25 @@ mod tests {
         ));
         let out = p.handle(gcs(), &read("", 99));
         assert!(matches!(out.send[0].msg, MavMessage::PARAM_ERROR(_)));
+    }
+
+    #[test]
+    fn set_of_an_unknown_name_gets_param_error_and_a_reason() {
+        let mut p = ParamProtocol::new(sample(), 1, 1);
+        let out = p.handle(gcs(), &set("NOPE", 1.0));
+        assert!(matches!(
+            out.send[0].msg,
+            MavMessage::PARAM_ERROR(ref e) if e.error == MavParamError::MAV_PARAM_ERROR_DOES_NOT_EXIST
+                && char_array_text(&e.param_id[..]) == "NOPE"
+        ));
+        let MavMessage::STATUSTEXT(t) = &out.send[1].msg else {
+            panic!("{:?}", out.send)
+        };
+        assert_eq!(
+            char_array_text(&t.text[..]),
+            "PARAM_SET refused: no parameter \"NOPE\""
+        );
+        assert!(out.events.is_empty());
     }
 
     #[test]

@@ -2,18 +2,20 @@
 //! channel, and a [`LinkHub`] handle to send through them.
 //!
 //! UDP links keep their own peer table on a plain `UdpSocket` (the crate's
-//! `udpin` answers only the latest sender): every peer heard from gets a
-//! [`PeerId`] and is answered on the link it came from.
+//! `udpin` answers only the latest sender): every peer that sent a valid
+//! frame gets a [`PeerId`] and is answered on the link it came from;
+//! broadcasts go only to peers that sent a valid HEARTBEAT, and silent
+//! peers expire ([`super::peers`]).
 
 use std::collections::HashMap;
 use std::io::Write;
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicU32, AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkVersion, SigningData};
+use mavlink::{MavHeader, MavlinkVersion};
 use thiserror::Error;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream, UdpSocket};
@@ -21,8 +23,9 @@ use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 use super::endpoint::Endpoint;
-use super::frame::{encode_v2, parse_datagram, FrameParser, Parsed, RawFrame, Unparsed};
-use super::signing::{encode_signed, verify, Signing};
+use super::frame::{encode_v2, parse_datagram, Frame, FrameParser, Parsed, RawFrame, Unparsed};
+use super::peers::{Dest, PeerPolicy, PeerTable};
+use super::signing::{SignState, Signing, SigningStore, SigningStoreError, StreamState};
 use super::tlog::{now_us, TlogWriter};
 
 /// Index of a link in its hub, in the order the links were opened.
@@ -131,47 +134,62 @@ pub struct LinkStats {
     pub signature_rejects: u64,
     /// Peers known now.
     pub peers: u64,
+    /// Of those, the ones broadcasts (telemetry) go to.
+    pub telemetry_peers: u64,
+    /// Peers dropped to make room for a new one, and for silence.
+    pub peers_evicted: u64,
+    pub peers_expired: u64,
 }
 
 type SharedTlog = Arc<Mutex<Option<TlogWriter<Box<dyn Write + Send>>>>>;
-type SharedSigning = Arc<RwLock<Option<(Signing, Arc<SigningData>)>>>;
+type SharedSigning = Arc<RwLock<Option<Arc<SignState>>>>;
+type SharedPolicy = Arc<RwLock<PeerPolicy>>;
 
 /// What a link task shares with the hub.
 struct LinkShared {
     id: LinkId,
     counters: Counters,
-    peers: Mutex<HashMap<u32, SocketAddr>>,
-    next_peer: AtomicU32,
+    peers: Mutex<PeerTable>,
+    policy: SharedPolicy,
     events: mpsc::Sender<LinkEvent>,
     tlog: SharedTlog,
     signing: SharedSigning,
 }
 
 impl LinkShared {
-    fn add_peer(&self, addr: SocketAddr) -> u32 {
-        let idx = self.next_peer.fetch_add(1, Ordering::Relaxed);
-        self.peers
-            .lock()
+    fn peers(&self) -> std::sync::MutexGuard<'_, PeerTable> {
+        self.peers.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn policy(&self) -> PeerPolicy {
+        *self.policy.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn signer(&self) -> Option<Arc<SignState>> {
+        self.signing
+            .read()
             .unwrap_or_else(|e| e.into_inner())
-            .insert(idx, addr);
+            .clone()
+    }
+
+    /// Signatures are required: nobody unauthenticated gets telemetry.
+    fn strict(&self) -> bool {
+        self.signer().is_some_and(|s| !s.cfg.allow_unsigned)
+    }
+
+    fn add_fixed(&self, addr: SocketAddr, telemetry: bool) -> u32 {
+        let idx = self.peers().add_fixed(addr, Instant::now(), telemetry);
         tracing::debug!(link = self.id.0, peer = idx, %addr, "new peer");
         idx
     }
 
     fn remove_peer(&self, idx: u32) {
-        self.peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .remove(&idx);
+        self.peers().remove(idx);
     }
 
-    fn log(&self, frame: &[u8]) {
-        log_frame(&self.tlog, frame);
-    }
-
-    /// Count and forward one parser result. Returns false when nobody
-    /// listens any more.
-    async fn deliver(&self, peer: u32, parsed: Parsed) -> bool {
+    /// Count one parser result; a frame comes back if it passed signing
+    /// (it is then counted and logged).
+    fn accept(&self, parsed: Parsed) -> Option<Frame> {
         let c = &self.counters;
         match parsed {
             Parsed::Garbage { crc_failure, .. } => {
@@ -179,19 +197,14 @@ impl LinkShared {
                 if crc_failure {
                     c.crc_errors.fetch_add(1, Ordering::Relaxed);
                 }
-                true
+                None
             }
             Parsed::Frame(f) => {
-                let sd = self
-                    .signing
-                    .read()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .as_ref()
-                    .map(|(_, d)| d.clone());
-                if let Some(sd) = sd {
-                    if !verify(&sd, &f.raw) {
+                if let Some(s) = self.signer() {
+                    if let Err(why) = s.verify(&f.raw) {
+                        tracing::trace!(link = self.id.0, ?why, "signature reject");
                         c.signature_rejects.fetch_add(1, Ordering::Relaxed);
-                        return true;
+                        return None;
                     }
                 }
                 c.frames_in.fetch_add(1, Ordering::Relaxed);
@@ -202,21 +215,26 @@ impl LinkShared {
                         _ => c.invalid_enums.fetch_add(1, Ordering::Relaxed),
                     };
                 }
-                self.log(&f.raw);
-                let ev = LinkEvent {
-                    link: self.id,
-                    peer: PeerId {
-                        link: self.id,
-                        index: peer,
-                    },
-                    header: f.header,
-                    version: f.version,
-                    msg: f.msg,
-                    raw: f.raw,
-                };
-                self.events.send(ev).await.is_ok()
+                log_frame(&self.tlog, &f.raw);
+                Some(f)
             }
         }
+    }
+
+    /// Pass an accepted frame on. Returns false when nobody listens any more.
+    async fn forward(&self, peer: u32, f: Frame) -> bool {
+        let ev = LinkEvent {
+            link: self.id,
+            peer: PeerId {
+                link: self.id,
+                index: peer,
+            },
+            header: f.header,
+            version: f.version,
+            msg: f.msg,
+            raw: f.raw,
+        };
+        self.events.send(ev).await.is_ok()
     }
 
     fn sent(&self, bytes: usize) {
@@ -237,34 +255,40 @@ impl LinkShared {
 }
 
 fn set_shared(slot: &SharedSigning, signing: Option<Signing>) {
-    *slot.write().unwrap_or_else(|e| e.into_inner()) = signing.map(|s| (s, Arc::new(s.data())));
+    *slot.write().unwrap_or_else(|e| e.into_inner()) = signing.map(|s| Arc::new(SignState::new(s)));
 }
 
+fn is_heartbeat(f: &Frame) -> bool {
+    matches!(f.msg, Ok(MavMessage::HEARTBEAT(_)))
+}
+
+/// MAVLink id of a frame's bytes (v1 or v2 header).
+fn frame_msg_id(frame: &[u8]) -> Option<u32> {
+    match frame.first()? {
+        0xFE => frame.get(5).map(|b| *b as u32),
+        0xFD => Some(u32::from_le_bytes([
+            *frame.get(7)?,
+            *frame.get(8)?,
+            *frame.get(9)?,
+            0,
+        ])),
+        _ => None,
+    }
+}
+
+/// SETUP_SIGNING carries the secret key: never written to a log.
+const SETUP_SIGNING: u32 = 256;
+
 fn log_frame(tlog: &SharedTlog, frame: &[u8]) {
+    if frame_msg_id(frame) == Some(SETUP_SIGNING) {
+        return;
+    }
     let mut guard = tlog.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(w) = guard.as_mut() {
         if let Err(e) = w.write_frame(now_us(), frame) {
             // A full disk must not stop the vehicle talking; stop logging.
             tracing::error!("tlog disabled: {e}");
             *guard = None;
-        }
-    }
-}
-
-/// Where a queued frame goes within one link.
-#[derive(Debug, Clone, Copy)]
-enum Dest {
-    Peer(u32),
-    All,
-    AllExcept(u32),
-}
-
-impl Dest {
-    fn includes(self, idx: u32) -> bool {
-        match self {
-            Dest::Peer(p) => p == idx,
-            Dest::All => true,
-            Dest::AllExcept(p) => p != idx,
         }
     }
 }
@@ -284,6 +308,13 @@ struct LinkHandle {
     task: JoinHandle<()>,
 }
 
+impl LinkHandle {
+    /// The link's signer, if it signs what it sends.
+    fn outgoing_signer(&self) -> Option<Arc<SignState>> {
+        self.shared.signer().filter(|s| s.cfg.sign_outgoing)
+    }
+}
+
 /// Queue depth per link (and per TCP client) before frames are dropped.
 const QUEUE: usize = 1024;
 
@@ -294,7 +325,10 @@ pub struct LinkHub {
     links: Arc<RwLock<Vec<Arc<LinkHandle>>>>,
     events: mpsc::Sender<LinkEvent>,
     tlog: SharedTlog,
-    signing: SharedSigning,
+    signing: Arc<RwLock<Option<Signing>>>,
+    policy: SharedPolicy,
+    store: Arc<Mutex<Option<SigningStore>>>,
+    saver: Arc<Mutex<Option<JoinHandle<()>>>>,
 }
 
 impl LinkHub {
@@ -308,6 +342,9 @@ impl LinkHub {
                 events: tx,
                 tlog: Arc::new(Mutex::new(None)),
                 signing: Arc::new(RwLock::new(None)),
+                policy: Arc::new(RwLock::new(PeerPolicy::default())),
+                store: Arc::new(Mutex::new(None)),
+                saver: Arc::new(Mutex::new(None)),
             },
             rx,
         )
@@ -322,8 +359,7 @@ impl LinkHub {
     /// now or later (or stop, with `None`). Each link keeps its own signing
     /// state (timestamps); [`LinkHub::set_link_signing`] sets one link.
     pub fn set_signing(&self, signing: Option<Signing>) {
-        *self.signing.write().unwrap_or_else(|e| e.into_inner()) =
-            signing.map(|s| (s, Arc::new(s.data())));
+        *self.signing.write().unwrap_or_else(|e| e.into_inner()) = signing;
         for l in self.all_links() {
             set_shared(&l.shared.signing, signing);
         }
@@ -334,6 +370,72 @@ impl LinkHub {
     pub fn set_link_signing(&self, id: LinkId, signing: Option<Signing>) -> Result<(), LinkError> {
         set_shared(&self.link(id)?.shared.signing, signing);
         Ok(())
+    }
+
+    /// Peer timeout and cap for every link, from now on.
+    pub fn set_peer_policy(&self, policy: PeerPolicy) {
+        *self.policy.write().unwrap_or_else(|e| e.into_inner()) = policy;
+    }
+
+    /// Persist the signing timestamps of every signing link in `store`:
+    /// restore what it holds now, save every 10 s while anything changed
+    /// (the spec asks for at least once a minute) and at [`LinkHub::close`].
+    /// Call after the links' signing is set.
+    pub fn persist_signing(&self, store: SigningStore) -> Result<(), SigningStoreError> {
+        let saved = store.load()?;
+        for l in self.all_links() {
+            if let (Some(s), Some(st)) = (l.shared.signer(), saved.get(&l.endpoint.to_string())) {
+                s.restore(st);
+            }
+        }
+        *self.store.lock().unwrap_or_else(|e| e.into_inner()) = Some(store);
+        self.save_signing()?;
+        let hub = self.clone();
+        let task = tokio::spawn(async move {
+            let mut every = tokio::time::interval(Duration::from_secs(10));
+            every.tick().await;
+            loop {
+                every.tick().await;
+                if let Err(e) = hub.save_signing_if_changed() {
+                    tracing::error!("{e}");
+                }
+            }
+        });
+        // The saver holds a clone of the hub: stopped by close().
+        *self.saver.lock().unwrap_or_else(|e| e.into_inner()) = Some(task);
+        Ok(())
+    }
+
+    fn save_signing_if_changed(&self) -> Result<(), SigningStoreError> {
+        let changed = self
+            .all_links()
+            .iter()
+            .filter_map(|l| l.shared.signer())
+            .fold(false, |acc, s| s.take_dirty() | acc);
+        if changed {
+            self.save_signing()?;
+        }
+        Ok(())
+    }
+
+    /// Write every signing link's timestamps to the store now (if set).
+    pub fn save_signing(&self) -> Result<(), SigningStoreError> {
+        let Some(store) = self.store.lock().unwrap_or_else(|e| e.into_inner()).clone() else {
+            return Ok(());
+        };
+        // Keep what the file holds for links not open now.
+        let mut all = store.load().unwrap_or_default();
+        for l in self.all_links() {
+            if let Some(s) = l.shared.signer() {
+                all.insert(l.endpoint.to_string(), s.snapshot());
+            }
+        }
+        store.save(&all)
+    }
+
+    /// A signing link's timestamp state now (tests, diagnostics).
+    pub fn signing_state(&self, link: LinkId) -> Result<Option<StreamState>, LinkError> {
+        Ok(self.link(link)?.shared.signer().map(|s| s.snapshot()))
     }
 
     /// Stop logging; returns the writer (to read its record count).
@@ -370,8 +472,8 @@ impl LinkHub {
         let shared = Arc::new(LinkShared {
             id,
             counters: Counters::default(),
-            peers: Mutex::new(HashMap::new()),
-            next_peer: AtomicU32::new(0),
+            peers: Mutex::new(PeerTable::default()),
+            policy: self.policy.clone(),
             events,
             tlog: self.tlog.clone(),
             // The hub's default, with this link's own signing state.
@@ -379,8 +481,7 @@ impl LinkHub {
                 self.signing
                     .read()
                     .unwrap_or_else(|e| e.into_inner())
-                    .as_ref()
-                    .map(|(s, _)| (*s, Arc::new(s.data()))),
+                    .map(|s| Arc::new(SignState::new(s))),
             )),
         });
         let (tx, rx) = mpsc::channel(QUEUE);
@@ -415,7 +516,7 @@ impl LinkHub {
                     })?;
                 let local = sock.local_addr().ok();
                 // The target is a peer from the start: udpout talks first.
-                shared.add_peer(target);
+                shared.add_fixed(target, true);
                 (tokio::spawn(run_udp(sock, shared.clone(), rx)), local)
             }
             Endpoint::TcpIn { .. } => {
@@ -470,12 +571,7 @@ impl LinkHub {
         Ok(match to {
             Target::Peer(p) => {
                 let l = self.link(p.link)?;
-                let known = l
-                    .shared
-                    .peers
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .contains_key(&p.index);
+                let known = l.shared.peers().contains(p.index);
                 if !known {
                     return Err(LinkError::UnknownPeer(p));
                 }
@@ -507,21 +603,13 @@ impl LinkHub {
     /// sequence number is the link's own (one counter per link).
     pub fn send(&self, to: Target, header: MavHeader, msg: &MavMessage) -> Result<(), LinkError> {
         for (link, dest) in self.route(to)? {
-            let signer = link
-                .shared
-                .signing
-                .read()
-                .unwrap_or_else(|e| e.into_inner())
-                .as_ref()
-                .filter(|(s, _)| s.sign_outgoing)
-                .map(|(_, d)| d.clone());
             let seq = link.seq.fetch_add(1, Ordering::Relaxed);
             let h = MavHeader {
                 sequence: seq,
                 ..header
             };
-            let bytes = match &signer {
-                Some(d) => encode_signed(d, h, msg),
+            let bytes = match link.outgoing_signer() {
+                Some(s) => s.sign(h, msg),
                 None => encode_v2(h, msg),
             };
             log_frame(&self.tlog, &bytes);
@@ -538,20 +626,14 @@ impl LinkHub {
     pub fn send_raw(&self, to: Target, frame: &[u8]) -> Result<(), LinkError> {
         let bytes = Arc::new(frame.to_vec());
         for (link, dest) in self.route(to)? {
-            let signer = link
-                .shared
-                .signing
-                .read()
-                .unwrap_or_else(|e| e.into_inner())
-                .as_ref()
-                .filter(|(s, _)| s.sign_outgoing)
-                .map(|(_, d)| d.clone());
-            let resigned = signer.and_then(|d| match parse_datagram(frame).first() {
-                Some(Parsed::Frame(f)) if !f.signed => {
-                    f.msg.as_ref().ok().map(|m| encode_signed(&d, f.header, m))
-                }
-                _ => None,
-            });
+            let resigned =
+                link.outgoing_signer()
+                    .and_then(|s| match parse_datagram(frame).first() {
+                        Some(Parsed::Frame(f)) if !f.signed => {
+                            f.msg.as_ref().ok().map(|m| s.sign(f.header, m))
+                        }
+                        _ => None,
+                    });
             let out = resigned.map_or_else(|| bytes.clone(), Arc::new);
             log_frame(&self.tlog, &out);
             enqueue(&link, dest, out);
@@ -570,12 +652,15 @@ impl LinkHub {
         let l = self.link(link)?;
         let c = &l.shared.counters;
         let get = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        let peers = l
-            .shared
-            .peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .len() as u64;
+        let (peers, telemetry_peers, peers_evicted, peers_expired) = {
+            let t = l.shared.peers();
+            (
+                t.len() as u64,
+                t.telemetry_len() as u64,
+                t.evicted,
+                t.expired,
+            )
+        };
         Ok(LinkStats {
             frames_in: get(&c.frames_in),
             frames_out: get(&c.frames_out),
@@ -589,22 +674,20 @@ impl LinkHub {
             io_errors: get(&c.io_errors),
             signature_rejects: get(&c.signature_rejects),
             peers,
+            telemetry_peers,
+            peers_evicted,
+            peers_expired,
         })
     }
 
     /// The peers a link knows now, with their addresses.
     pub fn peers(&self, link: LinkId) -> Result<Vec<(PeerId, SocketAddr)>, LinkError> {
         let l = self.link(link)?;
-        let mut v: Vec<_> = l
-            .shared
-            .peers
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .map(|(i, a)| (PeerId { link, index: *i }, *a))
-            .collect();
-        v.sort();
-        Ok(v)
+        let list = l.shared.peers().list();
+        Ok(list
+            .into_iter()
+            .map(|(i, a)| (PeerId { link, index: i }, a))
+            .collect())
     }
 
     /// The address a link is bound to (`udpin`/`udpout`/`tcpin`), e.g. to
@@ -627,8 +710,15 @@ impl LinkHub {
         self.len() == 0
     }
 
-    /// Stop every link task now.
+    /// Stop every link task now (saving the signing state first, if it
+    /// is persisted).
     pub fn close(&self) {
+        if let Some(t) = self.saver.lock().unwrap_or_else(|e| e.into_inner()).take() {
+            t.abort();
+        }
+        if let Err(e) = self.save_signing() {
+            tracing::error!("{e}");
+        }
         for l in self.all_links() {
             l.task.abort();
         }
@@ -658,28 +748,19 @@ async fn resolve(endpoint: &Endpoint) -> Result<SocketAddr, LinkError> {
 }
 
 async fn run_udp(sock: UdpSocket, shared: Arc<LinkShared>, mut cmds: mpsc::Receiver<Outgoing>) {
-    let mut by_addr: HashMap<SocketAddr, u32> = shared
-        .peers
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .iter()
-        .map(|(i, a)| (*a, *i))
-        .collect();
     let mut buf = vec![0u8; 65536];
+    let mut sweep = tokio::time::interval(Duration::from_secs(1));
     loop {
         tokio::select! {
             r = sock.recv_from(&mut buf) => match r {
                 Ok((n, from)) => {
-                    let peer = match by_addr.get(&from) {
-                        Some(p) => *p,
-                        None => {
-                            let p = shared.add_peer(from);
-                            by_addr.insert(from, p);
-                            p
-                        }
-                    };
                     for parsed in parse_datagram(&buf[..n]) {
-                        if !shared.deliver(peer, parsed).await {
+                        // Only a frame that passed CRC and signing makes
+                        // (or keeps) a peer; junk makes none.
+                        let Some(f) = shared.accept(parsed) else { continue };
+                        let policy = shared.policy();
+                        let peer = shared.peers().heard(from, Instant::now(), is_heartbeat(&f), policy);
+                        if !shared.forward(peer, f).await {
                             return;
                         }
                     }
@@ -687,14 +768,17 @@ async fn run_udp(sock: UdpSocket, shared: Arc<LinkShared>, mut cmds: mpsc::Recei
                 // ICMP errors surface here on some systems; keep serving.
                 Err(e) => shared.io_error("udp receive", &e),
             },
+            _ = sweep.tick() => {
+                let policy = shared.policy();
+                shared.peers().expire(Instant::now(), policy);
+            }
             c = cmds.recv() => {
                 let Some(out) = c else { return };
-                for (addr, idx) in &by_addr {
-                    if out.dest.includes(*idx) {
-                        match sock.send_to(&out.bytes, addr).await {
-                            Ok(_) => shared.sent(out.bytes.len()),
-                            Err(e) => shared.io_error("udp send", &e),
-                        }
+                let to = shared.peers().destinations(out.dest);
+                for (_, addr) in to {
+                    match sock.send_to(&out.bytes, addr).await {
+                        Ok(_) => shared.sent(out.bytes.len()),
+                        Err(e) => shared.io_error("udp send", &e),
                     }
                 }
             }
@@ -717,7 +801,9 @@ async fn read_stream<R: AsyncReadExt + Unpin>(
         }
         parser.push(&buf[..n]);
         while let Some(p) = parser.next_frame() {
-            if !shared.deliver(peer, p).await {
+            let Some(f) = shared.accept(p) else { continue };
+            shared.peers().touch(peer, Instant::now(), is_heartbeat(&f));
+            if !shared.forward(peer, f).await {
                 return Ok(());
             }
         }
@@ -738,8 +824,15 @@ async fn run_tcp_in(
         tokio::select! {
             a = listener.accept() => match a {
                 Ok((stream, addr)) => {
+                    if shared.peers().len() >= shared.policy().max {
+                        // Full: the connection is closed (dropped) at once.
+                        shared.dropped();
+                        continue;
+                    }
                     let _ = stream.set_nodelay(true);
-                    let idx = shared.add_peer(addr);
+                    // Telemetry from the start unless signatures are
+                    // required: then after a signed HEARTBEAT.
+                    let idx = shared.add_fixed(addr, !shared.strict());
                     let (rd, mut wr) = stream.into_split();
                     let (tx, mut rx) = mpsc::channel::<Arc<Vec<u8>>>(QUEUE);
                     let sh = shared.clone();
@@ -775,9 +868,11 @@ async fn run_tcp_in(
             }
             c = cmds.recv() => {
                 let Some(out) = c else { break };
-                for (idx, (tx, _)) in &clients {
-                    if out.dest.includes(*idx) && tx.try_send(out.bytes.clone()).is_err() {
-                        shared.dropped();
+                for (idx, _) in shared.peers().destinations(out.dest) {
+                    if let Some((tx, _)) = clients.get(&idx) {
+                        if tx.try_send(out.bytes.clone()).is_err() {
+                            shared.dropped();
+                        }
                     }
                 }
             }
@@ -811,7 +906,7 @@ async fn run_tcp_out(
             }
         };
         let _ = stream.set_nodelay(true);
-        let idx = shared.add_peer(addr);
+        let idx = shared.add_fixed(addr, !shared.strict());
         let (rd, mut wr) = stream.into_split();
         let sh = shared.clone();
         let mut reader = tokio::spawn(async move { read_stream(rd, &sh, idx).await });
@@ -828,7 +923,8 @@ async fn run_tcp_out(
                         reader.abort();
                         return;
                     };
-                    if out.dest.includes(idx) {
+                    let to_us = shared.peers().destinations(out.dest).iter().any(|(i, _)| *i == idx);
+                    if to_us {
                         match wr.write_all(&out.bytes).await {
                             Ok(()) => shared.sent(out.bytes.len()),
                             Err(e) => {

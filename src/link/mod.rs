@@ -11,11 +11,13 @@
 pub mod endpoint;
 pub mod frame;
 pub mod hub;
+pub mod peers;
 pub mod signing;
 pub mod tlog;
 
 pub use endpoint::{Endpoint, EndpointError};
 pub use frame::{Frame, FrameParser, Parsed, RawFrame, Unparsed};
 pub use hub::{LinkError, LinkEvent, LinkHub, LinkId, LinkStats, PeerId, Target};
-pub use signing::Signing;
+pub use peers::PeerPolicy;
+pub use signing::{Signing, SigningStore};
 pub use tlog::{TlogError, TlogRecord, TlogWriter};

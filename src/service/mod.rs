@@ -12,11 +12,13 @@
 // older ground stations; they are answered, not used.
 #![allow(deprecated)]
 
+mod access;
 pub mod commander;
 pub mod flight_log;
 pub mod home;
 pub mod params;
 pub mod replan;
+pub mod route;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -82,6 +84,9 @@ pub struct ServeConfig {
     pub home: Option<GeoPoint>,
     /// CSV of every control step while flying (`flight_log::COLUMNS`).
     pub flight_log: Option<PathBuf>,
+    /// Where signing timestamps persist (`--signing-state`; default beside
+    /// `params_file`, see [`crate::link::SigningStore::beside`]).
+    pub signing_state: Option<PathBuf>,
 }
 
 /// The addresses the links are bound to (port 0 resolved), once open.
@@ -101,6 +106,8 @@ pub enum ServeError {
     Tlog(#[from] TlogError),
     #[error("signing key: {0}")]
     Signing(#[from] SigningKeyError),
+    #[error(transparent)]
+    SigningState(#[from] crate::link::signing::SigningStoreError),
     #[error("controller settings: {0}")]
     Control(#[from] ControlError),
     #[error("system id must be 1..=255")]
@@ -270,6 +277,7 @@ struct Service {
     /// Replies to a command, sent after its COMMAND_ACK.
     after_ack: Vec<(crate::link::PeerId, MavMessage)>,
     flight_log: Option<flight_log::FlightLogWriter>,
+    access: access::Access,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -288,7 +296,7 @@ const HOME_POSITION_ID: u32 = 242;
 /// `LISTEN` line per link once they are open.
 pub async fn run(cfg: ServeConfig) -> Result<(), ServeError> {
     let (gcs, fc) = (cfg.gcs.clone(), cfg.fc.clone());
-    run_until(cfg, tokio::signal::ctrl_c(), move |b: &Bound| {
+    run_until(cfg, stop_signal(), move |b: &Bound| {
         for (ep, addr) in gcs.iter().zip(&b.gcs) {
             announce("gcs", ep, *addr);
         }
@@ -340,6 +348,18 @@ pub async fn run_until<S: std::future::Future>(
     let (fc_link, mut fc_rx) = hub.open_separate(&cfg.fc, FC_QUEUE).await?;
     hub.set_link_signing(fc_link, fc_signing.map(Signing::strict))?;
     bound.fc = hub.local_addr(fc_link)?;
+    let store = cfg
+        .signing_state
+        .as_deref()
+        .map(crate::link::SigningStore::new)
+        .or_else(|| {
+            cfg.params_file
+                .as_deref()
+                .map(crate::link::SigningStore::beside)
+        });
+    if let Some(store) = store.filter(|_| gcs_signing.is_some() || fc_signing.is_some()) {
+        hub.persist_signing(store)?;
+    }
 
     let proto = ParamProtocol::new(params::table()?, cfg.system_id, 1);
     let params = match &cfg.params_file {
@@ -391,8 +411,10 @@ pub async fn run_until<S: std::future::Future>(
         after_ack: Vec::new(),
         forwarded: HashMap::new(),
         flight_log,
+        access: access::Access::default(),
     };
     svc.init_streams(now);
+    svc.apply_access_params();
     // Build once now so bad controller parameters are reported at start.
     svc.build_controller()?;
     svc.controller = None;
@@ -426,6 +448,23 @@ pub async fn run_until<S: std::future::Future>(
     }
     hub.close();
     Ok(())
+}
+
+/// Ctrl-C, or SIGTERM on Unix (what service managers send): either stops
+/// the service cleanly, so the signing state is saved.
+async fn stop_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        if let Ok(mut term) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = term.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
 }
 
 fn announce(side: &str, ep: &Endpoint, addr: Option<std::net::SocketAddr>) {
@@ -744,6 +783,9 @@ impl Service {
     // ---- ground stations ---------------------------------------------
 
     fn on_gcs(&mut self, ev: LinkEvent) {
+        if !self.admit(&ev) {
+            return;
+        }
         let from = Remote::of(&ev);
         let now = self.now();
         let msg = match &ev.msg {
@@ -757,13 +799,12 @@ impl Service {
                         };
                         let frame = raw_command_ack(hdr, c.command, 3, from);
                         let _ = self.hub.send_raw(Target::Peer(ev.peer), &frame);
+                        let why = format!("command {} not supported", c.command);
+                        self.tell_sender(&ev, raw.msg_id, &why);
                         return;
                     }
                 }
                 let out = self.mp.handle_unparsed(now, from, raw);
-                if out.is_empty() {
-                    let _ = self.hub.send_raw(Target::Link(self.fc_link), &ev.raw);
-                }
                 self.deliver(&out);
                 self.mission_events(out.events);
                 return;
@@ -809,7 +850,7 @@ impl Service {
                 }
             }
             MavMessage::COMMAND_LONG(c) if self.for_us(c.target_system, c.target_component) => {
-                let check = self.dedup.check_long(now, from, c);
+                let check = self.dedup.check_long(now, from, ev.header.sequence, c);
                 let cmd = Cmd {
                     command: c.command,
                     p: [
@@ -828,10 +869,9 @@ impl Service {
                 };
                 self.command(ev.peer, from, check, cmd);
             }
-            _ => {
-                // Not ours: on to the flight controller.
-                let _ = self.hub.send_raw(Target::Link(self.fc_link), &ev.raw);
-            }
+            // Routed to the service but not handled: refused, never
+            // passed on (see `route`).
+            _ => self.refuse_unhandled(&ev),
         }
     }
 
@@ -854,6 +894,7 @@ impl Service {
                 }
             }
         }
+        self.apply_access_params();
         // Planner parameters apply to the next upload, controller ones at
         // the next arming (a running controller is not rebuilt mid-flight).
     }
@@ -863,7 +904,16 @@ impl Service {
             CommandCheck::InProgress => return,
             CommandCheck::Repeat(ack) => ack,
             CommandCheck::Execute => {
-                let result = self.execute(from, &cmd);
+                let texts = self.text_id;
+                let result = match self.check_command(&cmd) {
+                    Ok(()) => self.execute(from, &cmd),
+                    Err(why) => {
+                        let text = format!("{:?} refused: {why}", cmd.command);
+                        self.text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+                        MavResult::MAV_RESULT_DENIED
+                    }
+                };
+                self.explain(&cmd, result, texts);
                 let ack = COMMAND_ACK_DATA {
                     command: cmd.command,
                     result,
@@ -1913,6 +1963,7 @@ fn validate_and_plan(
     in_flight: Option<&StartState>,
     first_leg: usize,
 ) -> PlanResult {
+    crate::gcs::item_check::refuse_infinities(items)?;
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
             let code = MavMissionResult::from_u8(e.mav_result())

@@ -65,8 +65,46 @@ pub fn table() -> Result<ParamTable, ParamError> {
             .range(0.05, 5.0)
             .describe("peak vertical speed of landing, m/s"),
     ];
-    for s in specs {
+    for s in specs.into_iter().chain(access_specs()) {
         t.register(s)?;
     }
     Ok(t)
+}
+
+/// Slots of the list parameters `GCS_SYSID_n` and `FWD_MSG_ID_n`.
+pub const LIST_SLOTS: usize = 4;
+
+/// Who may command, peers, and the bounds on hostile input
+/// (docs/reliability.md).
+fn access_specs() -> Vec<ParamSpec> {
+    let mut v = Vec::new();
+    for i in 1..=LIST_SLOTS {
+        v.push(
+            ParamSpec::new(&format!("GCS_SYSID_{i}"), ParamKind::U8, 0.0)
+                .range(0.0, 255.0)
+                .describe("a system id that may command (0 unused; all 0: any sender)"),
+        );
+    }
+    for i in 1..=LIST_SLOTS {
+        v.push(
+            ParamSpec::new(&format!("FWD_MSG_ID_{i}"), ParamKind::U32, 0.0)
+                .range(0.0, 16_777_215.0)
+                .describe("a commanding message id passed on to the FC (0 unused)"),
+        );
+    }
+    v.extend([
+        ParamSpec::new("LNK_PEER_TMO", ParamKind::F32, 10.0)
+            .range(1.0, 3600.0)
+            .describe("a UDP peer silent this long (s) is forgotten"),
+        ParamSpec::new("LNK_PEER_MAX", ParamKind::U16, 16.0)
+            .range(1.0, 1024.0)
+            .describe("UDP peers per link; the longest silent is dropped for a new one"),
+        ParamSpec::new("MIS_MAX_ITEMS", ParamKind::U16, 500.0)
+            .range(1.0, 1000.0)
+            .describe("largest mission upload accepted (more: NO_SPACE)"),
+        ParamSpec::new("TKO_ALT_MAX", ParamKind::F32, 120.0)
+            .range(0.2, 1000.0)
+            .describe("highest take-off altitude accepted, m"),
+    ]);
+    v
 }
