@@ -252,6 +252,9 @@ struct Gcs {
     queue: VecDeque<Reply>,
     heartbeats: u32,
     partial: Option<(u16, String)>,
+    /// Send our HEARTBEAT while waiting (a ground station does; a peer
+    /// that only asks does not).
+    beats: bool,
 }
 
 fn text(b: &[u8]) -> String {
@@ -274,6 +277,7 @@ impl Gcs {
             queue: VecDeque::new(),
             heartbeats: 0,
             partial: None,
+            beats: true,
         }
     }
 
@@ -398,7 +402,7 @@ impl Gcs {
                 }
             }
             assert!(Instant::now() < deadline, "no end reply; got {got:?}");
-            if beat.elapsed() > Duration::from_secs(1) {
+            if self.beats && beat.elapsed() > Duration::from_secs(1) {
                 self.heartbeat();
                 beat = Instant::now();
             }
@@ -1555,5 +1559,136 @@ fn hostile_table() {
     assert!(recs
         .iter()
         .all(|r| r.frame.get(7..10) != Some(&[0, 1, 0][..])));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Signing abuse, end to end: an unsigned listener gets no telemetry, a bad
+/// signature and a replay are dropped, and a PARAM_SET captured before a
+/// restart is still a replay after it (the timestamps were saved).
+#[test]
+fn signing_abuse_and_replay_after_restart() {
+    use mavlink::{SigningConfig, SigningData};
+    let d = dir("signing");
+    let key_file = d.join("key.txt");
+    std::fs::write(&key_file, "hostile tests").unwrap();
+    let key = morphlink::link::signing::load_key(&key_file).unwrap();
+    let cfg = || serve_config(&d, Some(key_file.clone()));
+    let signer = || SigningData::from_config(SigningConfig::new(key, 1, true, false));
+    let rig = Rig::start(cfg(), false);
+    let mut g = Gcs::new(rig.gcs_addr);
+    g.signer = Some(signer());
+    // An unsigned peer that only sends HEARTBEATs.
+    let mut spy = Gcs::new(rig.gcs_addr);
+    spy.comp = 66;
+    spy.heartbeat();
+    g.wait_heartbeats(2);
+    spy.heartbeat();
+    g.wait_heartbeats(2);
+    while spy.pump() {}
+    assert_eq!(spy.heartbeats, 0, "telemetry reached an unsigned peer");
+    assert!(spy.queue.is_empty(), "{:?}", spy.queue);
+    // A signed PARAM_SET, captured on the way.
+    let captured = g.frame(&param_set("TKO_SPEED", 0.7, 1));
+    g.send_raw(&captured);
+    assert_eq!(
+        g.replies_to_sentinel(),
+        vec![Reply::ParamValue("TKO_SPEED".into(), 0.7)]
+    );
+    g.send(&param_set("TKO_SPEED", 0.5, 1));
+    assert_eq!(
+        g.replies_to_sentinel(),
+        vec![Reply::ParamValue("TKO_SPEED".into(), 0.5)]
+    );
+    // Replayed now: dropped (no PARAM_VALUE before the sentinel's).
+    g.send_raw(&captured);
+    assert_eq!(g.replies_to_sentinel(), vec![]);
+    // A wrong key: dropped.
+    let wrong = SigningData::from_config(SigningConfig::new([3; 32], 1, true, false));
+    let h = g.header();
+    g.send_raw(&morphlink::link::signing::encode_signed(
+        &wrong,
+        h,
+        &param_set("TKO_SPEED", 0.9, 1),
+    ));
+    assert_eq!(g.replies_to_sentinel(), vec![]);
+    // SETUP_SIGNING, signed: refused, with a reason.
+    g.send(&MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+        target_system: 1,
+        target_component: 1,
+        secret_key: [5; 32],
+        ..Default::default()
+    }));
+    assert_eq!(
+        g.replies_to_sentinel(),
+        vec![txt(
+            "SETUP_SIGNING refused: the key is set with --signing-key"
+        )]
+    );
+    rig.stop();
+    let state = std::fs::read_to_string(d.join("params.signing.toml")).unwrap();
+    assert!(state.contains("[links.\"udpin:127.0.0.1:0\"]"), "{state}");
+
+    // Restarted with the same files: the captured frame is still a replay.
+    let rig = Rig::start(cfg(), false);
+    let mut g = Gcs::new(rig.gcs_addr);
+    g.comp = 191;
+    g.signer = Some(signer());
+    g.wait_heartbeats(1);
+    let attacker = Gcs::new(rig.gcs_addr);
+    attacker.send_raw(&captured);
+    assert_eq!(g.replies_to_sentinel(), vec![]);
+    g.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: "TKO_SPEED".into(),
+    }));
+    assert_eq!(
+        g.until(|r| matches!(r, Reply::ParamValue(n, _) if n == "TKO_SPEED")),
+        vec![Reply::ParamValue("TKO_SPEED".into(), 0.5)],
+        "the replayed PARAM_SET must not apply"
+    );
+    rig.stop();
+    let tlog = std::fs::read(d.join("serve.tlog")).unwrap();
+    let recs = morphlink::link::tlog::read_tlog(&tlog).unwrap();
+    assert!(recs
+        .iter()
+        .all(|r| r.frame.get(7..10) != Some(&[0, 1, 0][..])));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Peers: 40 source ports, one valid request each, are each answered (the
+/// table keeps 16, the longest silent go), none
+/// gets telemetry, and the ground station that sends HEARTBEATs keeps it.
+#[test]
+fn many_source_ports_get_replies_but_no_telemetry() {
+    let d = dir("peers");
+    let rig = Rig::start(serve_config(&d, None), false);
+    let mut g = Gcs::new(rig.gcs_addr);
+    g.wait_heartbeats(1);
+    let mut others: Vec<Gcs> = (0..40)
+        .map(|i| {
+            let mut o = Gcs::new(rig.gcs_addr);
+            o.comp = 10 + i;
+            o.beats = false;
+            o
+        })
+        .collect();
+    for o in &mut others {
+        // Answered while it is among the 16 newest peers.
+        o.sentinel();
+        let r = o.until(|r| matches!(r, Reply::ParamValue(n, _) if n == "TKO_ALT"));
+        assert_eq!(r.len(), 1, "{r:?}");
+        // The station keeps talking, so it is never the longest silent.
+        g.heartbeat();
+    }
+    // Two vehicle heartbeats later (≥ 1 s of telemetry at the station),
+    // the others have had none.
+    g.wait_heartbeats(2);
+    for o in &mut others {
+        while o.pump() {}
+        assert_eq!(o.heartbeats, 0);
+    }
+    rig.stop();
     let _ = std::fs::remove_dir_all(&d);
 }
