@@ -22,8 +22,8 @@ pub mod params;
 pub mod px4_mode;
 pub mod replan;
 pub mod rest;
-mod telemetry;
 pub mod route;
+mod telemetry;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
