@@ -157,42 +157,50 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
     );
 }
 
-/// Issue 10 item 7: a tumble into the ground is a failure, said on the
+/// Issue 10 item 7: a crash into the ground is a failure, said on the
 /// terminal, in summary.json, and in the exit status; the plant keeps the
 /// crashed vehicle down (the flight ends at the impact, not "completed").
-/// The case is the one that tumbled on the seed's controller: a 0.6 m burst
-/// up at 6.3 s with the short arm, Direct mode; if the controller ever
-/// survives it, this test must move to a case that still fails.
+/// The case: a 1.0 m sideways burst at 3 s (low, 1.7 m up, Direct mode),
+/// which the controller still loses; if it ever survives it, this test must
+/// move to a case that still fails.
 #[test]
-fn a_tumble_into_the_ground_is_reported_as_a_failure() {
-    let (ok, text, s) = sim_outcome(&out_dir("tumble"), &["--disturbance", "0.6@6.3"]);
+fn a_crash_into_the_ground_is_reported_as_a_failure() {
+    let (ok, text, s) = sim_outcome(&out_dir("crash"), &["--disturbance", "1.0@3:side"]);
     let f = &s["flight"];
     assert!(!ok, "{text}");
     assert!(
-        text.contains("TUMBLE") && text.contains("GROUND CONTACT"),
+        text.contains("GROUND CONTACT") && text.contains("the flight FAILED"),
         "{text}"
-    );
-    assert!(text.contains("the flight FAILED"), "{text}");
-    let kinds: Vec<&str> = f["failures"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x["kind"].as_str().unwrap())
-        .collect();
-    assert!(
-        kinds.contains(&"tumble") && kinds.contains(&"ground_contact"),
-        "{f}"
     );
     let contact = f["failures"]
         .as_array()
         .unwrap()
         .iter()
         .find(|x| x["kind"] == "ground_contact")
-        .unwrap();
+        .unwrap_or_else(|| panic!("{f}"));
     assert!(contact["speed_m_s"].as_f64().unwrap() > 1.0, "{contact}");
     assert_eq!(contact["crashed"].as_bool(), Some(true));
     assert_eq!(f["completed"].as_bool(), Some(false));
-    assert!(f["max_tilt_rad"].as_f64().unwrap() > std::f64::consts::FRAC_PI_3);
+}
+
+/// Issue 10 item 2, the case that tumbled 24 of 24 times on the seed's
+/// controller (0.4–1.0 m bursts up at 6.3 s, short arm, Direct mode): with
+/// attitude priority it completes, no tumble, no failure, settled.
+#[test]
+fn bursts_at_the_short_arm_no_longer_tumble() {
+    for burst in ["0.4@6.3", "1.0@6.3"] {
+        let f = &sim(
+            &out_dir(&format!("short-{burst}")),
+            &["--disturbance", burst],
+        )["flight"];
+        assert!(f["max_tilt_rad"].as_f64().unwrap() < 0.8, "{burst}: {f}");
+        assert!(
+            f["disturbance_recovery_s"].as_f64().unwrap() < 3.0,
+            "{burst}: {f}"
+        );
+        assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");
+        assert_eq!(f["du_violations"]["count"].as_u64(), Some(0), "{f}");
+    }
 }
 
 /// INTERFACES.md §1's off-nominal options: a sideways burst (across the

@@ -167,6 +167,13 @@ pub struct ControlConfig {
     /// burst did; 3 rad/s lifts that to 0.45 m, see docs/benchmarks.md).
     /// `None`: no extra bound.
     pub tilt_rate_max: Option<f64>,
+    /// Attitude priority in `Direct` mode: while the attitude is far off
+    /// its target the collective thrust is held in the band about
+    /// mid-range where the torque bounds are at least this fraction of
+    /// their largest (mid-range) value, so the attitude loop can brake
+    /// (`Controller::attitude_priority_thrust`). `None`: off (the thrust
+    /// headroom only).
+    pub attitude_priority: Option<f64>,
 }
 
 impl Default for ControlConfig {
@@ -198,6 +205,9 @@ impl Default for ControlConfig {
             position_ny: None,
             measured_lag_state: None,
             tilt_rate_max: Some(3.0),
+            // Issue 10 sweep (docs/benchmarks.md): 0 tumbles where the
+            // headroom alone tumbled 48 of 120 Direct flights.
+            attitude_priority: Some(0.7),
         }
     }
 }
@@ -219,6 +229,8 @@ pub enum ControlError {
     Lead([f64; 2]),
     #[error("tilt_rate_max must be finite and > 0 (got {0})")]
     TiltRate(f64),
+    #[error("attitude_priority must be in [0, 1) (got {0})")]
+    AttitudePriority(f64),
     #[error("thrust_headroom must be in [0, 0.5) (got {0})")]
     ThrustHeadroom(f64),
     #[error(transparent)]
@@ -259,6 +271,11 @@ impl ControlConfig {
         if let Some(l) = self.attitude_lag_s {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ControlError::Lag(l));
+            }
+        }
+        if let Some(a) = self.attitude_priority {
+            if !(a.is_finite() && (0.0..1.0).contains(&a)) {
+                return Err(ControlError::AttitudePriority(a));
             }
         }
         if let Some(r) = self.tilt_rate_max {
@@ -1016,13 +1033,17 @@ impl Controller {
         }
         self.calls += 1;
         let (roll, pitch, yaw, thrust) = self.target(&ff);
-        let thrust = match self.cfg.mode {
-            OutputMode::Direct => self.torque_feasible_thrust(est, thrust),
-            OutputMode::Attitude => thrust,
-        };
         let r_target = frames::rotation_from_euler(roll, pitch, yaw);
         let r_est = est.attitude.to_rotation_matrix().into_inner();
         let attitude_error = vee_log(&(r_target.transpose() * r_est)).norm();
+        let thrust = match self.cfg.mode {
+            OutputMode::Direct => {
+                let rate_error = (est.body_rate - ff.body_rate).norm();
+                let t = self.attitude_priority_thrust(attitude_error, rate_error, thrust);
+                self.torque_feasible_thrust(est, t)
+            }
+            OutputMode::Attitude => thrust,
+        };
         let l = est.arm.clamp(self.vehicle.arm.min, self.vehicle.arm.max);
         let (torque, att_diag) = match self.cfg.mode {
             OutputMode::Direct => {
@@ -1099,6 +1120,30 @@ impl Controller {
             }
         }
         good
+    }
+
+    /// Attitude priority (PX4's airmode idea, as a thrust band): the torque
+    /// bounds `torque_limits(T)` are a tent in T, largest mid-range, so
+    /// collective thrust near either end of its range leaves the attitude
+    /// loop too little torque to brake a large rotation (a burst with the
+    /// short arm: ±0.10 N·m at the thrust bound, a tumble). When the
+    /// attitude is far off its target (rotation error plus 0.1 s of
+    /// body-rate error, from 0.05 rad up to 0.2 rad), the thrust band is
+    /// narrowed about mid-range so the torque bounds grow from the
+    /// headroom's to `attitude_priority` of their mid-range value; the
+    /// position loop's thrust waits until the attitude is back.
+    fn attitude_priority_thrust(&self, attitude_error: f64, rate_error: f64, want: f64) -> f64 {
+        let Some(top) = self.cfg.attitude_priority else {
+            return want;
+        };
+        let (lo, hi) = self.vehicle.thrust_range();
+        let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
+        let base = 2.0 * self.cfg.thrust_headroom;
+        let e = attitude_error + 0.1 * rate_error;
+        let w = ((e - 0.05) / 0.15).clamp(0.0, 1.0);
+        let reserve = base + (top - base).max(0.0) * w;
+        let band = (1.0 - reserve) * half;
+        want.clamp(mid - band, mid + band)
     }
 
     fn hover_output(&self) -> ControlOutput {

@@ -14,6 +14,7 @@
 
 pub mod burst;
 pub mod outcome;
+pub mod settling;
 
 use crate::control::estimator::Complementary;
 use crate::control::{

@@ -1,0 +1,131 @@
+//! Issue 10's burst sweep: bursts up and sideways, at 3 s, just before the
+//! corridor entrance (−0.2 s) and at it, in Direct and Attitude mode, over
+//! seeds; for each cell the tumbles, other failures (ground contact, wall
+//! strike, not completed), limit cycles, settling times (xy < 0.02 m and
+//! < 0.02 m peak-to-peak over the next 3 s: `flight::settling`) and the
+//! worst clearance. Every flight is configured exactly as `morphlink sim`
+//! would (`cmd::sim::flight_config`).
+//!
+//! `cargo run --release --example control_settling_sweep -- [SEEDS] [AMPS]`
+//! (`CONTROL_JSON='{"thrust_headroom": 0.25}'` flies other controller
+//! settings)
+//! (default 2 seeds, amplitudes 0.1,0.3,0.6,1.0 m; the full sweep of
+//! docs/benchmarks.md is `-- 20 0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0`).
+
+use morphlink::cmd::plan::{load_mission, plan_mission};
+use morphlink::cmd::sim::{flight_config, ModeArg, NoiseModelArg, SimArgs};
+use morphlink::control::ControlConfig;
+use morphlink::flight::outcome::Failure;
+use morphlink::flight::settling::settling;
+use morphlink::flight::{fly, CorridorLeg};
+use morphlink::planner::PlannerConfig;
+use morphlink::vehicle::Vehicle;
+use std::path::PathBuf;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let seeds: u64 = args.get(1).map_or(Ok(2), |a| a.parse())?;
+    let amps: Vec<f64> = args
+        .get(2)
+        .map_or("0.1,0.3,0.6,1.0", String::as_str)
+        .split(',')
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
+    // CONTROL_JSON: a ControlConfig (partial, JSON) to fly instead of the
+    // default, for trying settings.
+    let control: Option<ControlConfig> = match std::env::var("CONTROL_JSON") {
+        Ok(j) => Some(serde_json::from_str(&j)?),
+        Err(_) => None,
+    };
+    let v = Vehicle::paper();
+    let path = PathBuf::from("mission/paper_corridor.plan");
+    let mission = load_mission(&path, &v)?;
+    let plan = plan_mission(&v, &mission, &PlannerConfig::default())?;
+    let t0 = plan.trajectory.start_time();
+    let entrance = CorridorLeg::of_plan(&plan)
+        .first()
+        .ok_or("no corridor leg")?
+        .t_start
+        - t0;
+    let times = [
+        ("3 s", 3.0),
+        ("entrance − 0.2 s", entrance - 0.2),
+        ("entrance", entrance),
+    ];
+    println!(
+        "paper mission, corridor entrance at {entrance:.2} s; {seeds} seeds × amplitudes {amps:?} m per cell"
+    );
+    println!("| mode | burst at | dir | flights | tumbles | ground/wall/incomplete | limit cycles | settled ≤ 3 s | settling median / max (s) | min clearance (m) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for mode in [ModeArg::Direct, ModeArg::Attitude] {
+        for (tname, time) in times {
+            for dir in ["up", "side"] {
+                let (mut n, mut tumbles, mut cycles, mut settled) = (0, 0, 0, 0);
+                let mut times_s = Vec::new();
+                let mut min_clear = f64::INFINITY;
+                let mut lost = [0usize; 3];
+                for &amp in &amps {
+                    for seed in 1..=seeds {
+                        let a = SimArgs {
+                            mission: path.clone(),
+                            vehicle: None,
+                            out: PathBuf::new(),
+                            seed,
+                            noise: 0.01,
+                            noise_bias: false,
+                            noise_model: NoiseModelArg::Measurement,
+                            no_governor: false,
+                            disturbance: Some(format!("{amp}@{time}:{dir}")),
+                            plant_vehicle: None,
+                            mode,
+                            export_mpc_qp: None,
+                        };
+                        let mut cfg = flight_config(&a, &plan)?;
+                        if let Some(c) = &control {
+                            // Try other settings (same mode).
+                            cfg.control = ControlConfig {
+                                mode: cfg.control.mode,
+                                ..c.clone()
+                            };
+                        }
+                        let log = fly(&v, &plan.trajectory, &cfg)?;
+                        let s = &log.summary;
+                        n += 1;
+                        let st = settling(&log.rows, t0, time);
+                        let tumble = s
+                            .failures
+                            .iter()
+                            .any(|f| matches!(f, Failure::Tumble { .. }));
+                        tumbles += tumble as usize;
+                        for f in &s.failures {
+                            match f {
+                                Failure::GroundContact { .. } => lost[0] += 1,
+                                Failure::WallStrike { .. } => lost[1] += 1,
+                                Failure::NotCompleted { .. } => lost[2] += 1,
+                                Failure::Tumble { .. } => {}
+                            }
+                        }
+                        if !s.failed() && st.limit_cycle() {
+                            cycles += 1;
+                        }
+                        if let Some(ts) = st.settled_after_s {
+                            times_s.push(ts);
+                            settled += (ts <= 3.0) as usize;
+                        }
+                        if let Some(c) = s.min_clearance_m {
+                            min_clear = min_clear.min(c);
+                        }
+                    }
+                }
+                times_s.sort_by(f64::total_cmp);
+                let med = times_s.get(times_s.len() / 2).copied().unwrap_or(f64::NAN);
+                let max = times_s.last().copied().unwrap_or(f64::NAN);
+                println!(
+                    "| {mode:?} | {tname} | {dir} | {n} | {tumbles} | {}/{}/{} | {cycles} | {settled} | {med:.2} / {max:.2} | {min_clear:.3} |",
+                    lost[0], lost[1], lost[2]
+                );
+            }
+        }
+    }
+    Ok(())
+}
