@@ -540,10 +540,8 @@ fn local(seq: u16, command: u16, x: f64, y: f64, z: f64) -> MissionItem {
     }
 }
 
-#[test]
-fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
-    let mut r = rig("replan", &[]);
-    let g = &mut r.gcs;
+/// Once the FC's state is in: upload the paper mission, arm, start it.
+fn start_paper_mission(g: &mut Gcs) {
     g.wait(5.0, |m| {
         matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
     });
@@ -552,6 +550,13 @@ fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
         g.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
         MavResult::MAV_RESULT_ACCEPTED
     );
+}
+
+#[test]
+fn mid_flight_upload_takes_over_and_a_refused_one_changes_nothing() {
+    let mut r = rig("replan", &[]);
+    let g = &mut r.gcs;
+    start_paper_mission(g);
     let reached = |g: &mut Gcs, secs: f64| {
         g.wait(secs, |m| match m {
             MavMessage::MISSION_ITEM_REACHED(r) => Some(r.seq),
@@ -915,4 +920,203 @@ fn mission_start_restarts_a_completed_mission_and_starts_at_param1() {
     for (k, e) in phases.iter().enumerate() {
         assert!(*e < 0.1, "phase {k}: tracking error {e:.3} m");
     }
+}
+
+/// Tilt (rad) of a truth row: the angle between body down and NED down.
+fn row_tilt(r: &[f64]) -> f64 {
+    (r[7].cos() * r[8].cos()).clamp(-1.0, 1.0).acos()
+}
+
+/// Crash checks on the SITL's truth: the largest tilt, and the speed of
+/// every touch-down after take-off (the row before z reaches the ground).
+fn tilt_and_touchdowns(rows: &[Vec<f64>]) -> (f64, Vec<f64>) {
+    let tilt = rows.iter().map(|r| row_tilt(r)).fold(0.0, f64::max);
+    let speed = |r: &[f64]| (r[4].powi(2) + r[5].powi(2) + r[6].powi(2)).sqrt();
+    let touchdowns = rows
+        .windows(2)
+        .filter(|w| w[0][3] < 0.0 && w[1][3] >= 0.0)
+        .map(|w| speed(&w[0]))
+        .collect();
+    (tilt, touchdowns)
+}
+
+/// The paper mission with the FC's telemetry stalled for `secs` from 13 s
+/// after arming (mid-mission, in the corridor): the service must not fly
+/// on stale state, must resume (or leave the FC its landing) without a
+/// crash, and must say what happened. Returns the STATUSTEXTs.
+fn stall_mid_mission(name: &str, secs: f64) -> Vec<String> {
+    let stall = format!("13:{secs}");
+    let mut r = rig_with(name, &[], &["--stall", &stall]);
+    let g = &mut r.gcs;
+    start_paper_mission(g);
+    // Until landed, or held after the state came back.
+    let mut texts = Vec::new();
+    g.wait(300.0, |m| match m {
+        MavMessage::STATUSTEXT(s) => {
+            let t = text(&s.text[..]);
+            let done = t.contains("Landed") || t.contains("back after") && t.contains("holding");
+            texts.push(t);
+            done.then_some(())
+        }
+        _ => None,
+    });
+    // A few seconds more of flight (hover, or on the ground) in the log;
+    // a landing the FC took over is reported meanwhile.
+    let mut end = std::time::Instant::now() + Duration::from_secs(3);
+    while std::time::Instant::now() < end {
+        if let Some(t) = g.wait_opt(0.5, |m| match m {
+            MavMessage::STATUSTEXT(s) => Some(text(&s.text[..])),
+            _ => None,
+        }) {
+            if t.contains("the FC is landing") {
+                end = std::time::Instant::now() + Duration::from_secs(60);
+            }
+            let landed = t.contains("Landed");
+            texts.push(t);
+            if landed {
+                end = end.min(std::time::Instant::now() + Duration::from_secs(2));
+            }
+        }
+    }
+    let rows = truth_rows(&r.truth);
+    let (tilt, touchdowns) = tilt_and_touchdowns(&rows);
+    eprintln!(
+        "stall {secs} s: max tilt {:.1} deg, touch-downs {touchdowns:?} m/s, texts {texts:?}",
+        tilt.to_degrees()
+    );
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("Failsafe: FC state stale")),
+        "{texts:?}"
+    );
+    assert!(
+        tilt < 45f64.to_radians(),
+        "tilt {:.1} deg",
+        tilt.to_degrees()
+    );
+    assert!(touchdowns.iter().all(|v| *v <= 1.0), "{touchdowns:?}");
+    assert!(!texts.iter().any(|t| t.contains("Crash")), "{texts:?}");
+    let last = rows.last().unwrap();
+    if texts.iter().any(|t| t.starts_with("Landed")) {
+        // On the ground, motors stopped.
+        assert!(last[3] >= -0.01, "{last:?}");
+        assert!(last[15..19].iter().all(|w| *w < 1.0), "{last:?}");
+    } else {
+        // Hovering: the last second still, clear of the ground.
+        let t_end = last[0];
+        for r in rows.iter().filter(|r| r[0] > t_end - 1.0) {
+            let v = (r[4].powi(2) + r[5].powi(2) + r[6].powi(2)).sqrt();
+            assert!(v < 0.1 && r[3] < -0.3, "not hovering: {r:?}");
+        }
+    }
+    texts
+}
+
+#[test]
+fn fc_stale_half_a_second_mid_mission_brakes_and_holds() {
+    let texts = stall_mid_mission("stall-0.5", 0.5);
+    assert!(
+        texts
+            .iter()
+            .any(|t| t.starts_with("FC state back after 0.5")),
+        "{texts:?}"
+    );
+}
+
+#[test]
+fn fc_stale_two_seconds_mid_mission_the_fc_lands_and_the_service_follows() {
+    let texts = stall_mid_mission("stall-2", 2.0);
+    assert!(
+        texts.iter().any(|t| t.contains("the FC is landing")),
+        "{texts:?}"
+    );
+    // Whichever saw the touch-down first (the FC at once, the service's
+    // land detector after its dwell) disarmed.
+    assert!(
+        texts.iter().any(|t| t.starts_with("Landed: disarmed")),
+        "{texts:?}"
+    );
+}
+
+#[test]
+fn fc_stale_five_seconds_mid_mission_lands_without_a_crash() {
+    let texts = stall_mid_mission("stall-5", 5.0);
+    assert!(texts.iter().any(|t| t.starts_with("Landed")), "{texts:?}");
+}
+
+#[test]
+fn disarm_on_the_ground_works_whatever_the_mode() {
+    use mavlink::dialects::common::{MavParamType, PARAM_SET_DATA};
+    let mut r = rig("disarm-ground", &[]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let set = |g: &mut Gcs, name: &str, value: f32| {
+        let mut id = [0u8; 16];
+        id[..name.len()].copy_from_slice(name.as_bytes());
+        g.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }));
+        let got = g.wait(5.0, |m| match m {
+            MavMessage::PARAM_VALUE(p) if text(&p.param_id[..]) == name => Some(p.param_value),
+            _ => None,
+        });
+        assert_eq!(got, value);
+    };
+    let arm = |g: &mut Gcs, p1: f32| {
+        g.command_texts(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [p1, 0., 0., 0., 0., 0., 0.],
+        )
+    };
+    let takeoff = [0., 0., 0., 0., 0., 0., 1.0];
+    // A take-off so slow (0.05 m/s: 1 mm in its first 2 s) that the
+    // vehicle is still on the ground right after it is accepted, while the
+    // mode says take-off (lockstep runs fast: no waiting for a heartbeat).
+    set(g, "TKO_SPEED", 0.05);
+    assert_eq!(arm(g, 1.0).0, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let (res, texts) = arm(g, 0.0);
+    assert_eq!(res, MavResult::MAV_RESULT_ACCEPTED, "{texts:?}");
+    g.wait(5.0, |m| match m {
+        MavMessage::HEARTBEAT(h)
+            if !h
+                .base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) =>
+        {
+            Some(())
+        }
+        _ => None,
+    });
+    // In the air it is refused (a force disarm is the only way).
+    set(g, "TKO_SPEED", 0.5);
+    assert_eq!(arm(g, 1.0).0, MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_NAV_TAKEOFF, takeoff),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.fly_until("Holding");
+    let (res, texts) = arm(g, 0.0);
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED, "{texts:?}");
+    assert!(texts.iter().any(|t| t.contains("in flight")), "{texts:?}");
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.fly_until("Landed: disarmed");
+    let rows = truth_rows(&r.truth);
+    let (tilt, touchdowns) = tilt_and_touchdowns(&rows);
+    assert!(
+        tilt < 0.3 && touchdowns.iter().all(|v| *v < 0.5),
+        "{touchdowns:?}"
+    );
 }

@@ -25,7 +25,7 @@ pub enum FlightMode {
     OffboardAttitude,
     /// SET_ACTUATOR_CONTROL_TARGET group 0 stream: motors as commanded.
     OffboardDirect,
-    /// Offboard lost: level, descending, disarming on touch-down.
+    /// Offboard lost: braking to a stop, descending, disarming on touch-down.
     Failsafe,
 }
 
@@ -328,7 +328,7 @@ impl FlightController {
             self.event(
                 true,
                 format!(
-                    "Offboard lost ({} s without setpoint): level descent at {} m/s",
+                    "Offboard lost ({} s without setpoint): braking, down at {} m/s",
                     self.cfg.offboard_timeout, self.cfg.failsafe_descent
                 ),
             );
@@ -352,12 +352,13 @@ impl FlightController {
                     };
                 }
                 let (_, _, yaw) = state.euler();
-                let level = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+                let g = self.vehicle.body.gravity;
+                let (q, cos_tilt) = braking_attitude(&state.vel, yaw, g);
                 // Vertical speed P loop (NED: +z is down).
                 let v = &self.vehicle;
                 let accel_down = 2.0 * (self.cfg.failsafe_descent - state.vel.z);
-                let thrust = v.body.mass * (v.body.gravity - accel_down);
-                self.att.update(state, &level, thrust, dt)
+                let thrust = v.body.mass * (v.body.gravity - accel_down) / cos_tilt;
+                self.att.update(state, &q, thrust, dt)
             }
         };
         ActuatorCommand {
@@ -365,4 +366,24 @@ impl FlightController {
             servo_angle,
         }
     }
+}
+
+/// The failsafe's attitude at heading `yaw`: tilted to brake the horizontal
+/// velocity (1/s, at most 15°) rather than level, so a vehicle that lost
+/// offboard at speed comes down where it stopped, as PX4's land mode holds
+/// its position, instead of drifting into the ground at cruise speed.
+/// Returns the attitude and the cosine of its tilt.
+fn braking_attitude(vel: &nalgebra::Vector3<f64>, yaw: f64, g: f64) -> (UnitQuaternion<f64>, f64) {
+    let a_max = g * 15f64.to_radians().tan();
+    let mut a = nalgebra::Vector2::new(-vel.x, -vel.y);
+    if a.norm() > a_max {
+        a *= a_max / a.norm();
+    }
+    let (s, c) = yaw.sin_cos();
+    let (fwd, right) = (a.x * c + a.y * s, -a.x * s + a.y * c);
+    let (pitch, roll) = ((-fwd / g).atan(), (right / g).atan());
+    (
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+        (roll.cos() * pitch.cos()).max(0.5),
+    )
 }

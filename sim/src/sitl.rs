@@ -89,6 +89,40 @@ pub struct SitlOptions {
     /// Start from this state instead of at rest on the ground (the FC still
     /// starts disarmed).
     pub initial_state: Option<PlantState>,
+    /// Fault injection: the link goes silent for a while (none by default).
+    pub stall: Option<Stall>,
+}
+
+/// A stall of the FC's telemetry: from `at` s (simulated) after the FC is
+/// first armed (so a mission flown in lockstep meets it at the same point
+/// however long its upload took), for `duration` s, nothing is sent (state, heartbeat, STATUSTEXT: those wait), while the
+/// plant and the FC fly on. Lockstep cannot wait for a client that hears
+/// nothing, so a stall is flown at real-time pace, as a real one would be.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stall {
+    pub at: f64,
+    pub duration: f64,
+}
+
+impl Stall {
+    /// `T:D` (seconds).
+    pub fn parse(s: &str) -> Result<Stall, String> {
+        let bad = || format!("stall `{s}`: expected T:D, seconds, T ≥ 0, D > 0");
+        let (t, d) = s.split_once(':').ok_or_else(bad)?;
+        let (at, duration) = (
+            t.trim().parse().map_err(|_| bad())?,
+            d.trim().parse().map_err(|_| bad())?,
+        );
+        let ok = |v: f64| v.is_finite() && v >= 0.0;
+        if !(ok(at) && ok(duration) && duration > 0.0) {
+            return Err(bad());
+        }
+        Ok(Stall { at, duration })
+    }
+
+    fn covers(&self, t: f64) -> bool {
+        t >= self.at && t < self.at + self.duration
+    }
 }
 
 impl SitlOptions {
@@ -112,6 +146,7 @@ impl SitlOptions {
             system_id: 1,
             component_id: 1,
             initial_state: None,
+            stall: None,
         }
     }
 }
@@ -249,6 +284,9 @@ pub struct Sitl {
     cmd: ActuatorCommand,
     div: Divisors,
     started: Instant,
+    /// Wall time the current stall began; simulated time of the first arming.
+    stall_wall: Option<Instant>,
+    armed_at: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -353,6 +391,8 @@ impl Sitl {
             cmd,
             div,
             started: Instant::now(),
+            stall_wall: None,
+            armed_at: None,
             opts,
         })
     }
@@ -379,12 +419,19 @@ impl Sitl {
                 break;
             }
             let t = self.plant.time();
-            let bundle = self.telemetry(i);
+            let stall_deadline = self.stall_pacing(t);
+            let stalled = stall_deadline.is_some();
+            let bundle = match stalled {
+                true => Vec::new(),
+                false => self.telemetry(i),
+            };
             for m in &bundle {
                 self.link.send(m);
             }
             let attitude_due = i % self.div.attitude == 0;
-            if self.opts.lockstep {
+            if let (true, Some(deadline)) = (self.opts.lockstep, stall_deadline) {
+                self.poll_until(deadline, t)?;
+            } else if self.opts.lockstep {
                 if attitude_due {
                     self.wait_for_step(t, &bundle, stop)?;
                     if self.shutdown || stop.load(Ordering::Relaxed) {
@@ -401,7 +448,9 @@ impl Sitl {
             if i % self.div.control == 0 {
                 let seen = self.plant.measured();
                 self.cmd = self.fc.output(&seen, t, self.div.control as f64 * dt);
-                self.statustexts();
+                if !stalled {
+                    self.statustexts();
+                }
             }
             self.prev_vel = self.plant.state().vel;
             self.plant.step(&self.cmd);
@@ -421,6 +470,27 @@ impl Sitl {
             })?;
         }
         Ok(self.summary())
+    }
+
+    /// During a stall, the wall-clock deadline of the step at `t` (real-time
+    /// pace from the stall's start); `None` outside one.
+    fn stall_pacing(&mut self, t: f64) -> Option<Instant> {
+        if self.fc.armed() && self.armed_at.is_none() {
+            self.armed_at = Some(t);
+        }
+        let since_arming = t - self.armed_at.unwrap_or(f64::INFINITY);
+        let stall = self.opts.stall.filter(|s| s.covers(since_arming));
+        let Some(s) = stall else {
+            if self.stall_wall.take().is_some() {
+                tracing::warn!("stall over at {t:.3} s: sending again");
+            }
+            return None;
+        };
+        let start = *self.stall_wall.get_or_insert_with(|| {
+            tracing::warn!("stall at {t:.3} s for {} s: sending nothing", s.duration);
+            Instant::now()
+        });
+        Some(start + Duration::from_secs_f64(since_arming - s.at))
     }
 
     fn summary(&self) -> Summary {

@@ -468,7 +468,8 @@ fn offboard_loss_descends_level_and_disarms_on_touch_down() {
         .iter()
         .any(|s| s.contains("Landed (failsafe)")));
     assert_eq!(run.summary["armed_at_end"], false);
-    // The last setpoint is held until the timeout, then a level descent at
+    // The last setpoint is held until the timeout, then a descent (level:
+    // nothing to brake from a hover) at
     // 0.5 m/s …
     let descent = truth.between(FAILSAFE_TICKS_AT + 2.5, FAILSAFE_TICKS_AT + 3.2, "vz");
     assert!(!descent.is_empty());

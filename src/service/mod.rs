@@ -13,6 +13,7 @@
 #![allow(deprecated)]
 
 pub mod commander;
+pub mod failsafe;
 pub mod flight_log;
 pub mod home;
 pub mod params;
@@ -270,6 +271,7 @@ struct Service {
     /// Replies to a command, sent after its COMMAND_ACK.
     after_ack: Vec<(crate::link::PeerId, MavMessage)>,
     flight_log: Option<flight_log::FlightLogWriter>,
+    fs: failsafe::Failsafe,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -391,6 +393,7 @@ pub async fn run_until<S: std::future::Future>(
         after_ack: Vec::new(),
         forwarded: HashMap::new(),
         flight_log,
+        fs: failsafe::Failsafe::default(),
     };
     svc.init_streams(now);
     // Build once now so bad controller parameters are reported at start.
@@ -696,23 +699,7 @@ impl Service {
     }
 
     fn failsafes(&mut self, now: Instant) {
-        let fc_timeout = Duration::from_secs_f32(self.param("FS_FC_TIMEOUT"));
-        let stale = self
-            .fc
-            .attitude
-            .as_ref()
-            .is_none_or(|(_, at)| now.duration_since(*at) > fc_timeout);
-        if self.mode.flying() && stale && !self.fc.stale_reported {
-            self.fc.stale_reported = true;
-            self.text(
-                MavSeverity::MAV_SEVERITY_CRITICAL,
-                "Failsafe: FC state stale, holding",
-            );
-            // Motion commands stop now; on the next fresh state the
-            // vehicle holds where it is.
-            self.mode = FlightMode::Hold;
-            self.reference = None;
-        }
+        self.fs_tick();
         let gcs_timeout = Duration::from_secs_f32(self.param("FS_GCS_TIMEOUT"));
         if let Some(at) = self.gcs_heartbeat {
             if now.duration_since(at) > gcs_timeout && !self.gcs_lost {
@@ -1050,16 +1037,25 @@ impl Service {
         self.build_controller()
             .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
         self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+        self.fs_armed();
         self.mode = FlightMode::Armed;
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Armed");
         Ok(())
     }
 
     fn disarm(&mut self, force: bool) -> Result<(), Refusal> {
-        if self.mode.flying() && !force {
+        // On the ground a disarm always works, whatever the mode says, and
+        // is forced: the FC's own land detector may not agree yet (a hover
+        // a centimetre up).
+        let on_ground = self.mode.flying() && self.fs.land.on_ground();
+        if self.mode.flying() && !force && !on_ground {
             return Err(Refusal::InFlight);
         }
-        let p2 = if force { FORCE_DISARM } else { 0.0 };
+        let p2 = if force || on_ground {
+            FORCE_DISARM
+        } else {
+            0.0
+        };
         self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
         self.mode = FlightMode::Standby;
         self.reference = None;
@@ -1251,11 +1247,23 @@ impl Service {
     }
 
     fn land_from(&mut self, pos: Vector3<f64>) {
-        let t = self.fc_time();
         let v = self.param("LND_SPEED") as f64;
+        // A vehicle on the move brakes to rest first (failsafe landings).
+        let mut traj = self
+            .brake_here()
+            .filter(|b| b.eval(b.start_time(), 1).norm() > 0.2)
+            .unwrap_or(Trajectory {
+                segments: Vec::new(),
+                yaw: 0.0,
+            });
+        let (t, pos) = match traj.segments.is_empty() {
+            true => (self.fc_time(), pos),
+            false => (traj.end_time(), traj.position(traj.end_time())),
+        };
         // Aim a little below the ground so the vehicle settles onto it.
         let ground = Vector3::new(pos.x, pos.y, 0.05);
-        let traj = smooth_move(t, pos, ground, self.current_arm(), 0.0, v);
+        let down = smooth_move(t, pos, ground, self.current_arm(), traj.yaw, v);
+        traj.segments.extend(down.segments);
         self.fly(FlightMode::Land, traj, 0.0, After::Disarm);
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing");
     }
@@ -1280,10 +1288,12 @@ impl Service {
         Ok(())
     }
 
+    /// Brake to a hover (bounded tilt) from the state as it is: the
+    /// operator's HOLD and every failsafe hold.
     fn hold_here(&mut self) {
-        let Some(pos) = self.fc_pos() else { return };
-        let t = self.fc_time();
-        let traj = smooth_move(t, pos, pos, self.current_arm(), 0.0, 1.0);
+        let Some(traj) = self.brake_here() else {
+            return;
+        };
         self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
     }
 
@@ -1500,12 +1510,11 @@ impl Service {
                 if self.fc.armed && !armed && self.mode.armed() {
                     self.mode = FlightMode::Standby;
                     self.reference = None;
-                    self.text(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Flight controller disarmed",
-                    );
+                    // Reported with the next state (where the vehicle is).
+                    self.fs.fc_disarmed = true;
                 }
                 self.fc.armed = armed;
+                self.fs_on_fc_heartbeat(h, armed);
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 self.fc.position = Some((p.clone(), Instant::now()));
@@ -1535,14 +1544,10 @@ impl Service {
             }
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), Instant::now()));
+                self.fs_on_attitude(a);
                 self.filter_step(a);
                 self.track_fc_clock(a.time_boot_ms);
-                if self.fc.stale_reported {
-                    self.fc.stale_reported = false;
-                    if self.mode.flying() {
-                        self.hold_here();
-                    }
-                }
+                self.fs_land_check(a);
                 self.control_step(a);
             }
             MavMessage::COMMAND_ACK(a) if a.target_component == COMPANION_COMPONENT => {
@@ -1775,8 +1780,11 @@ impl Service {
                     "Failsafe: FC position stale, not commanding",
                 );
             }
-            let servo = self.servo.static_angle(self.vehicle.arm.nominal);
-            self.send_servo(a.time_boot_ms, servo);
+            // In flight the arm stays as it is (a corridor may need it short).
+            if !flying {
+                let servo = self.servo.static_angle(self.vehicle.arm.nominal);
+                self.send_servo(a.time_boot_ms, servo);
+            }
             self.to_fc(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                 time_boot_ms: a.time_boot_ms,
                 q: [1.0, 0.0, 0.0, 0.0],

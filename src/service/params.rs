@@ -38,9 +38,19 @@ pub fn table() -> Result<ParamTable, ParamError> {
         ParamSpec::new("TEL_RATE_HZ", ParamKind::F32, 50.0)
             .range(0.1, 250.0)
             .describe("rate of the fast telemetry to the GCS"),
-        ParamSpec::new("FS_FC_TIMEOUT", ParamKind::F32, 0.1)
+        ParamSpec::new("FS_FC_TIMEOUT", ParamKind::F32, 0.3)
             .range(0.01, 10.0)
-            .describe("FC state older than this (s) stops motion commands"),
+            .describe(
+                "FC state gap (s, and at least FS_FC_MISSED periods) after which it is stale",
+            ),
+        ParamSpec::new("FS_FC_MISSED", ParamKind::U16, 10.0)
+            .range(2.0, 1000.0)
+            .describe(
+                "missed periods of the FC's ATTITUDE stream (measured) before its state is stale",
+            ),
+        ParamSpec::new("FS_TILT_MAX", ParamKind::F32, 60.0)
+            .range(10.0, 180.0)
+            .describe("tilt (deg) reported as lost attitude; on the ground it stops the motors"),
         ParamSpec::new("FS_GCS_TIMEOUT", ParamKind::F32, 5.0)
             .range(0.5, 600.0)
             .describe("GCS heartbeat lost after this (s)"),

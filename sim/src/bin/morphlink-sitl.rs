@@ -5,7 +5,7 @@
 use clap::Parser;
 use morphlink_sim::fc::FcConfig;
 use morphlink_sim::link::Endpoint;
-use morphlink_sim::sitl::{Home, Rates, Sitl, SitlOptions};
+use morphlink_sim::sitl::{Home, Rates, Sitl, SitlOptions, Stall};
 use morphlink_sim::{MotorFailure, PlantConfig};
 use morphlink_vehicle::Vehicle;
 use std::path::PathBuf;
@@ -85,6 +85,11 @@ struct Cli {
     /// needs CAP_SYS_NICE), as a flight controller's scheduler would.
     #[arg(long)]
     rt_priority: Option<i32>,
+    /// Fault injection: send nothing for D s from T s after arming
+    /// (simulated), T:D, while the vehicle and the FC fly on (lockstep: at
+    /// real-time pace).
+    #[arg(long, value_parser = Stall::parse)]
+    stall: Option<Stall>,
 }
 
 fn parse_home(s: &str) -> Result<Home, String> {
@@ -159,6 +164,7 @@ fn options(cli: Cli) -> Result<SitlOptions, String> {
         actuator: cli.actuator_rate,
     };
     o.lockstep_resend = Duration::from_millis(cli.lockstep_resend_ms.max(1));
+    o.stall = cli.stall;
     Ok(o)
 }
 
