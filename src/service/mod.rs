@@ -15,6 +15,7 @@
 mod access;
 pub mod commander;
 pub mod fc_forward;
+pub mod failsafe;
 pub mod flight_log;
 pub mod home;
 mod modes;
@@ -286,6 +287,7 @@ struct Service {
     shown_mode: Option<Px4Mode>,
     sensors: telemetry::FcSensors,
     access: access::Access,
+    fs: failsafe::Failsafe,
 }
 
 /// Message ids of the streams whose rate SET_MESSAGE_INTERVAL can change.
@@ -424,6 +426,7 @@ pub async fn run_until<S: std::future::Future>(
         shown_mode: None,
         sensors: telemetry::FcSensors::default(),
         access: access::Access::default(),
+        fs: failsafe::Failsafe::default(),
     };
     svc.init_streams(now);
     svc.apply_access_params();
@@ -747,23 +750,7 @@ impl Service {
     }
 
     fn failsafes(&mut self, now: Instant) {
-        let fc_timeout = Duration::from_secs_f32(self.param("FS_FC_TIMEOUT"));
-        let stale = self
-            .fc
-            .attitude
-            .as_ref()
-            .is_none_or(|(_, at)| now.duration_since(*at) > fc_timeout);
-        if self.mode.flying() && stale && !self.fc.stale_reported {
-            self.fc.stale_reported = true;
-            self.text(
-                MavSeverity::MAV_SEVERITY_CRITICAL,
-                "Failsafe: FC state stale, holding",
-            );
-            // Motion commands stop now; on the next fresh state the
-            // vehicle holds where it is.
-            self.mode = FlightMode::Hold;
-            self.reference = None;
-        }
+        self.fs_tick();
         let gcs_timeout = Duration::from_secs_f32(self.param("FS_GCS_TIMEOUT"));
         if let Some(at) = self.gcs_heartbeat {
             if now.duration_since(at) > gcs_timeout && !self.gcs_lost {
@@ -1110,16 +1097,25 @@ impl Service {
         self.build_controller()
             .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
         self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+        self.fs_armed();
         self.mode = FlightMode::Armed;
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Armed");
         Ok(())
     }
 
     fn disarm(&mut self, force: bool) -> Result<(), Refusal> {
-        if self.mode.flying() && !force {
+        // On the ground a disarm always works, whatever the mode says, and
+        // is forced: the FC's own land detector may not agree yet (a hover
+        // a centimetre up).
+        let on_ground = self.mode.flying() && self.fs.land.on_ground();
+        if self.mode.flying() && !force && !on_ground {
             return Err(Refusal::InFlight);
         }
-        let p2 = if force { FORCE_DISARM } else { 0.0 };
+        let p2 = if force || on_ground {
+            FORCE_DISARM
+        } else {
+            0.0
+        };
         self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
         self.mode = FlightMode::Standby;
         self.reference = None;
@@ -1312,11 +1308,23 @@ impl Service {
     }
 
     fn land_from(&mut self, pos: Vector3<f64>) {
-        let t = self.fc_time();
         let v = self.param("LND_SPEED") as f64;
+        // A vehicle on the move brakes to rest first (failsafe landings).
+        let mut traj = self
+            .brake_here()
+            .filter(|b| b.eval(b.start_time(), 1).norm() > 0.2)
+            .unwrap_or(Trajectory {
+                segments: Vec::new(),
+                yaw: 0.0,
+            });
+        let (t, pos) = match traj.segments.is_empty() {
+            true => (self.fc_time(), pos),
+            false => (traj.end_time(), traj.position(traj.end_time())),
+        };
         // Aim a little below the ground so the vehicle settles onto it.
         let ground = Vector3::new(pos.x, pos.y, 0.05);
-        let traj = smooth_move(t, pos, ground, self.current_arm(), 0.0, v);
+        let down = smooth_move(t, pos, ground, self.current_arm(), traj.yaw, v);
+        traj.segments.extend(down.segments);
         self.fly(FlightMode::Land, traj, 0.0, After::Disarm);
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing");
     }
@@ -1341,27 +1349,12 @@ impl Service {
         Ok(())
     }
 
+    /// Brake to a hover (bounded tilt) from the state as it is: the
+    /// operator's HOLD and every failsafe hold.
     fn hold_here(&mut self) {
-        let Some(pos) = self.fc_pos() else { return };
-        let t = self.fc_time();
-        // Brake from the reference's own motion (hold asked at mission
-        // speed): a reference at rest there overshoots and trips
-        // FS_TRACK_ERR. Without a reference (FC state was stale), hold at
-        // the vehicle's position.
-        let (p0, v0) = match &self.reference {
-            Some(r) => {
-                let s = replan::state_at(&r.traj, t - r.offset);
-                (s.pos, s.vel)
-            }
-            None => (pos, Vector3::zeros()),
+        let Some(traj) = self.brake_here() else {
+            return;
         };
-        let a_max = self
-            .vehicle
-            .limits
-            .acceleration_max
-            .iter()
-            .fold(f64::INFINITY, |a, &b| a.min(b));
-        let traj = smooth_stop(t, p0, v0, self.current_arm(), 0.0, a_max);
         self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
     }
 
@@ -1589,12 +1582,11 @@ impl Service {
                 if self.fc.armed && !armed && self.mode.armed() {
                     self.mode = FlightMode::Standby;
                     self.reference = None;
-                    self.text(
-                        MavSeverity::MAV_SEVERITY_WARNING,
-                        "Flight controller disarmed",
-                    );
+                    // Reported with the next state (where the vehicle is).
+                    self.fs.fc_disarmed = true;
                 }
                 self.fc.armed = armed;
+                self.fs_on_fc_heartbeat(h, armed);
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 self.fc.position = Some((p.clone(), Instant::now()));
@@ -1624,14 +1616,10 @@ impl Service {
             }
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), Instant::now()));
+                self.fs_on_attitude(a);
                 self.filter_step(a);
                 self.track_fc_clock(a.time_boot_ms);
-                if self.fc.stale_reported {
-                    self.fc.stale_reported = false;
-                    if self.mode.flying() {
-                        self.hold_here();
-                    }
-                }
+                self.fs_land_check(a);
                 self.control_step(a);
             }
             // ACKs of the service's own commands stop here; others answer
@@ -1871,8 +1859,11 @@ impl Service {
                     "Failsafe: FC position stale, not commanding",
                 );
             }
-            let servo = self.servo.static_angle(self.vehicle.arm.nominal);
-            self.send_servo(a.time_boot_ms, servo);
+            // In flight the arm stays as it is (a corridor may need it short).
+            if !flying {
+                let servo = self.servo.static_angle(self.vehicle.arm.nominal);
+                self.send_servo(a.time_boot_ms, servo);
+            }
             self.to_fc(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                 time_boot_ms: a.time_boot_ms,
                 q: [1.0, 0.0, 0.0, 0.0],
