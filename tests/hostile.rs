@@ -1692,3 +1692,102 @@ fn many_source_ports_get_replies_but_no_telemetry() {
     rig.stop();
     let _ = std::fs::remove_dir_all(&d);
 }
+
+fn rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// A flood from 3 sockets (junk, unknown ids, refused commands, requests),
+/// bounded in count: the service still answers, nothing reached the FC, the
+/// mission is intact; prints the rate and memory (docs/reliability.md).
+/// `cargo test --release --test hostile -- --ignored --nocapture flood`
+#[test]
+#[ignore = "a measurement: run by hand"]
+fn flood() {
+    let d = dir("flood");
+    let rig = Rig::start(serve_config(&d, None), true);
+    let mut g = Gcs::new(rig.gcs_addr);
+    g.wait_heartbeats(1);
+    let base = base_mission();
+    g.upload(
+        &base,
+        base.len() as u16,
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+    );
+    let _ = g.replies_to_sentinel();
+    let mission: Vec<MissionItem> = base.iter().map(item_from_int).collect();
+    let rss0 = rss_kib();
+    const PER_SOCKET: usize = 200_000;
+    let start = Instant::now();
+    let senders: Vec<_> = (0..3u8)
+        .map(|k| {
+            let to = rig.gcs_addr;
+            std::thread::spawn(move || {
+                let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+                s.connect(to).unwrap();
+                let h = |seq: usize| MavHeader {
+                    system_id: 200 + k as u32,
+                    component_id: 1,
+                    sequence: seq as u8,
+                };
+                let frames = [
+                    b"\xfd\x09 junk junk junk junk".to_vec(),
+                    encode_v2_raw(h(1), 60_000, 0, &[1; 40]),
+                    encode_v2(
+                        h(2),
+                        &long(
+                            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                            p12(0.0, 21196.0),
+                            1,
+                            2,
+                        ),
+                    ),
+                    encode_v2(
+                        h(3),
+                        &MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                            param_index: 0,
+                            target_system: 1,
+                            target_component: 1,
+                            param_id: "".into(),
+                        }),
+                    ),
+                ];
+                for i in 0..PER_SOCKET {
+                    let _ = s.send(&frames[i % frames.len()]);
+                }
+            })
+        })
+        .collect();
+    for s in senders {
+        s.join().unwrap();
+    }
+    let sent_s = start.elapsed().as_secs_f64();
+    let _ = g.replies_to_sentinel();
+    let rss1 = rss_kib();
+    rig.barrier(&mut g);
+    let foreign: Vec<_> = rig
+        .foreign_at_fc()
+        .into_iter()
+        .filter(|f| f.0 != GCS_SYS)
+        .collect();
+    assert!(foreign.is_empty(), "{foreign:?}");
+    let now = g.download();
+    assert!(now.len() == mission.len() && now.iter().zip(&mission).all(|(a, b)| same(a, b)));
+    eprintln!(
+        "flood: {} datagrams from 3 sockets in {sent_s:.1} s ({:.0}/s); answered after; \
+         nothing at the FC; mission intact; RSS {} -> {} KiB",
+        3 * PER_SOCKET,
+        3.0 * PER_SOCKET as f64 / sent_s,
+        rss0,
+        rss1
+    );
+    rig.stop();
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -58,9 +58,15 @@ def vehicle(tmp_path):
 
 
 def wait(m, types, timeout, cond=lambda msg: True):
-    """The next message of `types` meeting `cond`, or fail after timeout."""
+    """The next message of `types` meeting `cond`, or fail after timeout.
+    Sends our HEARTBEAT every second meanwhile, as a ground station does:
+    the vehicle forgets a peer silent for 10 s (LNK_PEER_TMO)."""
     deadline = time.time() + timeout
+    beat = time.time()
     while time.time() < deadline:
+        if time.time() - beat >= 1:
+            m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            beat = time.time()
         msg = m.recv_match(type=types, blocking=True, timeout=0.5)
         if msg is not None and cond(msg):
             return msg
