@@ -938,6 +938,69 @@ fn mission_start_restarts_a_completed_mission_and_starts_at_param1() {
 #[test]
 fn a_takeoff_only_mission_and_a_copter_shaped_one_are_flown() {
     let mut r = rig("real-missions", &[]);
+    let g = &mut r.gcs;
+    g.wait(5.0, |m| {
+        matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
+    });
+    let hover = morphlink::mission::parse_waypoints(
+        "QGC WPL 110\n\
+         0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488\t1\n\
+         1\t0\t3\t22\t0\t0\t0\t0\t47.397742\t8.545594\t2\t1\n\
+         2\t0\t3\t19\t3\t0\t0\t0\t0\t0\t2\t1\n\
+         3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n",
+    )
+    .unwrap();
+    g.upload_and_arm(&hover);
+    let (reached, texts) = start_and_fly(g, 0.0);
+    assert!(reached.is_empty(), "no waypoint: {reached:?}");
+    let (_, more) = g.fly_until("Landed: disarmed");
+    assert!(
+        more.iter().any(|t| t == "Landed: disarmed"),
+        "{texts:?} {more:?}"
+    );
+    // Truth: up to 2 m, held there at least the loiter's 3 s, back down.
+    let rows = truth_rows(&r.truth);
+    let top = rows.iter().map(|r| -r[3]).fold(f64::MIN, f64::max);
+    assert!((top - 2.0).abs() < 0.1, "top {top}");
+    let at_top: Vec<f64> = rows
+        .iter()
+        .filter(|r| (r[3] + 2.0).abs() < 0.05)
+        .map(|r| r[0])
+        .collect();
+    let held = at_top.last().unwrap() - at_top.first().unwrap();
+    assert!(held >= 3.0, "held {held} s");
+    assert!(rows.last().unwrap()[3] > -0.1, "landed");
+
+    // The copter mission: accepted with the warning for its CONDITION_YAW,
+    // flown with items 8 and 9 twice (DO_JUMP), then RTL lands at home.
+    let copter =
+        load_mission_file(&repo().join("tests/data/copter_mission_shape.waypoints")).unwrap();
+    let (ack, texts) = g.upload(&copter);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
+    // The warning follows the plan's summary.
+    let (_, texts) = g.fly_until("ignored");
+    assert_eq!(
+        texts.last().map(String::as_str),
+        Some("item 3: yaw cmd ignored: plan keeps heading 0")
+    );
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let (reached, _) = start_and_fly(g, 0.0);
+    assert_eq!(reached, vec![2, 5, 6, 7, 8, 9, 8, 9]);
+    let (_, texts) = g.fly_until("Landed: disarmed");
+    assert!(
+        texts.iter().any(|t| t == "Returning to launch"),
+        "{texts:?}"
+    );
+    let last = truth_rows(&r.truth).last().unwrap().clone();
+    assert!(last[1].hypot(last[2]) < 0.2 && last[3] > -0.1, "{last:?}");
+}
+
 /// Tilt (rad) of a truth row: the angle between body down and NED down.
 fn row_tilt(r: &[f64]) -> f64 {
     (r[7].cos() * r[8].cos()).clamp(-1.0, 1.0).acos()
@@ -1069,63 +1132,6 @@ fn disarm_on_the_ground_works_whatever_the_mode() {
     g.wait(5.0, |m| {
         matches!(m, MavMessage::LOCAL_POSITION_NED(_)).then_some(())
     });
-    let hover = morphlink::mission::parse_waypoints(
-        "QGC WPL 110\n\
-         0\t1\t0\t16\t0\t0\t0\t0\t47.397742\t8.545594\t488\t1\n\
-         1\t0\t3\t22\t0\t0\t0\t0\t47.397742\t8.545594\t2\t1\n\
-         2\t0\t3\t19\t3\t0\t0\t0\t0\t0\t2\t1\n\
-         3\t0\t3\t21\t0\t0\t0\t0\t0\t0\t0\t1\n",
-    )
-    .unwrap();
-    g.upload_and_arm(&hover);
-    let (reached, texts) = start_and_fly(g, 0.0);
-    assert!(reached.is_empty(), "no waypoint: {reached:?}");
-    let (_, more) = g.fly_until("Landed: disarmed");
-    assert!(
-        more.iter().any(|t| t == "Landed: disarmed"),
-        "{texts:?} {more:?}"
-    );
-    // Truth: up to 2 m, held there at least the loiter's 3 s, back down.
-    let rows = truth_rows(&r.truth);
-    let top = rows.iter().map(|r| -r[3]).fold(f64::MIN, f64::max);
-    assert!((top - 2.0).abs() < 0.1, "top {top}");
-    let at_top: Vec<f64> = rows
-        .iter()
-        .filter(|r| (r[3] + 2.0).abs() < 0.05)
-        .map(|r| r[0])
-        .collect();
-    let held = at_top.last().unwrap() - at_top.first().unwrap();
-    assert!(held >= 3.0, "held {held} s");
-    assert!(rows.last().unwrap()[3] > -0.1, "landed");
-
-    // The copter mission: accepted with the warning for its CONDITION_YAW,
-    // flown with items 8 and 9 twice (DO_JUMP), then RTL lands at home.
-    let copter =
-        load_mission_file(&repo().join("tests/data/copter_mission_shape.waypoints")).unwrap();
-    let (ack, texts) = g.upload(&copter);
-    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{texts:?}");
-    // The warning follows the plan's summary.
-    let (_, texts) = g.fly_until("ignored");
-    assert_eq!(
-        texts.last().map(String::as_str),
-        Some("item 3: yaw cmd ignored: plan keeps heading 0")
-    );
-    assert_eq!(
-        g.command(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [1.0, 0., 0., 0., 0., 0., 0.]
-        ),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let (reached, _) = start_and_fly(g, 0.0);
-    assert_eq!(reached, vec![2, 5, 6, 7, 8, 9, 8, 9]);
-    let (_, texts) = g.fly_until("Landed: disarmed");
-    assert!(
-        texts.iter().any(|t| t == "Returning to launch"),
-        "{texts:?}"
-    );
-    let last = truth_rows(&r.truth).last().unwrap().clone();
-    assert!(last[1].hypot(last[2]) < 0.2 && last[3] > -0.1, "{last:?}");
     let set = |g: &mut Gcs, name: &str, value: f32| {
         let mut id = [0u8; 16];
         id[..name.len()].copy_from_slice(name.as_bytes());

@@ -1,8 +1,8 @@
 //! The service's failsafes: when the FC's state goes stale, what the
 //! service does while it is and when it comes back; the braking move every
-//! hold and landing starts with; landing and crash detection.
+//! hold and landing starts with (`commander::smooth_stop`); landing and crash detection.
 //!
-//! The pure parts ([`StaleWatch`], [`LandDetector`], [`brake_move`]) are
+//! The pure parts ([`StaleWatch`], [`LandDetector`]) are
 //! unit-tested here; the `impl Service` block at the end wires them into the
 //! service with as few touches of `mod.rs` as possible.
 //!
@@ -18,9 +18,9 @@
 use mavlink::dialects::common::{MavCmd, MavSeverity, ATTITUDE_DATA, HEARTBEAT_DATA};
 use nalgebra::Vector3;
 
-use super::commander::FlightMode;
+use super::commander::{smooth_stop, FlightMode};
 use super::{fc_command, Service, FORCE_DISARM};
-use crate::planner::trajectory::{Segment, Trajectory};
+use crate::planner::trajectory::Trajectory;
 
 /// A tick later than this after the previous one means the service itself
 /// was not running (a loaded companion computer): it does not judge the FC.
@@ -233,46 +233,6 @@ pub fn tilt(roll: f64, pitch: f64) -> f64 {
     (roll.cos() * pitch.cos()).clamp(-1.0, 1.0).acos()
 }
 
-/// A move that brakes from position `p0` at velocity `v0` to rest, with a
-/// deceleration of at most `a_max` (m/s²), starting at FC time `t0`: the
-/// reference starts where the vehicle is and as fast as it goes, so the
-/// controller sees no step. One degree-7 Bernstein segment: velocity
-/// control points v0, v0, v0, v0/2, 0, 0, 0 (zero acceleration and jerk at
-/// the start, rest at the end), whose accelerations are bounded by
-/// 3·|v0|/T (convex hull), so T = 3·|v0|/a_max (at least 1 s) keeps it.
-pub fn brake_move(
-    t0: f64,
-    p0: Vector3<f64>,
-    v0: Vector3<f64>,
-    arm: f64,
-    yaw: f64,
-    a_max: f64,
-) -> Trajectory {
-    let duration = (3.0 * v0.norm() / a_max.max(1e-3)).max(1.0);
-    let control = |i: usize| {
-        let (p, v) = (p0[i], v0[i] * duration);
-        let end = p + v / 2.0;
-        vec![
-            p,
-            p + v / 7.0,
-            p + 2.0 * v / 7.0,
-            p + 3.0 * v / 7.0,
-            end,
-            end,
-            end,
-            end,
-        ]
-    };
-    Trajectory {
-        segments: vec![Segment {
-            t0,
-            duration,
-            control: [control(0), control(1), control(2), vec![arm; 8]],
-        }],
-        yaw,
-    }
-}
-
 /// The failsafe state of the service.
 #[derive(Debug, Clone, Default)]
 pub struct Failsafe {
@@ -481,7 +441,7 @@ impl Service {
             None => Vector3::new(p.x as f64, p.y as f64, p.z as f64),
         };
         let vel = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
-        Some(brake_move(
+        Some(smooth_stop(
             self.fc_time(),
             pos,
             vel,
@@ -602,31 +562,5 @@ mod tests {
         assert!(d.on_state(0.1, z, Vector3::zeros(), 1.3).tilt.is_none());
         assert!(d.on_state(0.2, z, Vector3::zeros(), 0.1).tilt.is_none());
         assert!(d.on_state(0.3, z, Vector3::zeros(), 1.1).tilt.is_some());
-    }
-
-    #[test]
-    fn brake_move_starts_at_the_state_and_stops_within_the_deceleration() {
-        let p0 = Vector3::new(1.0, 2.0, -1.5);
-        let v0 = Vector3::new(2.0, -1.0, 0.5);
-        let tr = brake_move(10.0, p0, v0, 0.12, 0.3, 2.0);
-        let t1 = tr.end_time();
-        assert!((tr.position(10.0) - p0).norm() < 1e-12);
-        let v = |t: f64| tr.eval(t, 1).fixed_rows::<3>(0).into_owned();
-        let a = |t: f64| tr.eval(t, 2).fixed_rows::<3>(0).into_owned();
-        assert!((v(10.0) - v0).norm() < 1e-9 && a(10.0).norm() < 1e-9);
-        assert!(v(t1).norm() < 1e-9 && a(t1).norm() < 1e-9);
-        let peak = (0..=200)
-            .map(|k| a(10.0 + (t1 - 10.0) * k as f64 / 200.0).norm())
-            .fold(0.0, f64::max);
-        assert!(peak <= 2.0 + 1e-9, "peak deceleration {peak}");
-        // Never turns back: the velocity stays along v0.
-        for k in 0..=50 {
-            let t = 10.0 + (t1 - 10.0) * k as f64 / 50.0;
-            assert!(v(t).dot(&v0) >= -1e-12);
-        }
-        assert!((tr.arm(12.0) - 0.12).abs() < 1e-12 && tr.yaw == 0.3);
-        // At rest: a hold of at least a second where it is.
-        let h = brake_move(0.0, p0, Vector3::zeros(), 0.12, 0.0, 2.0);
-        assert!(h.end_time() >= 1.0 && (h.position(0.5) - p0).norm() < 1e-12);
     }
 }

@@ -14,8 +14,8 @@
 
 mod access;
 pub mod commander;
-pub mod fc_forward;
 pub mod failsafe;
+pub mod fc_forward;
 pub mod flight_log;
 pub mod home;
 mod modes;
@@ -60,7 +60,7 @@ use crate::link::{
 use crate::mission::{GeoPoint, Mission, MissionItem, MissionLimits};
 use crate::planner::trajectory::Trajectory;
 use crate::planner::{self, Plan, PlanError, PlannerConfig, StartState};
-use commander::{smooth_move, smooth_move_morph, smooth_stop, FlightMode, Refusal};
+use commander::{smooth_move, smooth_move_morph, FlightMode, Refusal};
 use px4_mode::{ModeRequest, Px4Mode};
 
 /// PX4's force-disarm magic (param2 of COMPONENT_ARM_DISARM).
