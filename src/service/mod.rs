@@ -65,6 +65,8 @@ const FORCE_DISARM: f32 = 21196.0;
 const COMPANION_COMPONENT: u8 = 191;
 /// Time to settle after a move ends before the next phase starts, s.
 const SETTLE_S: f64 = 0.5;
+/// Fastest the vehicle may move when a mission start begins, m/s.
+const MAX_START_SPEED: f64 = 1.0;
 /// Inbound queue of the FC link: several seconds of its telemetry.
 const FC_QUEUE: usize = 1024;
 
@@ -1153,6 +1155,17 @@ impl Service {
             FlightMode::Standby => return Err(Refusal::NotArmed),
             FlightMode::Mission => return Err(Refusal::Already("in mission")),
             _ => {}
+        }
+        // The move to the start begins at rest where the vehicle is: begun
+        // at speed (just after a hold from mission speed) it overshoots by
+        // metres and trips FS_TRACK_ERR. Refused until the vehicle is still.
+        let speed = self.fc.position.as_ref().map_or(0.0, |(p, _)| {
+            Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64).norm()
+        });
+        if speed > MAX_START_SPEED {
+            return Err(Refusal::Other(format!(
+                "moving at {speed:.1} m/s: start the mission once stopped in hold"
+            )));
         }
         let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
         let lp = planned.plan.legs[leg];

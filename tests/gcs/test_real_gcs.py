@@ -134,7 +134,7 @@ def until(what, pred, timeout=60):
 def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tmp_path):
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action, ActionError, ActionResult
-    from mavsdk.plugins.mission_raw import MissionRaw
+    from mavsdk.plugins.mission_raw import MissionRaw, MissionRawError, MissionRawResult
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
@@ -190,9 +190,16 @@ def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tm
         obs.wait("hold", lambda: obs.mode() == "LOITER", 10)
         # Hold brakes along the reference (it used to stop the reference
         # dead under a vehicle at mission speed: the overshoot tripped the
-        # 2 m tracking failsafe and the vehicle landed). Resume once
-        # stopped: a mission start still begins its move from rest where
-        # the vehicle is, so resuming at speed would overshoot the same way.
+        # 2 m tracking failsafe and the vehicle landed). A mission start
+        # begins its move from rest where the vehicle is, so while it still
+        # brakes the start is refused (with a reason), then accepted.
+        try:
+            mr.start_mission()
+            raise AssertionError("mission start at speed was accepted")
+        except MissionRawError as e:
+            assert e.result in (MissionRawResult.DENIED, MissionRawResult.ERROR), e
+        obs.wait("the reason", lambda: any("once stopped in hold" in t for t in obs.texts), 10)
+        assert obs.mode() == "LOITER"
         until("stopped in hold", lambda: speed(tel.velocity_ned()) < 0.1, 30)
         reached = len(obs.reached)
         mr.start_mission()  # resumes at the current item
