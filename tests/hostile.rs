@@ -1704,8 +1704,8 @@ fn rss_kib() -> u64 {
         .unwrap_or(0)
 }
 
-/// A flood from 3 sockets (junk, unknown ids, refused commands, requests),
-/// bounded in count: the service still answers, nothing reached the FC, the
+/// A flood of 20,000 datagrams/s from 3 sockets for 10 s (junk, unknown
+/// ids, refused commands, requests), bounded in count: the service still answers, nothing reached the FC, the
 /// mission is intact; prints the rate and memory (docs/reliability.md).
 /// `cargo test --release --test hostile -- --ignored --nocapture flood`
 #[test]
@@ -1724,7 +1724,9 @@ fn flood() {
     let _ = g.replies_to_sentinel();
     let mission: Vec<MissionItem> = base.iter().map(item_from_int).collect();
     let rss0 = rss_kib();
-    const PER_SOCKET: usize = 200_000;
+    // 20,000 datagrams/s from 3 sockets for 10 s.
+    const RATE: f64 = 20_000.0 / 3.0;
+    const PER_SOCKET: usize = 66_667;
     let start = Instant::now();
     let senders: Vec<_> = (0..3u8)
         .map(|k| {
@@ -1759,8 +1761,16 @@ fn flood() {
                         }),
                     ),
                 ];
+                // Paced: RATE per socket (load generation, not a check).
+                let t0 = Instant::now();
                 for i in 0..PER_SOCKET {
                     let _ = s.send(&frames[i % frames.len()]);
+                    if i % 64 == 0 {
+                        let due = t0 + Duration::from_secs_f64(i as f64 / RATE);
+                        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                            std::thread::sleep(wait);
+                        }
+                    }
                 }
             })
         })
@@ -1769,7 +1779,26 @@ fn flood() {
         s.join().unwrap();
     }
     let sent_s = start.elapsed().as_secs_f64();
-    let _ = g.replies_to_sentinel();
+    // Ask until answered, as a ground station retries: while the service
+    // works through the backlog the kernel drops what does not fit its
+    // socket buffer, a request included.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    'answered: loop {
+        assert!(Instant::now() < deadline, "no answer after the flood");
+        g.sentinel();
+        let asked = Instant::now();
+        while asked.elapsed() < Duration::from_millis(500) {
+            g.pump();
+            if g.queue
+                .iter()
+                .any(|r| matches!(r, Reply::ParamValue(n, _) if n == "TKO_ALT"))
+            {
+                break 'answered;
+            }
+        }
+    }
+    let answered_s = start.elapsed().as_secs_f64();
+    g.queue.clear();
     let rss1 = rss_kib();
     rig.barrier(&mut g);
     let foreign: Vec<_> = rig
@@ -1781,8 +1810,8 @@ fn flood() {
     let now = g.download();
     assert!(now.len() == mission.len() && now.iter().zip(&mission).all(|(a, b)| same(a, b)));
     eprintln!(
-        "flood: {} datagrams from 3 sockets in {sent_s:.1} s ({:.0}/s); answered after; \
-         nothing at the FC; mission intact; RSS {} -> {} KiB",
+        "flood: {} datagrams from 3 sockets in {sent_s:.1} s ({:.0}/s); answered at \
+         {answered_s:.1} s; nothing at the FC; mission intact; RSS {} -> {} KiB",
         3 * PER_SOCKET,
         3.0 * PER_SOCKET as f64 / sent_s,
         rss0,
