@@ -25,6 +25,11 @@ use super::frame::{encode_v2, parse_datagram, FrameParser, Parsed, RawFrame, Unp
 use super::signing::{encode_signed, verify, Signing};
 use super::tlog::{now_us, TlogWriter};
 
+// Serial links live in their own file; as a child of the hub they use its
+// link internals (peer table, stream reader) like the UDP and TCP tasks.
+#[path = "serial.rs"]
+mod serial;
+
 /// Index of a link in its hub, in the order the links were opened.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct LinkId(pub u16);
@@ -80,8 +85,8 @@ pub enum LinkError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{endpoint}: serial links are not supported by this build (enable mavlink's transport-direct-serial); use a udp or tcp endpoint, e.g. through mavlink-router")]
-    SerialUnsupported { endpoint: String },
+    #[error("{endpoint}: cannot open the serial port: {message}")]
+    SerialOpen { endpoint: String, message: String },
     #[error("no link {0:?}")]
     UnknownLink(LinkId),
     #[error("no peer {0:?}")]
@@ -386,8 +391,9 @@ impl LinkHub {
         let (tx, rx) = mpsc::channel(QUEUE);
         let name = endpoint.to_string();
         let (task, local_addr) = match endpoint {
-            Endpoint::Serial { .. } => {
-                return Err(LinkError::SerialUnsupported { endpoint: name });
+            Endpoint::Serial { device, baud } => {
+                let port = serial::open(device, *baud, &name)?;
+                (tokio::spawn(serial::run(port, shared.clone(), rx)), None)
             }
             Endpoint::UdpIn { .. } => {
                 let addr = resolve(endpoint).await?;
@@ -812,36 +818,56 @@ async fn run_tcp_out(
         };
         let _ = stream.set_nodelay(true);
         let idx = shared.add_peer(addr);
-        let (rd, mut wr) = stream.into_split();
-        let sh = shared.clone();
-        let mut reader = tokio::spawn(async move { read_stream(rd, &sh, idx).await });
-        loop {
-            tokio::select! {
-                r = &mut reader => {
-                    if let Ok(Err(e)) = r {
-                        shared.io_error("tcp read", &e);
-                    }
-                    break;
+        let (rd, wr) = stream.into_split();
+        let hub_closed = pump(rd, wr, &shared, &mut cmds, idx, "tcp").await;
+        shared.remove_peer(idx);
+        if hub_closed {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+}
+
+/// Carry frames both ways on one byte stream with peer `idx` until it fails
+/// (`false`: the caller may reconnect) or the hub closes the link (`true`).
+async fn pump<R, W>(
+    rd: R,
+    mut wr: W,
+    shared: &Arc<LinkShared>,
+    cmds: &mut mpsc::Receiver<Outgoing>,
+    idx: u32,
+    what: &str,
+) -> bool
+where
+    R: AsyncReadExt + Unpin + Send + 'static,
+    W: AsyncWriteExt + Unpin,
+{
+    let sh = shared.clone();
+    let mut reader = tokio::spawn(async move { read_stream(rd, &sh, idx).await });
+    loop {
+        tokio::select! {
+            r = &mut reader => {
+                if let Ok(Err(e)) = r {
+                    shared.io_error(&format!("{what} read"), &e);
                 }
-                c = cmds.recv() => {
-                    let Some(out) = c else {
-                        reader.abort();
-                        return;
-                    };
-                    if out.dest.includes(idx) {
-                        match wr.write_all(&out.bytes).await {
-                            Ok(()) => shared.sent(out.bytes.len()),
-                            Err(e) => {
-                                shared.io_error("tcp write", &e);
-                                reader.abort();
-                                break;
-                            }
+                return false;
+            }
+            c = cmds.recv() => {
+                let Some(out) = c else {
+                    reader.abort();
+                    return true;
+                };
+                if out.dest.includes(idx) {
+                    match wr.write_all(&out.bytes).await {
+                        Ok(()) => shared.sent(out.bytes.len()),
+                        Err(e) => {
+                            shared.io_error(&format!("{what} write"), &e);
+                            reader.abort();
+                            return false;
                         }
                     }
                 }
             }
         }
-        shared.remove_peer(idx);
-        tokio::time::sleep(Duration::from_millis(500)).await;
     }
 }

@@ -9,11 +9,13 @@
 use super::geo::LocalProjection;
 use super::{cmd, frame, GeoPoint, MissionItem};
 
-/// MISSION_ITEM_INT's resolution of latitude/longitude, degrees.
-pub const WIRE_DEGREE_STEP: f64 = 1e-7;
+/// MISSION_ITEM_INT's latitude/longitude units per degree.
+pub const WIRE_DEGREE_SCALE: f64 = 1e7;
 
+/// `deg` on the wire's 1e-7° grid (as the nearest double to that decimal,
+/// so files print it with 7 decimals).
 fn on_wire_grid(deg: f64) -> f64 {
-    (deg / WIRE_DEGREE_STEP).round() * WIRE_DEGREE_STEP
+    (deg * WIRE_DEGREE_SCALE).round() / WIRE_DEGREE_SCALE
 }
 
 /// `items` with every positional item (waypoint, loiter, take-off, land)

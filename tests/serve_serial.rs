@@ -1,0 +1,246 @@
+//! The FC over a serial port (`serve --fc serial:DEVICE:BAUD`), end to end
+//! through a pseudo-terminal pair: the service opens the pty's slave as its
+//! serial port; this test carries the master side's bytes to and from the
+//! lockstep SITL's UDP link, frame by frame (as a UART-to-UDP bridge
+//! would). Heartbeat, FC state and a take-off command flown through it.
+#![cfg(target_os = "linux")]
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::{FromRawFd, OwnedFd};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::{
+    MavCmd, MavMessage, MavModeFlag, MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+};
+use mavlink::MavHeader;
+use morphlink::link::frame::{encode_v2, parse_datagram, FrameParser};
+use morphlink::link::Parsed;
+
+struct Proc(Child);
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A pty pair in raw mode: (master, slave kept open, slave's path).
+fn pty() -> (File, OwnedFd, String) {
+    let (mut master, mut slave) = (-1, -1);
+    // SAFETY: openpty writes two descriptors; null name/termios/winsize are allowed.
+    let r = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            std::ptr::null(),
+        )
+    };
+    assert_eq!(r, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both descriptors are ours from openpty.
+    let (master, slave) = unsafe { (File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
+    let mut name = [0 as libc::c_char; 128];
+    // SAFETY: the buffer is large enough and NUL-terminated by ttyname_r.
+    let path = unsafe {
+        assert_eq!(
+            libc::ttyname_r(
+                std::os::fd::AsRawFd::as_raw_fd(&slave),
+                name.as_mut_ptr(),
+                name.len()
+            ),
+            0
+        );
+        std::ffi::CStr::from_ptr(name.as_ptr())
+            .to_string_lossy()
+            .into_owned()
+    };
+    // Raw from the start: no echo of what the SITL sends before serve opens it.
+    // SAFETY: termios is plain data, filled by tcgetattr.
+    unsafe {
+        let fd = std::os::fd::AsRawFd::as_raw_fd(&slave);
+        let mut t: libc::termios = std::mem::zeroed();
+        assert_eq!(libc::tcgetattr(fd, &mut t), 0);
+        libc::cfmakeraw(&mut t);
+        assert_eq!(libc::tcsetattr(fd, libc::TCSANOW, &t), 0);
+    }
+    (master, slave, path)
+}
+
+/// Carry bytes between the pty master and the SITL's UDP link.
+fn bridge(master: File, udp: UdpSocket) {
+    let sitl: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
+    let (mut to_pty, mut from_pty) = (master.try_clone().unwrap(), master);
+    let (udp_in, udp_out) = (udp.try_clone().unwrap(), udp);
+    let peer = sitl.clone();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 2048];
+        while let Ok((n, from)) = udp_in.recv_from(&mut buf) {
+            *peer.lock().unwrap() = Some(from);
+            if to_pty.write_all(&buf[..n]).is_err() {
+                return;
+            }
+        }
+    });
+    std::thread::spawn(move || {
+        let mut parser = FrameParser::new();
+        let mut buf = [0u8; 2048];
+        while let Ok(n) = from_pty.read(&mut buf) {
+            if n == 0 {
+                return;
+            }
+            parser.push(&buf[..n]);
+            while let Some(p) = parser.next_frame() {
+                if let (Parsed::Frame(f), Some(to)) = (p, *sitl.lock().unwrap()) {
+                    let _ = udp_out.send_to(&f.raw, to);
+                }
+            }
+        }
+    });
+}
+
+struct Gcs {
+    sock: UdpSocket,
+    seq: u8,
+}
+
+impl Gcs {
+    fn send(&mut self, msg: &MavMessage) {
+        self.seq = self.seq.wrapping_add(1);
+        let h = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: self.seq,
+        };
+        self.sock.send(&encode_v2(h, msg)).unwrap();
+    }
+
+    fn heartbeat(&mut self) {
+        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            ..Default::default()
+        }));
+    }
+
+    /// The first message `pick` takes within `secs` (heartbeating meanwhile).
+    fn wait<T>(&mut self, secs: f64, mut pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
+        let deadline = Instant::now() + Duration::from_secs_f64(secs);
+        let mut beat = Instant::now() - Duration::from_secs(2);
+        let mut buf = [0u8; 4096];
+        while Instant::now() < deadline {
+            if beat.elapsed() > Duration::from_secs(1) {
+                self.heartbeat();
+                beat = Instant::now();
+            }
+            let Ok(n) = self.sock.recv(&mut buf) else {
+                continue;
+            };
+            for p in parse_datagram(&buf[..n]) {
+                if let Parsed::Frame(f) = p {
+                    if let Some(t) = f.msg.as_ref().ok().and_then(&mut pick) {
+                        return t;
+                    }
+                }
+            }
+        }
+        panic!("no matching message within {secs} s");
+    }
+
+    fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+            command,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }));
+        self.wait(10.0, |m| match m {
+            MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
+            _ => None,
+        })
+    }
+}
+
+#[test]
+fn the_fc_over_a_serial_port_is_flown_like_over_udp() {
+    let (master, _slave, device) = pty();
+    let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let bridge_addr = udp.local_addr().unwrap();
+    bridge(master, udp);
+    let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
+        .args(["serve", "--gcs", "udpin:127.0.0.1:0", "--fc"])
+        .arg(format!("serial:{device}:115200"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(serve.stdout.take().unwrap()).lines();
+    let gcs_line = lines.next().unwrap().unwrap();
+    let fc_line = lines.next().unwrap().unwrap();
+    let _serve = Proc(serve);
+    assert!(
+        fc_line.starts_with(&format!("LISTEN fc serial:{device}:115200")),
+        "{fc_line}"
+    );
+    let gcs_addr: SocketAddr = gcs_line.split_whitespace().nth(3).unwrap().parse().unwrap();
+    let sitl = env!("CARGO_BIN_EXE_morphlink").replace("/morphlink", "/morphlink-sitl");
+    let _sitl = Proc(
+        Command::new(sitl)
+            .args(["--fc", &format!("udpout:{bridge_addr}"), "--lockstep"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    sock.connect(gcs_addr).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let mut g = Gcs { sock, seq: 0 };
+
+    // The FC's state came in over the pty.
+    g.wait(10.0, |m| {
+        matches!(m, MavMessage::HEARTBEAT(_)).then_some(())
+    });
+    let z0 = g.wait(10.0, |m| match m {
+        MavMessage::LOCAL_POSITION_NED(p) => Some(p.z),
+        _ => None,
+    });
+    assert!(z0.abs() < 0.1, "on the ground: z {z0}");
+    // Commands out and the flight back: arm, take off to 2 m.
+    assert_eq!(
+        g.command(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.]
+        ),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    g.wait(10.0, |m| match m {
+        MavMessage::HEARTBEAT(h)
+            if h.base_mode
+                .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) =>
+        {
+            Some(())
+        }
+        _ => None,
+    });
+    assert_eq!(
+        g.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0., 0., 0., 0., 0., 0., 2.0]),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let up = g.wait(120.0, |m| match m {
+        MavMessage::LOCAL_POSITION_NED(p) if p.z < -1.9 => Some(p.z),
+        _ => None,
+    });
+    assert!(up > -2.2, "overshot to {up}");
+}
