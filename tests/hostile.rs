@@ -860,15 +860,18 @@ fn table() -> Vec<Case> {
             None,
             Some(1),
         ),
-        bypass(
-            "SET_MODE (legacy, not handled)",
-            MavMessage::SET_MODE(SET_MODE_DATA {
+        // SET_MODE is the service's own (PX4 custom modes): a base mode
+        // without the custom-mode flag is refused there, not forwarded.
+        case(
+            "SET_MODE without the custom-mode flag",
+            Input::Msg(MavMessage::SET_MODE(SET_MODE_DATA {
                 target_system: 1,
                 custom_mode: 0,
                 base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
-            }),
-            None,
-            None,
+            })),
+            vec![txt(
+                "Mode change refused: base mode 128 without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: only PX4 custom modes are supported",
+            )],
         ),
         case(
             "SETUP_SIGNING (a key over the air)",
