@@ -1,12 +1,16 @@
-//! Planner benchmarks (issue 2 §6): the paper scenario with its fixed 2 s
-//! legs and with automatic timing, scaling in the number of legs, and the
-//! equality-only baseline. Each iteration is a whole `plan` call: build the
-//! QP, solve ("solve, check, add"), build the trajectory and verify it on
-//! the 1 ms grid.
+//! Planner benchmarks (issue 2 §6, issue 13): the paper scenario with its
+//! fixed 2 s legs and with automatic timing (fast, and the reference
+//! search), `long_corridors.plan`, scaling in the number of legs with fixed
+//! and automatic timing, a mid-flight re-plan, and the equality-only
+//! baseline. Each iteration is a whole `plan` call: build the QP, solve
+//! ("solve, check, add"), build the trajectory and verify it on the 1 ms
+//! grid. Each automatic-timing row prints the duration flown next to the
+//! reference search's, from the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use morphlink::cmd::plan::{load_mission, plan_mission};
 use morphlink::mission::{Corridor, Leg};
-use morphlink::planner::{plan, PlannerConfig, StartState};
+use morphlink::planner::{plan, PlannerConfig, StartState, TimingMethod};
 use morphlink::vehicle::Vehicle;
 use nalgebra::Vector3;
 use std::hint::black_box;
@@ -47,9 +51,14 @@ fn paper_legs(duration: Option<f64>) -> Vec<Leg> {
     .collect()
 }
 
-/// A zig-zag of `n` legs of 2–4 m, 2.5 s each; a 0.25 m corridor on every
-/// fifth leg when `corridors`.
+/// A zig-zag of `n` legs of 2–4 m, 2.5 s each (or left to the automatic
+/// timing with `duration` `None`); a 0.25 m corridor on every fifth leg
+/// when `corridors`.
 fn long_mission(n: usize, corridors: bool) -> Vec<Leg> {
+    zigzag(n, corridors, Some(2.5))
+}
+
+fn zigzag(n: usize, corridors: bool, duration: Option<f64>) -> Vec<Leg> {
     (0..n)
         .map(|k| {
             let k_f = k as f64;
@@ -63,7 +72,7 @@ fn long_mission(n: usize, corridors: bool) -> Vec<Leg> {
                 physical_half_width: 0.3,
                 samples: 0,
             });
-            leg(k as u16 + 1, to, Some(2.5), c)
+            leg(k as u16 + 1, to, duration, c)
         })
         .collect()
 }
@@ -88,13 +97,60 @@ fn benches(c: &mut Criterion) {
         b.iter(|| plan(&v, &start, black_box(&legs2), &paper_default).unwrap())
     });
 
+    let fast = PlannerConfig::default();
+    let search = PlannerConfig {
+        timing: TimingMethod::Search,
+        ..PlannerConfig::default()
+    };
     let mut g = c.benchmark_group("paper_automatic_timing");
     g.sample_size(10);
     let auto = paper_legs(None);
-    let cfg = PlannerConfig::default();
-    g.bench_function("degree11", |b| {
-        b.iter(|| plan(&v, &start, black_box(&auto), &cfg).unwrap())
+    flown("paper", &v, &start, &auto, true);
+    g.bench_function("fast", |b| {
+        b.iter(|| plan(&v, &start, black_box(&auto), &fast).unwrap())
     });
+    g.bench_function("search", |b| {
+        b.iter(|| plan(&v, &start, black_box(&auto), &search).unwrap())
+    });
+    g.finish();
+
+    // The mission file, as `morphlink plan` and the service read it (the
+    // search takes seconds here: run once for its duration, not benched).
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/long_corridors.plan");
+    let lc = load_mission(std::path::Path::new(path), &v).unwrap();
+    let lc_start = StartState::hover(lc.start, v.arm.nominal);
+    flown("long_corridors", &v, &lc_start, &lc.legs, true);
+    let mut g = c.benchmark_group("long_corridors_automatic_timing");
+    g.sample_size(10);
+    g.bench_function("fast", |b| {
+        b.iter(|| plan_mission(&v, black_box(&lc), &fast).unwrap())
+    });
+    g.finish();
+
+    // Mid-flight re-plan: the service plans an upload in flight from the
+    // reference state at the take-over time (`service::replan`), here 4 s
+    // into the paper plan, flying its legs from the one under way.
+    let first = plan(&v, &start, &auto, &fast).unwrap();
+    let at = 4.0;
+    let k = first.legs.iter().position(|l| l.t_end > at).unwrap();
+    let moving = morphlink::service::replan::state_at(&first.trajectory, at);
+    let rest = auto[k..].to_vec();
+    flown("re-plan at 4 s", &v, &moving, &rest, true);
+    c.bench_function("replan_paper_in_flight_fast", |b| {
+        b.iter(|| plan(&v, &moving, black_box(&rest), &fast).unwrap())
+    });
+
+    let s0 = StartState::hover(Vector3::new(0.0, 0.0, -3.0), 0.18);
+    let mut g = c.benchmark_group("automatic_timing_corridors_on_a_fifth");
+    g.sample_size(10);
+    for n in [50, 100, 200] {
+        let legs = zigzag(n, true, None);
+        // The reference search needs minutes from 100 legs on.
+        flown(&format!("{n} legs"), &v, &s0, &legs, n <= 50);
+        g.bench_with_input(BenchmarkId::from_parameter(n), &legs, |b, legs| {
+            b.iter(|| plan(&v, &s0, black_box(legs), &fast).unwrap())
+        });
+    }
     g.finish();
 
     let s0 = StartState::hover(Vector3::new(0.0, 0.0, -3.0), 0.18);
@@ -121,6 +177,31 @@ fn benches(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+/// Print the duration the fast timing flies (and the reference search's,
+/// with `search`), and how long each took, once.
+fn flown(name: &str, v: &Vehicle, start: &StartState, legs: &[Leg], search: bool) {
+    let run = |timing| {
+        let cfg = PlannerConfig {
+            timing,
+            ..PlannerConfig::default()
+        };
+        let t0 = std::time::Instant::now();
+        let p = plan(v, start, legs, &cfg).unwrap();
+        (p.duration(), p.stats.qp_solves, t0.elapsed().as_secs_f64())
+    };
+    let (d, solves, wall) = run(TimingMethod::Fast);
+    let reference = if search {
+        let (ds, ss, ws) = run(TimingMethod::Search);
+        format!(
+            "search {ds:.3} s ({ss} solves, {ws:.2} s wall), fast/search {:.4}",
+            d / ds
+        )
+    } else {
+        "search not run (too slow at this size)".into()
+    };
+    println!("flown, {name}: fast {d:.3} s ({solves} solves, {wall:.3} s wall); {reference}");
 }
 
 criterion_group!(planner, benches);

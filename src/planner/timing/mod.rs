@@ -3,8 +3,8 @@
 //!
 //! Two methods share the trapezoid estimate they start from and the final
 //! confirmation on the configured grid:
-//! - [`fast`] (the default): a few solves, each leg's duration scaled by
-//!   how far its own tightest limit is from binding;
+//! - [`fast`] (the default): every leg line-searches its own duration in
+//!   the same trials, each trial starting from the previous one's rows;
 //! - [`search`] (`--timing search`): the reference search over ~50 trial
 //!   timings, kept to compare against.
 //!
@@ -26,8 +26,8 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
-    /// Per-leg scaling against each leg's tightest limit: a handful of QP
-    /// solves (milliseconds for the paper mission).
+    /// Every leg line-searches its duration in the same trials (~20
+    /// trials, ~120 QP solves on the paper mission).
     #[default]
     Fast,
     /// The reference search: ~50 trial timings, hundreds of QP solves.
