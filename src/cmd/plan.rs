@@ -49,7 +49,7 @@ pub struct PlanArgs {
     pub mu_l: Option<f64>,
     /// How durations the mission leaves open are chosen: `fast` (a few
     /// trial solves) or `search` (the slow reference search, to compare).
-    #[arg(long, default_value_t = TimingMethod::Fast)]
+    #[arg(long, default_value_t = TimingMethod::Search)]
     pub timing: TimingMethod,
 }
 

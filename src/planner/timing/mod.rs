@@ -26,11 +26,14 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
-    /// Every leg line-searches its duration in the same trials (~20
-    /// trials, ~120 QP solves on the paper mission).
-    #[default]
+    /// Every leg shrinks at once, each by its own step, sharing trial
+    /// solves: 2–5× fewer QP solves than the search, but not faster on the
+    /// paper mission and up to 8 % longer flights on the shipped files
+    /// (docs/benchmarks.md, Planner), so it is not the default yet.
     Fast,
-    /// The reference search: ~50 trial timings, hundreds of QP solves.
+    /// The reference search: ~50 trial timings, hundreds of QP solves; the
+    /// shortest flights found so far.
+    #[default]
     Search,
 }
 
