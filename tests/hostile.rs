@@ -958,11 +958,13 @@ fn table() -> Vec<Case> {
             p1(inf),
             "param1 (arm): inf (not finite)",
         ),
+        // NaN force is "unset" (MAVSDK sends NaN for what it leaves out):
+        // a plain disarm. An infinity is no number at all.
         cmd_case(
-            "DISARM with force NaN",
+            "DISARM with force +inf",
             MAV_CMD_COMPONENT_ARM_DISARM,
-            p12(0.0, nan),
-            "param2 (force): NaN",
+            p12(0.0, inf),
+            "param2 (force): inf (not finite)",
         ),
         cmd_case(
             "take-off to 1e6 m",

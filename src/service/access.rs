@@ -158,7 +158,12 @@ impl Service {
         let tko_max = self.param("TKO_ALT_MAX");
         match command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                vec![(0, "arm", OneOf(&[0.0, 1.0])), (1, "force", Finite)]
+                // Force: 21196 forces; anything else, NaN included (MAVSDK sends
+                // NaN for parameters it leaves unset), does not.
+                vec![
+                    (0, "arm", OneOf(&[0.0, 1.0])),
+                    (1, "force", UnsetOr(f32::MIN, f32::MAX)),
+                ]
             }
             // NaN or 0: TKO_ALT.
             MavCmd::MAV_CMD_NAV_TAKEOFF => vec![(6, "altitude", UnsetOr(0.0, tko_max))],
