@@ -213,6 +213,29 @@ fn plan_reader_refuses_what_is_not_a_plan() {
     assert_eq!((e.item, e.mav_result()), (Some(0), 11));
 }
 
+/// The fuzzer's finding (fuzz/findings/): a `.plan` read without a home
+/// writes back with the default one (QGC requires `plannedHomePosition`),
+/// so it reads again one item longer, the home first and the rest as read.
+#[test]
+fn a_plan_without_home_writes_back_with_the_default_home_and_the_same_items() {
+    let text = include_str!("../../fuzz/findings/mission_files-plan-roundtrip-5-to-6-items.plan");
+    let items = parse_plan(text).unwrap();
+    assert_eq!(items.len(), 5);
+    assert!(!is_home_item(&items[0]));
+    let again = parse_plan(&write_plan(&items)).unwrap();
+    assert_eq!(again.len(), 6);
+    assert!(is_home_item(&again[0]));
+    let home = &again[0];
+    let d = GeoPoint::DEFAULT_HOME;
+    assert_eq!((home.x, home.y, home.z), (d.lat, d.lon, d.alt));
+    for (a, b) in items.iter().zip(&again[1..]) {
+        assert_eq!(
+            (a.command, a.frame, a.x, a.y, a.z),
+            (b.command, b.frame, b.x, b.y, b.z)
+        );
+    }
+}
+
 #[test]
 fn plan_without_planned_home_has_no_home_item() {
     let t = r#"{"fileType":"Plan","mission":{"items":[{"type":"SimpleItem","command":22,"frame":3,"autoContinue":true,"params":[0,0,0,null,0,0,5]}]}}"#;
