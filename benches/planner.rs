@@ -21,14 +21,9 @@ fn ned(x: f64, y: f64, z: f64) -> Vector3<f64> {
 
 fn leg(item: u16, to: Vector3<f64>, duration: Option<f64>, corridor: Option<Corridor>) -> Leg {
     Leg {
-        item,
-        to,
-        hold: 0.0,
-        yaw: None,
         corridor,
         duration,
-        arm_at_end: None,
-        speed: None,
+        ..Leg::straight(item, to, None)
     }
 }
 

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, Message};
+use morphlink::gcs::command::command_long;
 use morphlink::gcs::mission_protocol::item_from_int;
 use morphlink::link::frame::{crc_extra, encode_v2, encode_v2_raw, parse_datagram};
 use morphlink::link::{Endpoint, Parsed};
@@ -532,19 +533,7 @@ impl Gcs {
 // ---- inputs ----------------------------------------------------------------
 
 fn long(command: MavCmd, p: [f32; 7], ts: u8, tc: u8) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command,
-        target_system: ts,
-        target_component: tc,
-        confirmation: 0,
-    })
+    command_long(command, p, (ts, tc), 0)
 }
 
 fn p1(v: f32) -> [f32; 7] {

@@ -36,14 +36,8 @@ const CORRIDOR_LEG: usize = 2;
 
 fn leg(item: u16, to: Vector3<f64>, duration: Option<f64>) -> Leg {
     Leg {
-        item,
-        to,
-        hold: 0.0,
-        yaw: None,
-        corridor: None,
         duration,
-        arm_at_end: None,
-        speed: None,
+        ..Leg::straight(item, to, None)
     }
 }
 

@@ -15,6 +15,7 @@ use mavlink::dialects::common::{
     MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
 };
 use mavlink::MavHeader;
+use morphlink::gcs::command::command_long;
 use morphlink::gcs::mission_protocol::{item_from_int, item_to_int};
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
@@ -199,19 +200,7 @@ impl Gcs {
     /// A command's result and the STATUSTEXTs before its ACK (a refusal
     /// says why there).
     fn command_texts(&mut self, command: MavCmd, p: [f32; 7]) -> (MavResult, Vec<String>) {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }));
+        self.send(&command_long(command, p, (1, 1), 0));
         let mut texts = Vec::new();
         let result = self.wait(5.0, |m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),

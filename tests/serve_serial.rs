@@ -14,9 +14,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{
-    MavCmd, MavMessage, MavModeFlag, MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    MavCmd, MavMessage, MavModeFlag, MavResult, MavType, HEARTBEAT_DATA,
 };
 use mavlink::MavHeader;
+use morphlink::gcs::command::command_long;
 use morphlink::link::frame::{encode_v2, parse_datagram, FrameParser};
 use morphlink::link::Parsed;
 
@@ -151,19 +152,7 @@ impl Gcs {
     }
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }));
+        self.send(&command_long(command, p, (1, 1), 0));
         self.wait(10.0, |m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
             _ => None,

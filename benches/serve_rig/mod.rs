@@ -23,6 +23,7 @@ use mavlink::dialects::common::{
     PARAM_REQUEST_READ_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA,
 };
 use mavlink::MavHeader;
+use morphlink::gcs::command::command_long;
 use morphlink::gcs::mission_protocol::item_to_int;
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
@@ -368,19 +369,7 @@ impl Gcs {
     }
 
     pub fn command(&mut self, command: MavCmd, p: [f32; 7]) -> Option<MavResult> {
-        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }));
+        self.send(&command_long(command, p, (1, 1), 0));
         self.wait(5.0, |m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
             _ => None,

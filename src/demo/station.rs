@@ -10,13 +10,14 @@ use std::time::Duration;
 
 use mavlink::dialects::common::{
     MavAutopilot, MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavResult,
-    MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
+    MavState, MavType, HEARTBEAT_DATA, MISSION_COUNT_DATA,
 };
 use mavlink::MavHeader;
 use thiserror::Error;
 use tokio::sync::mpsc;
 use tokio::time::{timeout_at, Instant};
 
+use crate::gcs::command::command_long;
 use crate::gcs::mission_protocol::item_to_int;
 use crate::link::{Endpoint, LinkError, LinkEvent, LinkHub, LinkId, Target};
 use crate::mission::MissionItem;
@@ -324,20 +325,7 @@ impl Station {
         let first_text = self.notices.len();
         for attempt in 0..=RETRIES {
             self.confirmation = attempt as u8;
-            let [param1, param2, param3, param4, param5, param6, param7] = params;
-            self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1,
-                param2,
-                param3,
-                param4,
-                param5,
-                param6,
-                param7,
-                command,
-                target_system: VEHICLE.0,
-                target_component: VEHICLE.1,
-                confirmation: self.confirmation,
-            }))?;
+            self.send(&command_long(command, params, VEHICLE, self.confirmation))?;
             let got = self
                 .wait_for("COMMAND_ACK", RETRY, watch, |m| match m {
                     MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),

@@ -20,7 +20,9 @@
 use std::collections::HashMap;
 use std::time::Duration;
 
-use mavlink::dialects::common::{COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA};
+use mavlink::dialects::common::{
+    MavCmd, MavMessage, COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA,
+};
 use mavlink::MavHeader;
 
 use super::Remote;
@@ -75,6 +77,31 @@ pub fn raw_command_ack(header: MavHeader, command: u16, result: u8, to: Remote) 
 /// within this long of the original is the same datagram again, not a new
 /// request.
 pub const DUPLICATE_WINDOW: Duration = Duration::from_secs(2);
+
+/// A COMMAND_LONG with its seven parameters (param1 = `p[0]` …) to
+/// `target` (system, component): the one builder the service, the demo's
+/// ground station, the tests and the benches share.
+pub fn command_long(
+    command: MavCmd,
+    p: [f32; 7],
+    target: (u8, u8),
+    confirmation: u8,
+) -> MavMessage {
+    let [param1, param2, param3, param4, param5, param6, param7] = p;
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1,
+        param2,
+        param3,
+        param4,
+        param5,
+        param6,
+        param7,
+        command,
+        target_system: target.0,
+        target_component: target.1,
+        confirmation,
+    })
+}
 
 /// What a command parameter may hold.
 #[derive(Debug, Clone, Copy, PartialEq)]

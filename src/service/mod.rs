@@ -35,8 +35,8 @@ use mavlink::dialects::common::{
     AttitudeTargetTypemask, MavAutopilot, MavCmd, MavFrame, MavLandedState, MavMessage,
     MavMissionResult, MavModeFlag, MavProtocolCapability, MavResult, MavSeverity, MavState,
     MavType, MavVtolState, PositionTargetTypemask, ATTITUDE_DATA, AUTOPILOT_VERSION_DATA,
-    COMMAND_ACK_DATA, COMMAND_LONG_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
-    HOME_POSITION_DATA, LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
+    COMMAND_ACK_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA, HOME_POSITION_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_ITEM_REACHED_DATA, NAMED_VALUE_FLOAT_DATA,
     POSITION_TARGET_LOCAL_NED_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
 };
 use mavlink::MavHeader;
@@ -1990,15 +1990,7 @@ impl Service {
 }
 
 fn fc_command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p1,
-        param2: p2,
-        command,
-        target_system: 1,
-        target_component: 1,
-        confirmation: 0,
-        ..Default::default()
-    })
+    crate::gcs::command::command_long(command, [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0], (1, 1), 0)
 }
 
 /// Validate an upload and plan it: `Ok` is the mission to hold, `Err` the

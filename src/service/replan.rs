@@ -192,16 +192,7 @@ mod tests {
             start.vel.norm() > 0.3 && start.jerk.norm() > 0.01,
             "{start:?}"
         );
-        let leg = |item, to| Leg {
-            item,
-            to,
-            hold: 0.0,
-            yaw: None,
-            corridor: None,
-            duration: None,
-            arm_at_end: None,
-            speed: None,
-        };
+        let leg = |item, to| Leg::straight(item, to, None);
         let legs = [
             leg(1, Vector3::new(4.0, 3.0, -2.5)),
             leg(2, Vector3::new(1.0, 1.0, -1.5)),
