@@ -11,14 +11,15 @@ use mavlink::dialects::common::{
     MavCmd, MavMessage, MavMissionResult, MavMissionType, MavResult, MavSeverity, COMMAND_ACK_DATA,
     MISSION_ACK_DATA,
 };
-use mavlink::{MavHeader, Message};
+use mavlink::Message;
 
+use super::commands::Cmd;
 use super::params::LIST_SLOTS;
 use super::route::{list_param, route, Inbound, RefusalNotices, Refused, Route, RoutePolicy};
-use super::{Cmd, Service};
-use crate::gcs::command::{check_params, raw_command_ack, ParamRule, RawCommand};
+use super::{Core, Effect};
+use crate::gcs::command::{check_params, ParamRule, RawCommand};
 use crate::gcs::{status_text, Remote};
-use crate::link::{LinkEvent, PeerPolicy, Target};
+use crate::link::{LinkEvent, PeerPolicy};
 
 /// MAV_RESULT_DENIED on the wire.
 const RESULT_DENIED: u8 = 4;
@@ -38,7 +39,7 @@ pub struct Access {
     pub notices: RefusalNotices,
 }
 
-impl Service {
+impl Core {
     /// Whether the service's own handlers should see `ev`; otherwise it was
     /// forwarded to the FC, refused or dropped here.
     pub(super) fn admit(&mut self, ev: &LinkEvent) -> bool {
@@ -46,7 +47,7 @@ impl Service {
         match route(&self.access.policy, &inbound) {
             Route::Service => true,
             Route::Forward => {
-                let _ = self.hub.send_raw(Target::Link(self.fc_link), &ev.raw);
+                self.out.push(Effect::ForwardToFc(ev.raw.clone()));
                 false
             }
             Route::Refuse(r) => {
@@ -75,7 +76,6 @@ impl Service {
     /// the sender why (at most once a second per sender and message).
     fn refuse(&mut self, ev: &LinkEvent, inbound: &Inbound, why: Refused) {
         let from = Remote::of(ev);
-        let to = Target::Peer(ev.peer);
         let mission_ack = |mission_type: MavMissionType| {
             MavMessage::MISSION_ACK(MISSION_ACK_DATA {
                 target_system: from.system_id,
@@ -101,19 +101,18 @@ impl Service {
                 .and_then(|i| self.params.param_value(i)),
             Err(raw) => {
                 if let Some(c) = RawCommand::of(raw) {
-                    let hdr = MavHeader {
-                        sequence: self.hub.next_sequence(ev.link).unwrap_or(0),
-                        ..self.header()
-                    };
-                    let frame = raw_command_ack(hdr, c.command, RESULT_DENIED, from);
-                    let _ = self.hub.send_raw(to, &frame);
+                    self.out.push(Effect::RawCommandAck {
+                        to: from,
+                        command: c.command,
+                        result: RESULT_DENIED,
+                    });
                 }
                 None
             }
             _ => None,
         };
         if let Some(m) = answer {
-            let _ = self.hub.send(to, self.header(), &m);
+            self.send_peer(ev.peer, m);
         }
         let name = match &ev.msg {
             Ok(m) => m.message_name().to_string(),
@@ -138,7 +137,7 @@ impl Service {
         tracing::warn!(sender = from.system_id, "{text}");
         self.text_id = self.text_id.wrapping_add(1).max(1);
         for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
-            let _ = self.hub.send(Target::Peer(ev.peer), self.header(), &m);
+            self.send_peer(ev.peer, m);
         }
     }
 
@@ -233,7 +232,7 @@ impl Service {
 
     /// Apply the access parameters (at start and when one changes).
     pub(super) fn apply_access_params(&mut self) {
-        let list = |svc: &Service, prefix: &str, max: f32| {
+        let list = |svc: &Core, prefix: &str, max: f32| {
             let v: Vec<f32> = (1..=LIST_SLOTS)
                 .map(|i| svc.param(&format!("{prefix}{i}")))
                 .collect();
@@ -247,10 +246,10 @@ impl Service {
                 .collect(),
             pass_through: list(self, "FWD_MSG_ID_", 16_777_215.0),
         };
-        self.hub.set_peer_policy(PeerPolicy {
+        self.out.push(Effect::PeerPolicy(PeerPolicy {
             timeout: Duration::from_secs_f32(self.param("LNK_PEER_TMO")),
             max: self.param("LNK_PEER_MAX") as usize,
-        });
+        }));
         self.mp.set_max_items(self.param("MIS_MAX_ITEMS") as u16);
     }
 }

@@ -1,8 +1,14 @@
-//! The commander: the flight modes and which transitions are allowed.
-//! Pure state (no I/O): the service asks it, then acts.
+//! The commander: the flight modes, the moves between them (take-off,
+//! landing, return, the braking hold) and every transition, performed on
+//! the core's state.
 
+use std::sync::Arc;
+
+use mavlink::dialects::common::{MavCmd, MavSeverity};
 use nalgebra::Vector3;
 
+use super::{fc_command, After, Core, Reference, FORCE_DISARM, SETTLE_S};
+use crate::control::Estimate;
 use crate::planner::trajectory::{Segment, Trajectory};
 
 /// Flight modes; the number is the flight log's `mode` column. Ground
@@ -141,6 +147,201 @@ pub fn smooth_stop(
             control: [dim(0), dim(1), dim(2), vec![arm; 8]],
         }],
         yaw,
+    }
+}
+
+/// The transitions: each command or event that changes the mode, and the
+/// end of each move (what follows it, `After`).
+impl Core {
+    pub(super) fn arm(&mut self) -> Result<(), Refusal> {
+        if self.mode.armed() {
+            return Ok(());
+        }
+        if !self.fc_fresh() {
+            return Err(Refusal::NoFcState);
+        }
+        self.build_controller()
+            .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
+        self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
+        self.fs_armed();
+        self.mode = FlightMode::Armed;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Armed");
+        Ok(())
+    }
+
+    pub(super) fn disarm(&mut self, force: bool) -> Result<(), Refusal> {
+        // On the ground a disarm always works, whatever the mode says, and
+        // is forced: the FC's own land detector may not agree yet (a hover
+        // a centimetre up).
+        let on_ground = self.mode.flying() && self.fs.land.on_ground();
+        if self.mode.flying() && !force && !on_ground {
+            return Err(Refusal::InFlight);
+        }
+        let p2 = if force || on_ground {
+            FORCE_DISARM
+        } else {
+            0.0
+        };
+        self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
+        self.mode = FlightMode::Standby;
+        self.reference = None;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed");
+        Ok(())
+    }
+
+    pub(super) fn fly(&mut self, mode: FlightMode, traj: Trajectory, offset: f64, after: After) {
+        self.mode = mode;
+        self.reference = Some(Reference {
+            traj: Arc::new(traj),
+            offset,
+            after,
+        });
+    }
+
+    /// Fly to `target`, the arm going to `arm` on the way.
+    pub(super) fn takeoff_to(
+        &mut self,
+        target: Vector3<f64>,
+        arm: f64,
+        after: After,
+    ) -> Result<(), Refusal> {
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        let t = self.fc_time();
+        let v = self.param("TKO_SPEED") as f64;
+        let arms = [self.current_arm(), arm];
+        let traj = smooth_move_morph(t, pos, target, arms, self.vehicle.arm.rate_max, 0.0, v);
+        self.fly(FlightMode::Takeoff, traj, 0.0, after);
+        Ok(())
+    }
+
+    pub(super) fn takeoff(&mut self, alt: f32) -> Result<(), Refusal> {
+        match self.mode {
+            FlightMode::Standby => return Err(Refusal::NotArmed),
+            FlightMode::Armed => {}
+            m => return Err(Refusal::Already(m.name())),
+        }
+        let alt = if alt.is_finite() && alt > 0.0 {
+            alt as f64
+        } else {
+            self.param("TKO_ALT") as f64
+        };
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        let arm = self.current_arm();
+        self.takeoff_to(Vector3::new(pos.x, pos.y, -alt), arm, After::Hold)?;
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("Taking off to {alt:.1} m"),
+        );
+        Ok(())
+    }
+
+    pub(super) fn land(&mut self) -> Result<(), Refusal> {
+        if !self.mode.flying() {
+            return Err(Refusal::NotFlying);
+        }
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        self.land_from(pos);
+        Ok(())
+    }
+
+    pub(super) fn land_from(&mut self, pos: Vector3<f64>) {
+        let v = self.param("LND_SPEED") as f64;
+        // A vehicle on the move brakes to rest first (failsafe landings).
+        let mut traj = self
+            .brake_here()
+            .filter(|b| b.eval(b.start_time(), 1).norm() > 0.2)
+            .unwrap_or(Trajectory {
+                segments: Vec::new(),
+                yaw: 0.0,
+            });
+        let (t, pos) = match traj.segments.is_empty() {
+            true => (self.fc_time(), pos),
+            false => (traj.end_time(), traj.position(traj.end_time())),
+        };
+        // Aim a little below the ground so the vehicle settles onto it.
+        let ground = Vector3::new(pos.x, pos.y, 0.05);
+        let down = smooth_move(t, pos, ground, self.current_arm(), traj.yaw, v);
+        traj.segments.extend(down.segments);
+        self.fly(FlightMode::Land, traj, 0.0, After::Disarm);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing");
+    }
+
+    pub(super) fn return_to_launch(&mut self) -> Result<(), Refusal> {
+        if !self.mode.flying() {
+            return Err(Refusal::NotFlying);
+        }
+        let pos = self.fc_pos().ok_or(Refusal::NoFcState)?;
+        let t = self.fc_time();
+        let v = self.param("TKO_SPEED") as f64;
+        let traj = smooth_move(
+            t,
+            pos,
+            Vector3::new(0.0, 0.0, pos.z.min(-0.5)),
+            self.current_arm(),
+            0.0,
+            v,
+        );
+        self.fly(FlightMode::ReturnToLaunch, traj, 0.0, After::Land);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Returning to launch");
+        Ok(())
+    }
+
+    /// Brake to a hover (bounded tilt) from the state as it is: the
+    /// operator's HOLD and every failsafe hold.
+    pub(super) fn hold_here(&mut self) {
+        let Some(traj) = self.brake_here() else {
+            return;
+        };
+        self.fly(FlightMode::Hold, traj, 0.0, After::Hold);
+    }
+
+    /// A move that ends in hold has ended.
+    pub(super) fn settle_hold(&mut self) {
+        if self.mode != FlightMode::Hold {
+            self.mode = FlightMode::Hold;
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "Holding");
+        }
+    }
+
+    /// The end of moves (and mission progress, in a mission).
+    pub(super) fn progress(&mut self, t: f64, tr: f64, r: &Reference, est: &Estimate) {
+        if self.mode == FlightMode::Mission {
+            self.mission_progress(tr, r, est);
+            return;
+        }
+        if tr < r.traj.end_time() + SETTLE_S {
+            return;
+        }
+        // The mission start this move leads to, if still under way: its
+        // plan, or `None` while it is being made.
+        let ready = match r.after {
+            After::Mission { id } => self
+                .starting
+                .as_ref()
+                .filter(|s| s.id == id)
+                .map(|s| s.plan.clone()),
+            _ => None,
+        };
+        match r.after {
+            After::Hold => self.settle_hold(),
+            // At the start point: fly the plan once it is in (the
+            // reference holds the point meanwhile).
+            After::Mission { .. } => match ready {
+                Some(Some(p)) => self.start_plan(p, t),
+                Some(None) => {}
+                None => self.settle_hold(),
+            },
+            After::Land => self.land_from(est.pos),
+            After::Disarm => {
+                if est.pos.z > -0.1 && est.vel.norm() < 0.3 {
+                    self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0));
+                    self.mode = FlightMode::Standby;
+                    self.reference = None;
+                    self.target = None;
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Landed: disarmed");
+                }
+            }
+        }
     }
 }
 

@@ -2,9 +2,9 @@
 //! service does while it is and when it comes back; the braking move every
 //! hold and landing starts with (`commander::smooth_stop`); landing and crash detection.
 //!
-//! The pure parts ([`StaleWatch`], [`LandDetector`]) are
-//! unit-tested here; the `impl Service` block at the end wires them into the
-//! service with as few touches of `mod.rs` as possible.
+//! The pure parts ([`StaleWatch`], [`LandDetector`]) are unit-tested here;
+//! the `impl Core` block at the end wires them into the core (whose tests
+//! drive each failsafe path end to end).
 //!
 //! The policy, as PX4 has it with COM_OF_LOSS_T: the service never flies on
 //! state it does not have. Its control step runs once per FC ATTITUDE, so
@@ -15,11 +15,13 @@
 //! FC has meanwhile taken over (its HEARTBEAT no longer says OFFBOARD), the
 //! service leaves it the vehicle, follows its landing and reports it.
 
+use std::time::Duration;
+
 use mavlink::dialects::common::{MavCmd, MavSeverity, ATTITUDE_DATA, HEARTBEAT_DATA};
 use nalgebra::Vector3;
 
 use super::commander::{smooth_stop, FlightMode};
-use super::{fc_command, Service, FORCE_DISARM};
+use super::{fc_command, params, Core, FORCE_DISARM};
 use crate::planner::trajectory::Trajectory;
 
 /// A tick later than this after the previous one means the service itself
@@ -251,7 +253,7 @@ pub struct Failsafe {
     resume: Option<(f64, u32)>,
 }
 
-impl Service {
+impl Core {
     fn fs_limits(&self) -> (f64, f64) {
         (
             self.param("FS_FC_TIMEOUT") as f64,
@@ -260,12 +262,12 @@ impl Service {
     }
 
     fn wall_s(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
+        self.now().as_secs_f64()
     }
 
     /// Braking deceleration of every hold and landing: what half the tilt
     /// limit gives, m/s².
-    fn brake_accel(&self) -> f64 {
+    pub(super) fn brake_accel(&self) -> f64 {
         self.vehicle.body.gravity * (0.5 * self.vehicle.limits.tilt_max).tan()
     }
 
@@ -277,6 +279,39 @@ impl Service {
         // The detector keeps what it has seen (on the ground, most likely):
         // a disarm right after arming need not wait for the next state.
         self.fs.land.limits.tilt = (self.param("FS_TILT_MAX") as f64).to_radians();
+    }
+
+    /// On every tick: the FC watchdog, and the ground stations' heartbeat
+    /// (FS_GCS_TIMEOUT, then FS_GCS_ACT in flight).
+    pub(super) fn failsafes(&mut self) {
+        let now = self.now();
+        self.fs_tick();
+        let gcs_timeout = Duration::from_secs_f32(self.param("FS_GCS_TIMEOUT"));
+        if let Some(at) = self.gcs_heartbeat {
+            if now.saturating_sub(at) > gcs_timeout && !self.gcs_lost {
+                self.gcs_lost = true;
+                if self.mode.flying() {
+                    let act = self.param("FS_GCS_ACT");
+                    if act == params::FS_HOLD {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe: GCS lost, holding",
+                        );
+                        self.hold_here();
+                    } else if act == params::FS_RTL {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Failsafe: GCS lost, returning",
+                        );
+                        let _ = self.return_to_launch();
+                    } else {
+                        self.text(MavSeverity::MAV_SEVERITY_WARNING, "GCS lost, continuing");
+                    }
+                } else {
+                    self.text(MavSeverity::MAV_SEVERITY_WARNING, "GCS lost");
+                }
+            }
+        }
     }
 
     /// The watchdog, on every tick.
@@ -426,7 +461,7 @@ impl Service {
     /// the flight.
     fn stop_motors(&mut self, force: bool) {
         let p2 = if force { FORCE_DISARM } else { 0.0 };
-        self.to_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
+        self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0, p2));
         self.mode = FlightMode::Standby;
         self.reference = None;
         self.target = None;

@@ -14,7 +14,7 @@
 
 use mavlink::dialects::common::STATUSTEXT_DATA;
 
-use super::Service;
+use super::Core;
 
 /// Message ids (with names, for reading) the service answers or streams
 /// itself, never forwarded.
@@ -52,7 +52,7 @@ pub fn passes(msg_id: u32) -> bool {
     !OWN.iter().any(|(id, _)| *id == msg_id)
 }
 
-impl Service {
+impl Core {
     pub(super) fn forward_fc_text(&mut self, t: &STATUSTEXT_DATA) {
         let text = t.text.to_str().unwrap_or("(not UTF-8)");
         self.text(t.severity, &format!("FC: {text}"));

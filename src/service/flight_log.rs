@@ -77,8 +77,8 @@ pub const COLUMNS: &[&str] = &[
 ];
 
 /// What the service knew and did in one control step.
-#[derive(Debug, Clone, Copy)]
-pub struct StepRecord<'a> {
+#[derive(Debug, Clone)]
+pub struct StepRecord {
     /// FC time, s.
     pub t: f64,
     /// Time in the reference trajectory's base, s.
@@ -89,8 +89,8 @@ pub struct StepRecord<'a> {
     pub leg: Option<usize>,
     /// Reference position, velocity (NED) and arm length.
     pub reference: ([f64; 3], [f64; 3], f64),
-    pub estimate: &'a Estimate,
-    pub output: &'a ControlOutput,
+    pub estimate: Estimate,
+    pub output: ControlOutput,
 }
 
 /// Writes rows; a write error is reported once and stops the log, never
@@ -124,7 +124,7 @@ impl FlightLogWriter {
     pub fn write(&mut self, r: &StepRecord) {
         use std::fmt::Write as _;
         let Some(out) = self.out.as_mut() else { return };
-        let e = r.estimate;
+        let e = &r.estimate;
         let d = &r.output.diagnostics;
         let p = &d.position;
         let (roll, pitch, yaw) = e.attitude.euler_angles();

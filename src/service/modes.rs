@@ -11,9 +11,9 @@ use num_traits::FromPrimitive;
 
 use super::commander::{FlightMode, Refusal};
 use super::px4_mode::{ModeError, ModeRequest, Px4Mode, AVAILABLE};
-use super::{After, Service};
+use super::{After, Core};
 
-impl Service {
+impl Core {
     /// The PX4 mode the vehicle is in now.
     pub(super) fn px4_mode(&self) -> Px4Mode {
         let starting_mission = self
@@ -40,9 +40,9 @@ impl Service {
         if self.shown_mode != Some(now) {
             self.shown_mode = Some(now);
             let hb = self.heartbeat();
-            self.to_gcs(&hb);
+            self.send_gcs(&hb);
             let cm = self.current_mode();
-            self.to_gcs(&cm);
+            self.send_gcs(&cm);
         }
     }
 

@@ -17,10 +17,9 @@ use mavlink::dialects::common::{
     MissionState, ALTITUDE_DATA, BATTERY_STATUS_DATA, GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA,
     SYSTEM_TIME_DATA, SYS_STATUS_DATA, VFR_HUD_DATA,
 };
-use tokio::time::Instant;
 
 use super::px4_mode::Px4Mode;
-use super::Service;
+use super::Core;
 
 pub const SYSTEM_TIME_ID: u32 = 2;
 pub const GPS_RAW_INT_ID: u32 = 24;
@@ -34,25 +33,25 @@ pub const STREAMS: [(u32, Duration); 5] = [
     (VFR_HUD_ID, Duration::from_millis(250)),
     (ALTITUDE_ID, Duration::from_millis(200)),
     // HOME_POSITION, once home is known (PX4 streams it too).
-    (super::HOME_POSITION_ID, Duration::from_secs(1)),
+    (super::streams::HOME_POSITION_ID, Duration::from_secs(1)),
 ];
 
 /// What the FC has reported about its sensors, with arrival times.
 #[derive(Debug, Default)]
 pub struct FcSensors {
-    imu: Option<(HighresImuUpdatedFlags, Instant)>,
-    global: Option<(GLOBAL_POSITION_INT_DATA, Instant)>,
+    imu: Option<(HighresImuUpdatedFlags, Duration)>,
+    global: Option<(GLOBAL_POSITION_INT_DATA, Duration)>,
     /// The FC sends GPS_RAW_INT itself: it is forwarded, not synthesised.
-    gps_raw: Option<Instant>,
-    sys_status: Option<(SYS_STATUS_DATA, Instant)>,
-    battery: Option<(BATTERY_STATUS_DATA, Instant)>,
+    gps_raw: Option<Duration>,
+    sys_status: Option<(SYS_STATUS_DATA, Duration)>,
+    battery: Option<(BATTERY_STATUS_DATA, Duration)>,
     /// Mean squared motor speed, (rad/s)², from ACTUATOR_OUTPUT_STATUS.
     motor_w2: Option<f64>,
 }
 
 impl FcSensors {
     /// Note what an FC message says about the FC's sensors.
-    pub fn on_fc(&mut self, msg: &MavMessage, now: Instant) {
+    pub fn on_fc(&mut self, msg: &MavMessage, now: Duration) {
         match msg {
             MavMessage::HIGHRES_IMU(m) => self.imu = Some((m.fields_updated, now)),
             MavMessage::GLOBAL_POSITION_INT(g) => self.global = Some((g.clone(), now)),
@@ -71,7 +70,7 @@ impl FcSensors {
 /// Inputs of SYS_STATUS besides the FC's sensors.
 #[derive(Debug, Clone, Copy)]
 pub struct Status {
-    pub now: Instant,
+    pub now: Duration,
     /// How long a message counts as fresh.
     pub fresh: Duration,
     /// ATTITUDE from the FC is fresh (the attitude estimate, AHRS).
@@ -110,7 +109,7 @@ impl Bits {
 
 /// SYS_STATUS: present / enabled / healthy bits and the battery.
 pub fn sys_status(s: &FcSensors, st: Status) -> SYS_STATUS_DATA {
-    let fresh = |at: Instant| st.now.duration_since(at) <= st.fresh;
+    let fresh = |at: Duration| st.now.saturating_sub(at) <= st.fresh;
     let mut b = Bits::none();
     let fc_status = s.sys_status.as_ref().filter(|(_, at)| fresh(*at));
     if let Some((f, _)) = fc_status {
@@ -219,7 +218,7 @@ pub fn sys_status(s: &FcSensors, st: Status) -> SYS_STATUS_DATA {
 
 /// SYS_STATUS battery fields (mV, cA, %): the FC's if it reports a battery,
 /// else "unknown" as the message defines it (UINT16_MAX, -1, -1).
-fn battery(s: &FcSensors, fc_status: Option<&(SYS_STATUS_DATA, Instant)>) -> (u16, i16, i8) {
+fn battery(s: &FcSensors, fc_status: Option<&(SYS_STATUS_DATA, Duration)>) -> (u16, i16, i8) {
     if let Some((f, _)) = fc_status {
         return (f.voltage_battery, f.current_battery, f.battery_remaining);
     }
@@ -294,16 +293,14 @@ pub fn altitude(g: &GLOBAL_POSITION_INT_DATA) -> ALTITUDE_DATA {
     }
 }
 
-impl Service {
+impl Core {
     /// The messages of this module's streams (empty until the FC has
     /// reported what they are made from).
     pub(super) fn telemetry_message(&self, id: u32) -> Vec<MavMessage> {
         let global = self.sensors.global.as_ref().map(|(g, _)| g);
         let msg = match id {
             SYSTEM_TIME_ID => Some(MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_micros() as u64),
+                time_unix_usec: (self.unix_at_start + self.now()).as_micros() as u64,
                 // The vehicle's boot clock is the FC's, as in ATTITUDE (a
                 // lockstep SITL's runs fast): one clock for every message,
                 // or MAVProxy reports "Time has wrapped".
@@ -317,7 +314,7 @@ impl Service {
                 MavMessage::VFR_HUD(vfr_hud(g, yaw, self.thrust_fraction()))
             }),
             ALTITUDE_ID => global.map(|g| MavMessage::ALTITUDE(altitude(g))),
-            super::HOME_POSITION_ID => self.home_position(),
+            super::streams::HOME_POSITION_ID => self.home_position(),
             _ => None,
         };
         msg.into_iter().collect()
@@ -353,12 +350,12 @@ impl Service {
 
     pub(super) fn sys_status(&self) -> MavMessage {
         let fresh = Duration::from_secs_f32(self.param("FS_FC_TIMEOUT").max(0.5));
-        let now = Instant::now();
+        let now = self.now();
         let attitude_fresh = self
             .fc
             .attitude
             .as_ref()
-            .is_some_and(|(_, at)| now.duration_since(*at) <= fresh);
+            .is_some_and(|(_, at)| now.saturating_sub(*at) <= fresh);
         MavMessage::SYS_STATUS(sys_status(
             &self.sensors,
             Status {
@@ -395,7 +392,7 @@ impl Service {
 mod tests {
     use super::*;
 
-    fn sitl_like(now: Instant) -> FcSensors {
+    fn sitl_like(now: Duration) -> FcSensors {
         type F = HighresImuUpdatedFlags;
         let mut s = FcSensors::default();
         let imu = mavlink::dialects::common::HIGHRES_IMU_DATA {
@@ -416,7 +413,7 @@ mod tests {
         s
     }
 
-    fn status(now: Instant) -> Status {
+    fn status(now: Duration) -> Status {
         Status {
             now,
             fresh: Duration::from_secs(1),
@@ -428,7 +425,7 @@ mod tests {
 
     #[test]
     fn sensor_bits_are_what_the_fc_reports_and_no_more() {
-        let now = Instant::now();
+        let now = Duration::from_secs(100);
         let s = sys_status(&sitl_like(now), status(now));
         let p = s.onboard_control_sensors_present;
         for bit in [
@@ -479,7 +476,7 @@ mod tests {
 
     #[test]
     fn a_real_autopilots_sys_status_is_its_account_of_its_sensors() {
-        let now = Instant::now();
+        let now = Duration::from_secs(100);
         let mut s = sitl_like(now);
         let fc = SYS_STATUS_DATA {
             onboard_control_sensors_present: Sensor::MAV_SYS_STATUS_SENSOR_3D_MAG

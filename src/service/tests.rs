@@ -1,0 +1,650 @@
+//! Unit tests of the core: inputs with synthetic time, effects and modes
+//! asserted; no sockets, no sleeps. The flight controller here is a
+//! stand-in that reports the reference the core flies as the vehicle's
+//! state (perfect tracking) unless a test moves the vehicle itself, so
+//! each test is about the core's decisions, not the controller's.
+
+use mavlink::dialects::common::{
+    MavMissionResult, MavMissionType, MavModeFlag, MavResult, ATTITUDE_DATA, COMMAND_LONG_DATA,
+    HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+    NAMED_VALUE_FLOAT_DATA, PARAM_SET_DATA,
+};
+use mavlink::{MavHeader, MavlinkVersion};
+
+use super::missions::PlanStart;
+use super::*;
+use crate::link::LinkId;
+use crate::mission::MissionItem;
+
+/// FC state period, ms (the SITL's 250 Hz).
+const STEP_MS: u32 = 4;
+/// The ground station's ids.
+const GCS: (u8, u8) = (255, 190);
+
+/// The core with a stand-in FC and a ground station around it.
+struct Rig {
+    core: Core,
+    /// FC time, ms; the core's clock runs with it (real time).
+    t_ms: u32,
+    pos: Vector3<f64>,
+    vel: Vector3<f64>,
+    arm: f64,
+    /// The vehicle follows the core's reference.
+    tracking: bool,
+    /// What the FC says in its HEARTBEAT: armed, and flying offboard.
+    fc_armed: bool,
+    offboard: bool,
+    /// The FC's messages stop (a stall), ticks go on.
+    fc_silent: bool,
+    /// Ground-station HEARTBEATs at 1 Hz.
+    gcs_heartbeats: bool,
+    /// Everything the core said, in order.
+    effects: Vec<Effect>,
+}
+
+fn event(link: u16, (sys, comp): (u8, u8), msg: MavMessage) -> LinkEvent {
+    LinkEvent {
+        link: LinkId(link),
+        peer: PeerId {
+            link: LinkId(link),
+            index: 0,
+        },
+        header: MavHeader {
+            system_id: sys.into(),
+            component_id: comp,
+            sequence: 0,
+        },
+        version: MavlinkVersion::V2,
+        msg: Ok(msg),
+        raw: Vec::new(),
+    }
+}
+
+impl Rig {
+    fn new() -> Rig {
+        let params = ParamProtocol::new(params::table().unwrap(), 1, 1);
+        let cfg = CoreConfig {
+            vehicle: Vehicle::paper(),
+            system_id: 1,
+            home: Some(GeoPoint::DEFAULT_HOME),
+            flight_log: false,
+            unix_at_start: Duration::ZERO,
+        };
+        let (core, effects) = Core::new(cfg, params).unwrap();
+        let arm = core.vehicle.arm.nominal;
+        Rig {
+            core,
+            t_ms: 1000,
+            pos: Vector3::zeros(),
+            vel: Vector3::zeros(),
+            arm,
+            tracking: true,
+            fc_armed: false,
+            offboard: false,
+            fc_silent: false,
+            gcs_heartbeats: true,
+            effects,
+        }
+    }
+
+    fn now(&self) -> Duration {
+        Duration::from_millis(self.t_ms as u64)
+    }
+
+    fn input(&mut self, input: Input) -> Vec<Effect> {
+        let out = self.core.handle(self.now(), input);
+        // The stand-in FC performs arming commands as PX4 does.
+        for e in &out {
+            if let Effect::ToFc(MavMessage::COMMAND_LONG(c)) = e {
+                if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM {
+                    self.fc_armed = c.param1 == 1.0;
+                    self.offboard = self.fc_armed;
+                }
+            }
+        }
+        out
+    }
+
+    fn fc(&mut self, msg: MavMessage) -> Vec<Effect> {
+        self.input(Input::Fc(event(1, (1, 1), msg)))
+    }
+
+    fn gcs(&mut self, msg: MavMessage) -> Vec<Effect> {
+        self.input(Input::Gcs(event(0, GCS, msg)))
+    }
+
+    /// One FC state period: position, arm, attitude (the control step),
+    /// an FC HEARTBEAT each second, a tick each 10 ms. Planning requests
+    /// are answered at once (the planner is run here).
+    fn step(&mut self) {
+        self.t_ms += STEP_MS;
+        let t = self.t_ms;
+        let mut out = Vec::new();
+        if !self.fc_silent {
+            if t % 1000 < STEP_MS {
+                let hb = self.fc_heartbeat();
+                out.extend(self.fc(hb));
+            }
+            let (p, v) = (self.pos, self.vel);
+            out.extend(
+                self.fc(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: t,
+                    x: p.x as f32,
+                    y: p.y as f32,
+                    z: p.z as f32,
+                    vx: v.x as f32,
+                    vy: v.y as f32,
+                    vz: v.z as f32,
+                })),
+            );
+            out.extend(
+                self.fc(MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
+                    time_boot_ms: t,
+                    value: self.arm as f32,
+                    name: name10("ARM_LEN"),
+                })),
+            );
+            out.extend(self.fc(MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms: t,
+                ..Default::default()
+            })));
+        }
+        if t % 10 < STEP_MS {
+            if self.gcs_heartbeats && t % 1000 < STEP_MS {
+                out.extend(self.gcs(gcs_heartbeat()));
+            }
+            out.extend(self.input(Input::Tick));
+        }
+        self.perform(out);
+        match self.core.target {
+            Some(r) if self.tracking && !self.fc_silent => {
+                self.pos = r.pos;
+                self.vel = r.vel;
+                self.arm = r.arm;
+            }
+            _ => self.pos += self.vel * (STEP_MS as f64 / 1000.0),
+        }
+        // The ground stops a fall.
+        if self.pos.z > 0.0 {
+            self.pos.z = 0.0;
+            self.vel = Vector3::zeros();
+        }
+    }
+
+    /// Keep the effects; run the plans asked for.
+    fn perform(&mut self, out: Vec<Effect>) {
+        for e in out {
+            if let Effect::Plan(req) = e {
+                let done = req.run(&self.core.vehicle);
+                let more = self.input(Input::Planned(done));
+                self.perform(more);
+            } else {
+                self.effects.push(e);
+            }
+        }
+    }
+
+    fn run_for(&mut self, s: f64) {
+        let end = self.t_ms + (s * 1000.0) as u32;
+        while self.t_ms < end {
+            self.step();
+        }
+    }
+
+    /// Step until `done` (at most `s` seconds); whether it came.
+    fn run_until(&mut self, s: f64, done: impl Fn(&Rig) -> bool) -> bool {
+        let end = self.t_ms + (s * 1000.0) as u32;
+        while self.t_ms < end {
+            if done(self) {
+                return true;
+            }
+            self.step();
+        }
+        done(self)
+    }
+
+    fn fc_heartbeat(&self) -> MavMessage {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if self.fc_armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        // PX4 main mode OFFBOARD (6) or POSCTL (3) in bits 16–23.
+        let main = if self.offboard { 6 } else { 3 };
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: main << 16,
+            base_mode: base,
+            ..Default::default()
+        })
+    }
+
+    /// Send a command; the result of its COMMAND_ACK.
+    fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
+        let out = self.gcs(MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            target_system: 1,
+            target_component: 1,
+            command,
+            confirmation: 0,
+            param1: p[0],
+            param2: p[1],
+            param3: p[2],
+            param4: p[3],
+            param5: p[4],
+            param6: p[5],
+            param7: p[6],
+        }));
+        let ack = out.iter().find_map(|e| match e {
+            Effect::ToPeer(_, MavMessage::COMMAND_ACK(a)) if a.command == command => Some(a.result),
+            _ => None,
+        });
+        self.perform(out);
+        ack.expect("a COMMAND_ACK")
+    }
+
+    fn set_param(&mut self, name: &str, value: f32) {
+        let mut id = [0u8; 16];
+        id[..name.len()].copy_from_slice(name.as_bytes());
+        let out = self.gcs(MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: id.into(),
+            ..Default::default()
+        }));
+        self.perform(out);
+        assert_eq!(self.core.param(name), value, "{name}");
+    }
+
+    /// The STATUSTEXTs sent so far (chunks joined).
+    fn texts(&self) -> Vec<String> {
+        let mut texts: Vec<(u16, String)> = Vec::new();
+        for e in &self.effects {
+            if let Effect::ToGcs(MavMessage::STATUSTEXT(t)) = e {
+                let chunk = t.text.to_str().unwrap_or("");
+                match texts.last_mut() {
+                    Some((id, text)) if t.id != 0 && *id == t.id => text.push_str(chunk),
+                    _ => texts.push((t.id, chunk.to_string())),
+                }
+            }
+        }
+        texts.into_iter().map(|(_, t)| t).collect()
+    }
+
+    fn said(&self, text: &str) -> bool {
+        self.texts().iter().any(|t| t.contains(text))
+    }
+
+    /// Messages to the FC since effect `from`.
+    fn to_fc_since(&self, from: usize) -> Vec<&MavMessage> {
+        self.effects[from..]
+            .iter()
+            .filter_map(|e| match e {
+                Effect::ToFc(m) => Some(m),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Upload `items` by the mission protocol; the MISSION_ACK result.
+    fn upload(&mut self, items: &[MissionItem]) -> MavMissionResult {
+        let mut out = self.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: items.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ..Default::default()
+        }));
+        for _ in 0..=items.len() + 1 {
+            let mut next = Vec::new();
+            let mut ack = None;
+            for e in out {
+                match e {
+                    Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(r)) => {
+                        let item = item_int(&items[r.seq as usize]);
+                        next.extend(self.gcs(MavMessage::MISSION_ITEM_INT(item)));
+                    }
+                    Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => ack = Some(a.mavtype),
+                    Effect::Plan(req) => {
+                        let done = req.run(&self.core.vehicle);
+                        next.extend(self.input(Input::Planned(done)));
+                    }
+                    e => self.effects.push(e),
+                }
+            }
+            if let Some(a) = ack {
+                return a;
+            }
+            out = next;
+        }
+        panic!("no MISSION_ACK");
+    }
+
+    fn mode(&self) -> FlightMode {
+        self.core.mode()
+    }
+
+    /// Arm, take off to `alt` and settle in hold.
+    fn airborne(&mut self, alt: f32) {
+        self.run_for(0.5);
+        assert_eq!(
+            self.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm(1.0)),
+            ACCEPTED
+        );
+        let mut p = [0.0; 7];
+        p[6] = alt;
+        assert_eq!(self.command(MavCmd::MAV_CMD_NAV_TAKEOFF, p), ACCEPTED);
+        assert!(self.run_until(10.0, |r| r.mode() == FlightMode::Hold));
+        assert!((self.pos.z + alt as f64).abs() < 1e-3, "{}", self.pos.z);
+    }
+}
+
+const ACCEPTED: MavResult = MavResult::MAV_RESULT_ACCEPTED;
+
+fn arm(p1: f32) -> [f32; 7] {
+    [p1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+}
+
+fn gcs_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA::default())
+}
+
+fn item_int(m: &MissionItem) -> MISSION_ITEM_INT_DATA {
+    crate::gcs::mission_protocol::item_to_int(m, 1, 1).unwrap()
+}
+
+#[test]
+fn arming_needs_fc_state_then_take_off_climbs_and_holds() {
+    let mut r = Rig::new();
+    // No FC state yet: refused, with a reason.
+    let res = r.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm(1.0));
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED);
+    assert!(
+        r.said("no state from the flight controller"),
+        "{:?}",
+        r.texts()
+    );
+    // Take-off needs arming first.
+    r.run_for(0.5);
+    let res = r.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0.0; 7]);
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED);
+    assert_eq!(r.mode(), FlightMode::Standby);
+    let before = r.effects.len();
+    r.airborne(1.5);
+    // Arming went to the FC, then the controller's commands.
+    let fc = r.to_fc_since(before);
+    assert!(fc
+        .iter()
+        .any(|m| matches!(m, MavMessage::COMMAND_LONG(c) if c.param1 == 1.0)));
+    assert!(fc
+        .iter()
+        .any(|m| matches!(m, MavMessage::SET_ACTUATOR_CONTROL_TARGET(c) if c.group_mlx == 0)));
+    assert!(r.said("Taking off to 1.5 m") && r.said("Holding"));
+    // In flight a disarm is refused, a take-off is already done.
+    let res = r.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm(0.0));
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED);
+    assert!(r.said("in flight: land first"));
+    assert_eq!(r.mode(), FlightMode::Hold);
+}
+
+#[test]
+fn land_descends_and_disarms_on_the_ground() {
+    let mut r = Rig::new();
+    r.airborne(1.0);
+    assert_eq!(r.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]), ACCEPTED);
+    assert_eq!(r.mode(), FlightMode::Land);
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Standby));
+    assert!(r.said("Landed: disarmed"));
+    assert!(r.pos.z.abs() < 1e-9 && !r.fc_armed);
+    // On the ground, landing is refused: not flying.
+    let res = r.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]);
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED);
+}
+
+#[test]
+fn return_to_launch_flies_home_then_lands() {
+    let mut r = Rig::new();
+    r.pos = Vector3::new(3.0, -2.0, 0.0);
+    r.airborne(1.0);
+    let res = r.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]);
+    assert_eq!(res, ACCEPTED);
+    assert_eq!(r.mode(), FlightMode::ReturnToLaunch);
+    assert!(r.run_until(20.0, |r| r.mode() == FlightMode::Land));
+    assert!(r.pos.xy().norm() < 1e-3, "{:?}", r.pos);
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Standby));
+    assert!(r.said("Returning to launch") && r.said("Landed: disarmed"));
+}
+
+#[test]
+fn hold_brakes_a_moving_vehicle_to_rest_within_the_tilt_limit() {
+    let mut r = Rig::new();
+    r.pos = Vector3::new(3.0, 0.0, 0.0);
+    r.airborne(1.0);
+    assert_eq!(
+        r.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]),
+        ACCEPTED
+    );
+    r.run_until(5.0, |r| r.vel.norm() > 0.5);
+    let v0 = r.vel.norm();
+    assert!(v0 > 0.3, "moving at {v0}");
+    // HOLD as PX4 asks for it: DO_SET_MODE auto / loiter.
+    let res = r.command(
+        MavCmd::MAV_CMD_DO_SET_MODE,
+        [1.0, 4.0, 3.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(res, ACCEPTED);
+    assert_eq!(r.mode(), FlightMode::Hold);
+    // The reference continues the motion, then stops: no step.
+    let brake = r.core.reference.clone().unwrap();
+    let v = brake.traj.eval(brake.traj.start_time(), 1);
+    assert!((Vector3::new(v[0], v[1], v[2]) - r.vel).norm() < 0.05);
+    let a_max = r.core.brake_accel();
+    let mut v_prev = r.vel;
+    let mut peak: f64 = 0.0;
+    for _ in 0..1250 {
+        r.step();
+        peak = peak.max((r.vel - v_prev).norm() / (STEP_MS as f64 / 1000.0));
+        v_prev = r.vel;
+    }
+    assert!(
+        r.vel.norm() < 1e-6 && peak <= a_max + 1e-6,
+        "{peak} {a_max}"
+    );
+}
+
+#[test]
+fn stale_fc_state_stops_commanding_then_resumes_in_hold_from_the_real_state() {
+    let mut r = Rig::new();
+    r.airborne(1.0);
+    assert_eq!(
+        r.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]),
+        ACCEPTED
+    );
+    r.run_for(0.3);
+    // The FC stalls 0.5 s: the watchdog fires, nothing is commanded.
+    r.fc_silent = true;
+    let before = r.effects.len();
+    r.run_for(0.5);
+    assert!(r.said("FC state stale"), "{:?}", r.texts());
+    assert!(r.to_fc_since(before).is_empty());
+    assert!(r.core.reference.is_none());
+    // Meanwhile the vehicle drifted (the FC's own failsafe flew it).
+    r.fc_silent = false;
+    r.tracking = false;
+    r.pos += Vector3::new(0.2, 0.1, 0.0);
+    r.vel = Vector3::new(0.3, 0.0, 0.0);
+    r.step();
+    r.step();
+    r.tracking = true;
+    assert!(r.said("FC state back after"));
+    assert_eq!(r.mode(), FlightMode::Hold);
+    // The hold starts where the vehicle really is.
+    let t = r.core.target.unwrap();
+    assert!((t.pos - r.pos).norm() < 0.01, "{:?} {:?}", t.pos, r.pos);
+}
+
+#[test]
+fn gcs_loss_in_flight_acts_as_fs_gcs_act_says() {
+    for (act, mode, text) in [
+        (params::FS_HOLD, FlightMode::Hold, "GCS lost, holding"),
+        (
+            params::FS_RTL,
+            FlightMode::ReturnToLaunch,
+            "GCS lost, returning",
+        ),
+    ] {
+        let mut r = Rig::new();
+        r.set_param("FS_GCS_ACT", act);
+        r.pos = Vector3::new(2.0, 0.0, 0.0);
+        r.airborne(1.0);
+        if act == params::FS_HOLD {
+            // Moving when the link goes: a hold, not carrying on.
+            r.command(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]);
+        }
+        r.gcs_heartbeats = false;
+        let timeout = r.core.param("FS_GCS_TIMEOUT") as f64;
+        r.run_for(timeout + 1.5);
+        assert!(r.said(text), "{:?}", r.texts());
+        assert_eq!(r.mode(), mode);
+        // The link back is said once.
+        r.gcs_heartbeats = true;
+        r.run_for(1.1);
+        assert!(r.said("GCS link regained"));
+    }
+}
+
+#[test]
+fn a_vehicle_far_off_its_reference_lands_where_it_is() {
+    let mut r = Rig::new();
+    r.airborne(1.5);
+    r.tracking = false;
+    r.pos += Vector3::new(3.0, 0.0, 0.0);
+    assert!(r.run_until(1.0, |r| r.mode() == FlightMode::Land));
+    assert!(r.said("tracking error"), "{:?}", r.texts());
+    assert_eq!(r.mode(), FlightMode::Land);
+    // Down from where the estimate has it, not back to the hover point
+    // 3 m away.
+    r.step();
+    let t = r.core.target.unwrap();
+    let off = (t.pos.xy() - r.pos.xy()).norm();
+    assert!(off < 1.0, "{off}");
+}
+
+#[test]
+fn offboard_lost_leaves_the_fc_the_landing_and_disarm_on_the_ground_works() {
+    let mut r = Rig::new();
+    r.airborne(1.0);
+    r.offboard = false;
+    r.run_for(1.1);
+    assert!(r.said("offboard lost, the FC is landing"));
+    assert_eq!(r.mode(), FlightMode::Land);
+    assert!(r.core.reference.is_none() && r.core.fs.fc_led);
+    // The FC lands it; on the ground a disarm always works (forced).
+    r.tracking = false;
+    r.pos.z = 0.0;
+    r.run_for(0.1);
+    let before = r.effects.len();
+    let res = r.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, arm(0.0));
+    assert_eq!(res, ACCEPTED);
+    let fc = r.to_fc_since(before);
+    assert!(matches!(fc.last(), Some(MavMessage::COMMAND_LONG(c)) if c.param2 == FORCE_DISARM));
+    assert_eq!(r.mode(), FlightMode::Standby);
+}
+
+#[test]
+fn a_ground_impact_is_reported_and_stops_the_motors() {
+    let mut r = Rig::new();
+    r.airborne(1.0);
+    r.tracking = false;
+    r.vel = Vector3::new(0.0, 0.0, 4.0);
+    assert!(r.run_until(1.0, |r| r.mode() == FlightMode::Standby));
+    assert!(r.said("Crash: ground impact at 4.0 m/s"), "{:?}", r.texts());
+    assert!(!r.fc_armed);
+}
+
+#[test]
+fn the_paper_mission_flies_to_its_start_then_its_legs_and_lands() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    assert_eq!(r.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert!(r.said("legs "), "{:?}", r.texts());
+    r.airborne(1.0);
+    let res = r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+    assert_eq!(res, ACCEPTED);
+    assert!(r.said("Mission: to the start point"));
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+    assert!(r.said("Mission started"));
+    // Every leg reached, in order, then the mission's landing.
+    assert!(r.run_until(40.0, |r| r.mode() != FlightMode::Mission));
+    let reached: Vec<u16> = r
+        .effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::ToGcs(MavMessage::MISSION_ITEM_REACHED(m)) => Some(m.seq),
+            _ => None,
+        })
+        .collect();
+    let planned = r.core.active.clone().unwrap();
+    let legs: Vec<u16> = planned.plan.legs.iter().map(|l| l.item).collect();
+    assert_eq!(reached, legs);
+    assert!(r.said("Mission complete"));
+    assert!(r.run_until(20.0, |r| r.mode() == FlightMode::Standby));
+}
+
+#[test]
+fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_again() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    assert_eq!(r.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+    r.airborne(1.0);
+    r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+    r.run_for(1.0);
+    // A plan result that comes after its take-over time is too late: the
+    // core plans again for the flight as it is then.
+    let out = r.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: items.len() as u16,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..Default::default()
+    }));
+    let mut pending = out;
+    let mut job = None;
+    while job.is_none() {
+        let mut next = Vec::new();
+        for e in pending {
+            match e {
+                Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(q)) => next.extend(r.gcs(
+                    MavMessage::MISSION_ITEM_INT(item_int(&items[q.seq as usize])),
+                )),
+                Effect::Plan(req) => job = Some(req),
+                _ => {}
+            }
+        }
+        pending = next;
+    }
+    let req = job.unwrap();
+    let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
+        panic!("in mission an upload is planned from the reference");
+    };
+    assert!(r.core.replan_pending);
+    let done = req.run(&r.core.vehicle);
+    // Let the take-over time pass, then deliver the result.
+    while r.core.fc_time() < at + 0.01 {
+        r.step();
+    }
+    let out = r.input(Input::Planned(done));
+    let again = out.iter().find_map(|e| match e {
+        Effect::Plan(q) => Some(q.job.attempt),
+        _ => None,
+    });
+    assert_eq!(again, Some(1), "planned again");
+    // Delivered in time, it takes over without a step in the reference.
+    let before = r.core.target.unwrap();
+    r.perform(out);
+    assert!(r.said("New mission takes over in"), "{:?}", r.texts());
+    assert!(!r.core.replan_pending);
+    r.step();
+    let after = r.core.target.unwrap();
+    assert!((after.pos - before.pos).norm() < 0.05);
+    assert_eq!(r.mode(), FlightMode::Mission);
+}
