@@ -18,7 +18,7 @@
 //! magnify coefficients too much, give `None`: the caller then solves the
 //! full problem as before, with its diagnostics.
 
-use super::qp::Row;
+use super::rows::Row;
 use clarabel::algebra::CscMatrix;
 
 /// Terms of one expression beyond which the elimination is given up (a

@@ -19,9 +19,14 @@
 //! trajectory flies ψ = 0 as the seed does.
 
 pub mod bernstein;
+mod cost;
 mod eliminate;
 pub mod error;
+mod poly;
+mod problem;
 mod qp;
+mod rows;
+mod solver;
 mod timing;
 pub mod trajectory;
 mod verify;
@@ -33,8 +38,9 @@ pub use trajectory::{Segment, Trajectory};
 use crate::mission::{Corridor, Leg};
 use crate::qp_json::QpJson;
 use morphlink_vehicle::Vehicle;
-use nalgebra::{Matrix3, Vector3};
-use qp::{LegGeom, Setup, SolveError};
+use nalgebra::Vector3;
+use problem::{validate, Setup};
+use qp::SolveError;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -319,7 +325,7 @@ pub(crate) fn evaluate_warm(
     kinematic: bool,
     factors: bool,
     counts: &mut Counts,
-    warm: &mut Vec<qp::GridRow>,
+    warm: &mut Vec<rows::GridRow>,
 ) -> Result<(Plan, Vec<f64>), SolveError> {
     let sol = match qp::solve(setup, durations, kinematic, warm) {
         Ok(s) => s,
@@ -432,155 +438,6 @@ fn build(
         }
     }
     (Trajectory { segments, yaw: 0.0 }, legs, owner)
-}
-
-fn finite3(v: &Vector3<f64>) -> bool {
-    v.iter().all(|x| x.is_finite())
-}
-
-/// Check every input and precompute each leg's geometry.
-fn validate<'a>(
-    vehicle: &'a Vehicle,
-    start: &StartState,
-    legs: &[Leg],
-    cfg: &'a PlannerConfig,
-) -> Result<Setup<'a>, PlanError> {
-    if legs.is_empty() {
-        return Err(PlanError::NoLegs);
-    }
-    let bad_cfg = |s: &str| Err(PlanError::BadConfig(s.to_string()));
-    if !(6..=15).contains(&cfg.degree) {
-        return bad_cfg("degree must be between 6 and 15");
-    }
-    if !(cfg.mu_r.is_finite() && cfg.mu_r > 0.0 && cfg.mu_l.is_finite() && cfg.mu_l > 0.0) {
-        return bad_cfg("mu_r and mu_l must be finite and > 0");
-    }
-    if !(cfg.verify_step.is_finite() && cfg.verify_step > 0.0 && cfg.verify_step <= 1.0) {
-        return bad_cfg("verify_step must be in (0, 1] s");
-    }
-    let arm = &vehicle.arm;
-    if !(finite3(&start.pos) && finite3(&start.vel) && finite3(&start.acc) && finite3(&start.jerk))
-    {
-        return Err(PlanError::BadStart(
-            "position, velocity, acceleration and jerk must be finite".into(),
-        ));
-    }
-    if !(start.arm.is_finite() && start.arm >= arm.min && start.arm <= arm.max) {
-        return Err(PlanError::BadStart(format!(
-            "arm length {} m outside [{}, {}] m",
-            start.arm, arm.min, arm.max
-        )));
-    }
-    if !(start.arm_rate.is_finite() && start.arm_rate.abs() <= arm.rate_max) {
-        return Err(PlanError::BadStart(format!(
-            "arm rate {} m/s beyond ±{} m/s",
-            start.arm_rate, arm.rate_max
-        )));
-    }
-    let mut from = start.pos;
-    let mut out = Vec::with_capacity(legs.len());
-    for (i, l) in legs.iter().enumerate() {
-        let bad = |why: String| PlanError::BadLeg {
-            leg: i,
-            item: l.item,
-            why,
-        };
-        if !finite3(&l.to) {
-            return Err(bad("waypoint is not a finite position".into()));
-        }
-        let delta = l.to - from;
-        let len = delta.norm();
-        if len < 1e-6 {
-            return Err(bad(format!("zero-length leg ({len:.2e} m)")));
-        }
-        if !(l.hold.is_finite() && l.hold >= 0.0) {
-            return Err(bad(format!("hold {} s must be finite and ≥ 0", l.hold)));
-        }
-        if let Some(d) = l.duration {
-            if !(d.is_finite() && d > 0.0) {
-                return Err(bad(format!("duration {d} s must be finite and > 0")));
-            }
-        }
-        if let Some(s) = l.speed {
-            if !(s.is_finite() && s > 0.0) {
-                return Err(bad(format!("speed {s} m/s must be finite and > 0")));
-            }
-        }
-        if let Some(a) = l.arm_at_end {
-            if !(a.is_finite() && a >= arm.min && a <= arm.max) {
-                return Err(bad(format!(
-                    "arm length {a} m at the waypoint outside [{}, {}] m",
-                    arm.min, arm.max
-                )));
-            }
-        }
-        let corridor = match l.corridor {
-            None => None,
-            Some(c) => {
-                if !(c.half_width.is_finite() && c.half_width > 0.0) {
-                    return Err(bad(format!(
-                        "corridor half-width {} m must be finite and > 0",
-                        c.half_width
-                    )));
-                }
-                if c.half_width < arm.min {
-                    return Err(PlanError::CorridorTooNarrow {
-                        leg: i,
-                        item: l.item,
-                        half_width: c.half_width,
-                        arm_min: arm.min,
-                    });
-                }
-                let d = c.physical_half_width;
-                if !(d.is_finite() && d >= 0.0) {
-                    return Err(bad(format!(
-                        "corridor physical half-width {d} m is invalid"
-                    )));
-                }
-                let c = Corridor {
-                    physical_half_width: if d == 0.0 { c.half_width } else { d },
-                    ..c
-                };
-                if matches!(cfg.corridor, CorridorMode::Samples(0)) && c.samples == 0 {
-                    return bad_cfg("Samples(h) needs h ≥ 1 (or the corridor's own h)");
-                }
-                Some(c)
-            }
-        };
-        // A leg flown from rest to rest (after a hold, up to a hold or the
-        // end) has 2 + 2·rest endpoint conditions per axis.
-        let rest = 4.min(cfg.degree - 3);
-        let starts_at_rest = i > 0 && legs[i - 1].hold > 0.0;
-        let ends_at_rest = l.hold > 0.0 || i + 1 == legs.len();
-        if starts_at_rest && ends_at_rest && 2 + 2 * rest > cfg.degree + 1 {
-            return Err(bad(format!(
-                "flown from rest to rest (hold before and after) it needs degree ≥ {}, not {}",
-                2 * rest + 1,
-                cfg.degree
-            )));
-        }
-        let dir = delta / len;
-        out.push(LegGeom {
-            item: l.item,
-            from,
-            to: l.to,
-            dir,
-            lateral: Matrix3::identity() - dir * dir.transpose(),
-            corridor,
-            speed: l.speed,
-            arm_at_end: l.arm_at_end,
-            hold: l.hold,
-            duration: l.duration,
-        });
-        from = l.to;
-    }
-    Ok(Setup {
-        vehicle,
-        start: *start,
-        legs: out,
-        cfg,
-        degree: cfg.degree,
-    })
 }
 
 #[cfg(test)]

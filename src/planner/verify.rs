@@ -2,117 +2,13 @@
 //! default): every limit the vehicle has, through the flatness map, and the
 //! corridor clearances.
 
-use super::bernstein::to_power;
 use super::error::{Limit, Violation};
-use super::qp::Setup;
+use super::poly::{PolySeg, GRID_NO_POS, GRID_POS, GRID_STRIDE};
+use super::problem::Setup;
 use super::{CorridorReport, FeasibilityReport};
 use crate::planner::Trajectory;
 use morphlink_vehicle::{FlatInputs, FlatOutput};
 use nalgebra::Vector3;
-
-/// Channels of [`PolySeg::grid_values`], in this order: velocity,
-/// acceleration, jerk and snap (x, y, z each), arm length and rate, then
-/// position (x, y, z) and one zero so that pairs of channels line up.
-const GRID_STRIDE: usize = 18;
-/// The channels every grid point needs: everything but the position.
-const GRID_NO_POS: usize = 14;
-const GRID_POS: usize = 14;
-
-/// A segment in the power basis of s, with derivative tables up to
-/// `max_order` already scaled to time derivatives: fast to evaluate on a
-/// dense grid (Horner) without allocating.
-pub(crate) struct PolySeg {
-    pub t0: f64,
-    pub duration: f64,
-    np1: usize,
-    orders: usize,
-    /// coef[((dim · (orders+1)) + order) · np1 + j]
-    coef: Vec<f64>,
-    /// The verification grid's channels (see `GRID_STRIDE`), transposed:
-    /// grid[j · GRID_STRIDE + channel], for a table with `max_order` ≥ 4.
-    grid: Vec<f64>,
-}
-
-impl PolySeg {
-    pub fn new(t0: f64, duration: f64, control: &[Vec<f64>; 4], max_order: usize) -> Self {
-        let np1 = control[0].len();
-        let orders = max_order + 1;
-        let mut coef = vec![0.0; 4 * orders * np1];
-        for (dim, c) in control.iter().enumerate() {
-            let mut a = to_power(c);
-            for k in 0..orders {
-                let scale = duration.powi(-(k as i32));
-                for (j, v) in a.iter().enumerate() {
-                    coef[(dim * orders + k) * np1 + j] = v * scale;
-                }
-                // d/ds of Σ a_j s^j.
-                a = (1..a.len()).map(|j| a[j] * j as f64).collect();
-                if a.is_empty() {
-                    break;
-                }
-            }
-        }
-        let mut grid = Vec::new();
-        if orders >= 5 {
-            let channels: [(usize, usize); GRID_STRIDE - 1] = [
-                (0, 1),
-                (1, 1),
-                (2, 1),
-                (0, 2),
-                (1, 2),
-                (2, 2),
-                (0, 3),
-                (1, 3),
-                (2, 3),
-                (0, 4),
-                (1, 4),
-                (2, 4),
-                (3, 0),
-                (3, 1),
-                (0, 0),
-                (1, 0),
-                (2, 0),
-            ];
-            grid = vec![0.0; GRID_STRIDE * np1];
-            for (ch, &(dim, order)) in channels.iter().enumerate() {
-                for j in 0..np1 {
-                    grid[j * GRID_STRIDE + ch] = coef[(dim * orders + order) * np1 + j];
-                }
-            }
-        }
-        Self {
-            t0,
-            duration,
-            np1,
-            orders,
-            coef,
-            grid,
-        }
-    }
-
-    /// The first `K` grid channels at s (`K` = `GRID_NO_POS` or
-    /// `GRID_STRIDE`): one Horner pass over a fixed-size array, so the
-    /// multiply-add chains run side by side (vectorized).
-    fn grid_values<const K: usize>(&self, s: f64) -> [f64; K] {
-        debug_assert!(K <= GRID_STRIDE && !self.grid.is_empty());
-        let mut out = [0.0; K];
-        for c in self.grid.chunks_exact(GRID_STRIDE).rev() {
-            for (o, &cj) in out.iter_mut().zip(&c[..K]) {
-                *o = *o * s + cj;
-            }
-        }
-        out
-    }
-
-    /// Time derivative `order` of `dim` at normalized time s.
-    pub fn value(&self, dim: usize, order: usize, s: f64) -> f64 {
-        if order >= self.orders {
-            return 0.0;
-        }
-        let c = &self.coef[(dim * self.orders + order) * self.np1..][..self.np1];
-        c.iter().rev().fold(0.0, |acc, &v| acc * s + v)
-    }
-}
 
 /// What the time allocation needs besides the report: per leg, how much
 /// slower it would have to be flown to meet its tightest limit (> 1: too
@@ -132,96 +28,14 @@ pub(crate) fn verify(
     step: f64,
     factors: bool,
 ) -> Verification {
-    let v = setup.vehicle;
-    let nl = setup.legs.len();
     let polys: Vec<PolySeg> = traj
         .segments
         .iter()
         .map(|s| PolySeg::new(s.t0, s.duration, &s.control, 4))
         .collect();
-    let (t_min, t_max) = v.thrust_range();
-    let (w_min, w_max) = v.speed_range();
-    let (w2_min, w2_max) = v.speed_sq_range();
-    let w2_hover = v.hover_speed().powi(2);
-    let mg = v.weight();
-    let tilt_max = v.limits.tilt_max;
-    let tan_tilt_max = tilt_max.tan();
-    let vmax = v.limits.velocity_max;
-    let amax = v.limits.acceleration_max;
-
-    let mut rep = FeasibilityReport {
-        max_speed: [0.0; 3],
-        max_accel: [0.0; 3],
-        max_tilt: 0.0,
-        thrust_range: (f64::INFINITY, f64::NEG_INFINITY),
-        motor_speed_range: (f64::INFINITY, f64::NEG_INFINITY),
-        arm_range: (f64::INFINITY, f64::NEG_INFINITY),
-        max_arm_rate: 0.0,
-        corridors: Vec::new(),
-        violations: Vec::new(),
-    };
-    let mut corridor_idx = vec![usize::MAX; nl];
-    for (i, g) in setup.legs.iter().enumerate() {
-        if g.corridor.is_some() {
-            corridor_idx[i] = rep.corridors.len();
-            rep.corridors.push(CorridorReport {
-                leg: i,
-                min_clearance: f64::INFINITY,
-                min_margin: f64::INFINITY,
-                violations: 0,
-            });
-        }
-    }
-    // Worst breach per (leg, limit), by excess over the bound relative to it.
-    let mut worst: Vec<[Option<(f64, Violation)>; 8]> = vec![Default::default(); nl];
-    let mut factor = vec![0.0f64; nl];
-    let mut note = |leg: usize, limit: Limit, value: f64, bound: f64, t: f64| {
-        let excess = if value.is_nan() {
-            f64::INFINITY
-        } else {
-            (value - bound).abs() / bound.abs().max(1e-12)
-        };
-        let slot = &mut worst[leg][limit as usize];
-        if slot.as_ref().is_none_or(|(e, _)| excess > *e) {
-            *slot = Some((
-                excess,
-                Violation {
-                    leg,
-                    item: setup.legs[leg].item,
-                    limit,
-                    value,
-                    bound,
-                    t,
-                },
-            ));
-        }
-    };
-
-    let total = traj.end_time();
-    let t_start = traj.start_time();
-    let count = ((total - t_start) / step + 1e-9).floor() as usize;
-    // The grid, and the end when it falls between two grid points.
-    let last_on_grid = t_start + count as f64 * step;
-    let times = (0..=count)
-        .map(|j| t_start + j as f64 * step)
-        .chain((last_on_grid < total - 1e-12).then_some(total));
+    let mut check = Checker::new(setup, factors);
     let mut seg = 0;
-    // Tilt is tracked through cos(tilt) = R₃₃ (its acos only where a
-    // breach is noted), and the square-root terms of the slow-down factor
-    // through their squares: the same figures without a libm call per
-    // point beyond the flatness map's own.
-    let mut min_cos_tilt = f64::INFINITY;
-    let cos_tilt_max = tilt_max.cos();
-    // Per leg, the smallest cos(tilt) below cos(tilt_max) and when: the
-    // leg's worst tilt breach, if any, is there (acos is monotone), so its
-    // acos is taken once per leg rather than at every breaching point.
-    let mut steepest = vec![(cos_tilt_max, f64::NAN); nl];
-    // Squared motor speed range seen, and the squared bounds with a relative
-    // 1e-9 slack so that √ is taken at every point that may breach.
-    let (mut w2_lo, mut w2_hi) = (f64::INFINITY, f64::NEG_INFINITY);
-    let w_max_sq_near = w_max * w_max * (1.0 - 1e-9);
-    let w_min_sq_near = w_min * w_min * (1.0 + 1e-9);
-    for t in times {
+    for t in grid_times(traj, step) {
         while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
             seg += 1;
         }
@@ -238,171 +52,332 @@ pub(crate) fn verify(
             std::array::from_fn(|c| if c < GRID_NO_POS { b[c] } else { 0.0 })
         };
         let v3 = |c: usize| Vector3::new(buf[c], buf[c + 1], buf[c + 2]);
-        let pos: [Vector3<f64>; 5] = [v3(GRID_POS), v3(0), v3(3), v3(6), v3(9)];
-        // l̈ is not needed: FlatInputs reads l and l̇ only.
-        let arm = [buf[12], buf[13], 0.0];
-        let flat = FlatOutput {
-            pos,
-            yaw: [traj.yaw, 0.0, 0.0],
-            arm,
+        let pt = Point {
+            t,
+            leg,
+            pos: [v3(GRID_POS), v3(0), v3(3), v3(6), v3(9)],
+            // l̈ is not needed: FlatInputs reads l and l̇ only.
+            arm: [buf[12], buf[13], 0.0],
         };
-        let mut f = 0.0f64;
-        // Terms entering f as a square root, kept squared.
-        let mut f2 = 0.0f64;
+        let mut slow = Slowdown::default();
+        check.kinematics(&pt, &mut slow);
+        check.arm(&pt, &mut slow);
+        check.flatness(&pt, traj.yaw, &mut slow);
+        // The corridor only while flying the leg itself, not its hold.
+        if !is_hold(leg_of_segment, seg) {
+            check.corridor(&pt);
+        }
+        if factors {
+            check.factor[leg] = check.factor[leg].max(slow.f).max(slow.f2.sqrt());
+        }
+    }
+    check.finish()
+}
 
-        // Kinematics per axis (and the leg's cruise speed).
+/// The verification grid from the trajectory's start, and its end when
+/// that falls between two grid points.
+fn grid_times(traj: &Trajectory, step: f64) -> impl Iterator<Item = f64> {
+    let total = traj.end_time();
+    let t_start = traj.start_time();
+    let count = ((total - t_start) / step + 1e-9).floor() as usize;
+    let last_on_grid = t_start + count as f64 * step;
+    (0..=count)
+        .map(move |j| t_start + j as f64 * step)
+        .chain((last_on_grid < total - 1e-12).then_some(total))
+}
+
+/// One grid point: position and its derivatives 1..4, arm length and rate.
+struct Point {
+    t: f64,
+    leg: usize,
+    pos: [Vector3<f64>; 5],
+    arm: [f64; 3],
+}
+
+/// The slow-down factor of one grid point: terms that enter it directly
+/// (`f`), and those that enter as a square root, kept squared (`f2`).
+#[derive(Default)]
+struct Slowdown {
+    f: f64,
+    f2: f64,
+}
+
+/// The report being built over the grid, with the vehicle's bounds.
+struct Checker<'a> {
+    setup: &'a Setup<'a>,
+    factors: bool,
+    rep: FeasibilityReport,
+    corridor_idx: Vec<usize>,
+    /// Worst breach per (leg, limit), by excess over the bound relative to it.
+    worst: Vec<[Option<(f64, Violation)>; 8]>,
+    factor: Vec<f64>,
+    /// Tilt is tracked through cos(tilt) = R₃₃ (its acos only where a
+    /// breach is noted), and the square-root terms of the slow-down factor
+    /// through their squares: the same figures without a libm call per
+    /// point beyond the flatness map's own.
+    min_cos_tilt: f64,
+    cos_tilt_max: f64,
+    /// Per leg, the smallest cos(tilt) below cos(tilt_max) and when: the
+    /// leg's worst tilt breach, if any, is there (acos is monotone), so its
+    /// acos is taken once per leg rather than at every breaching point.
+    steepest: Vec<(f64, f64)>,
+    /// Squared motor speed range seen, and the squared bounds with a
+    /// relative 1e-9 slack so that √ is taken at every point that may breach.
+    w2_lo: f64,
+    w2_hi: f64,
+    w_max_sq_near: f64,
+    w_min_sq_near: f64,
+}
+
+impl<'a> Checker<'a> {
+    fn new(setup: &'a Setup<'a>, factors: bool) -> Self {
+        let v = setup.vehicle;
+        let nl = setup.legs.len();
+        let (w_min, w_max) = v.speed_range();
+        let mut rep = FeasibilityReport {
+            max_speed: [0.0; 3],
+            max_accel: [0.0; 3],
+            max_tilt: 0.0,
+            thrust_range: (f64::INFINITY, f64::NEG_INFINITY),
+            motor_speed_range: (f64::INFINITY, f64::NEG_INFINITY),
+            arm_range: (f64::INFINITY, f64::NEG_INFINITY),
+            max_arm_rate: 0.0,
+            corridors: Vec::new(),
+            violations: Vec::new(),
+        };
+        let mut corridor_idx = vec![usize::MAX; nl];
+        for (i, g) in setup.legs.iter().enumerate() {
+            if g.corridor.is_some() {
+                corridor_idx[i] = rep.corridors.len();
+                rep.corridors.push(CorridorReport {
+                    leg: i,
+                    min_clearance: f64::INFINITY,
+                    min_margin: f64::INFINITY,
+                    violations: 0,
+                });
+            }
+        }
+        let cos_tilt_max = v.limits.tilt_max.cos();
+        Self {
+            setup,
+            factors,
+            rep,
+            corridor_idx,
+            worst: vec![Default::default(); nl],
+            factor: vec![0.0; nl],
+            min_cos_tilt: f64::INFINITY,
+            cos_tilt_max,
+            steepest: vec![(cos_tilt_max, f64::NAN); nl],
+            w2_lo: f64::INFINITY,
+            w2_hi: f64::NEG_INFINITY,
+            w_max_sq_near: w_max * w_max * (1.0 - 1e-9),
+            w_min_sq_near: w_min * w_min * (1.0 + 1e-9),
+        }
+    }
+
+    fn note(&mut self, leg: usize, limit: Limit, value: f64, bound: f64, t: f64) {
+        let excess = if value.is_nan() {
+            f64::INFINITY
+        } else {
+            (value - bound).abs() / bound.abs().max(1e-12)
+        };
+        let slot = &mut self.worst[leg][limit as usize];
+        if slot.as_ref().is_none_or(|(e, _)| excess > *e) {
+            *slot = Some((
+                excess,
+                Violation {
+                    leg,
+                    item: self.setup.legs[leg].item,
+                    limit,
+                    value,
+                    bound,
+                    t,
+                },
+            ));
+        }
+    }
+
+    /// Velocity and acceleration per axis, and the leg's cruise speed.
+    fn kinematics(&mut self, pt: &Point, slow: &mut Slowdown) {
+        let lim = &self.setup.vehicle.limits;
+        let g = &self.setup.legs[pt.leg];
+        let (vmax, amax) = (lim.velocity_max, lim.acceleration_max);
         for a in 0..3 {
-            let (vel, acc) = (pos[1][a].abs(), pos[2][a].abs());
-            rep.max_speed[a] = rep.max_speed[a].max(vel);
-            rep.max_accel[a] = rep.max_accel[a].max(acc);
+            let (vel, acc) = (pt.pos[1][a].abs(), pt.pos[2][a].abs());
+            self.rep.max_speed[a] = self.rep.max_speed[a].max(vel);
+            self.rep.max_accel[a] = self.rep.max_accel[a].max(acc);
             let vb = g.speed.map_or(vmax[a], |sp| sp.min(vmax[a]));
             if vel > vb * (1.0 + 1e-6) {
-                note(leg, Limit::Velocity, vel, vb, t);
+                self.note(pt.leg, Limit::Velocity, vel, vb, pt.t);
             }
             if acc > amax[a] * (1.0 + 1e-6) {
-                note(leg, Limit::Acceleration, acc, amax[a], t);
+                self.note(pt.leg, Limit::Acceleration, acc, amax[a], pt.t);
             }
-            if factors {
-                f = f.max(vel / vb);
-                f2 = f2.max(acc / amax[a]);
+            if self.factors {
+                slow.f = slow.f.max(vel / vb);
+                slow.f2 = slow.f2.max(acc / amax[a]);
             }
         }
         if let Some(sp) = g.speed {
-            let along = pos[1].dot(&g.dir).abs();
+            let along = pt.pos[1].dot(&g.dir).abs();
             if along > sp * (1.0 + 1e-6) {
-                note(leg, Limit::Velocity, along, sp, t);
+                self.note(pt.leg, Limit::Velocity, along, sp, pt.t);
             }
-            if factors {
-                f = f.max(along / sp);
+            if self.factors {
+                slow.f = slow.f.max(along / sp);
             }
         }
+    }
 
-        // Arm.
-        rep.arm_range.0 = rep.arm_range.0.min(arm[0]);
-        rep.arm_range.1 = rep.arm_range.1.max(arm[0]);
-        rep.max_arm_rate = rep.max_arm_rate.max(arm[1].abs());
-        if arm[0] > v.arm.max + 1e-9 {
-            note(leg, Limit::ArmRange, arm[0], v.arm.max, t);
+    /// Arm length and rate.
+    fn arm(&mut self, pt: &Point, slow: &mut Slowdown) {
+        let arm = &self.setup.vehicle.arm;
+        let [l, rate, _] = pt.arm;
+        self.rep.arm_range.0 = self.rep.arm_range.0.min(l);
+        self.rep.arm_range.1 = self.rep.arm_range.1.max(l);
+        self.rep.max_arm_rate = self.rep.max_arm_rate.max(rate.abs());
+        if l > arm.max + 1e-9 {
+            self.note(pt.leg, Limit::ArmRange, l, arm.max, pt.t);
         }
-        if arm[0] < v.arm.min - 1e-9 {
-            note(leg, Limit::ArmRange, arm[0], v.arm.min, t);
+        if l < arm.min - 1e-9 {
+            self.note(pt.leg, Limit::ArmRange, l, arm.min, pt.t);
         }
-        if arm[1].abs() > v.arm.rate_max * (1.0 + 1e-6) {
-            note(leg, Limit::ArmRate, arm[1].abs(), v.arm.rate_max, t);
+        if rate.abs() > arm.rate_max * (1.0 + 1e-6) {
+            self.note(pt.leg, Limit::ArmRate, rate.abs(), arm.rate_max, pt.t);
         }
-        if factors {
-            f = f.max(arm[1].abs() / v.arm.rate_max);
+        if self.factors {
+            slow.f = slow.f.max(rate.abs() / arm.rate_max);
         }
+    }
 
-        // Attitude, thrust and motors through the flatness map's inputs
-        // (no Euler angles: tilt is read as its cosine).
-        match FlatInputs::from_flat(v, &flat) {
-            Ok(st) => {
-                let c = st.cos_tilt.clamp(-1.0, 1.0);
-                min_cos_tilt = min_cos_tilt.min(c);
-                if c < cos_tilt_max && c < steepest[leg].0 {
-                    steepest[leg] = (c, t);
-                }
-                if !factors {
-                } else if c > 0.0 {
-                    // tan(tilt) from its cosine.
-                    f2 = f2.max((1.0 - c * c).sqrt() / c / tan_tilt_max);
-                } else {
-                    f = f.max(10.0);
-                }
-                let th = st.thrust;
-                rep.thrust_range.0 = rep.thrust_range.0.min(th);
-                rep.thrust_range.1 = rep.thrust_range.1.max(th);
-                if th > t_max {
-                    note(leg, Limit::Thrust, th, t_max, t);
-                } else if th < t_min {
-                    note(leg, Limit::Thrust, th, t_min, t);
-                }
-                if factors {
-                    f2 = f2.max(if th >= mg {
-                        (th - mg) / (t_max - mg)
-                    } else {
-                        (mg - th) / (mg - t_min)
-                    });
-                }
-                for &w2 in st.motor_w2.iter() {
-                    // Below zero (or NaN) there is no speed: 0 rad/s. The
-                    // range is kept squared (√ is monotone: the same figures)
-                    // and √ taken only near a bound.
-                    let w2c = if w2 >= 0.0 { w2 } else { 0.0 };
-                    w2_lo = w2_lo.min(w2c);
-                    w2_hi = w2_hi.max(w2c);
-                    if w2c > w_max_sq_near {
-                        let w = w2c.sqrt();
-                        if w > w_max {
-                            note(leg, Limit::MotorSpeed, w, w_max, t);
-                        }
-                    } else if w2c < w_min_sq_near {
-                        let w = w2c.sqrt();
-                        if w < w_min {
-                            note(leg, Limit::MotorSpeed, w, w_min, t);
-                        }
-                    }
-                    if factors {
-                        f2 = f2.max(if w2 >= w2_hover {
-                            (w2 - w2_hover) / (w2_max - w2_hover)
-                        } else {
-                            (w2_hover - w2) / (w2_hover - w2_min)
-                        });
-                    }
-                }
-            }
+    /// Attitude, thrust and motors through the flatness map's inputs (no
+    /// Euler angles: tilt is read as its cosine).
+    fn flatness(&mut self, pt: &Point, yaw: f64, slow: &mut Slowdown) {
+        let v = self.setup.vehicle;
+        let (t_min, t_max) = v.thrust_range();
+        let (w_min, w_max) = v.speed_range();
+        let (w2_min, w2_max) = v.speed_sq_range();
+        let w2_hover = v.hover_speed().powi(2);
+        let mg = v.weight();
+        let tilt_max = v.limits.tilt_max;
+        let (leg, t) = (pt.leg, pt.t);
+        let flat = FlatOutput {
+            pos: pt.pos,
+            yaw: [yaw, 0.0, 0.0],
+            arm: pt.arm,
+        };
+        let st = match FlatInputs::from_flat(v, &flat) {
+            Ok(st) => st,
             Err(_) => {
                 // Free fall or sideways: no attitude; far past every bound.
-                note(leg, Limit::Tilt, std::f64::consts::FRAC_PI_2, tilt_max, t);
-                note(leg, Limit::Thrust, 0.0, t_min, t);
-                f = f.max(10.0);
+                self.note(leg, Limit::Tilt, std::f64::consts::FRAC_PI_2, tilt_max, t);
+                self.note(leg, Limit::Thrust, 0.0, t_min, t);
+                slow.f = slow.f.max(10.0);
+                return;
             }
+        };
+        let c = st.cos_tilt.clamp(-1.0, 1.0);
+        self.min_cos_tilt = self.min_cos_tilt.min(c);
+        if c < self.cos_tilt_max && c < self.steepest[leg].0 {
+            self.steepest[leg] = (c, t);
         }
-
-        // Corridor: |offset_a| + l against δ (margin) and D (clearance).
-        if let Some(c) = &g.corridor {
-            // Only while flying the leg itself, not its hold.
-            if !is_hold(leg_of_segment, seg) {
-                let off = g.lateral * (pos[0] - g.from);
-                let worst_off = off.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                let r = &mut rep.corridors[corridor_idx[leg]];
-                let margin = c.half_width - worst_off - arm[0];
-                r.min_margin = r.min_margin.min(margin);
-                r.min_clearance = r
-                    .min_clearance
-                    .min(c.physical_half_width - worst_off - arm[0]);
-                if margin < 0.0 {
-                    r.violations += 1;
-                    note(leg, Limit::Corridor, worst_off + arm[0], c.half_width, t);
+        if !self.factors {
+        } else if c > 0.0 {
+            // tan(tilt) from its cosine.
+            slow.f2 = slow.f2.max((1.0 - c * c).sqrt() / c / tilt_max.tan());
+        } else {
+            slow.f = slow.f.max(10.0);
+        }
+        let th = st.thrust;
+        self.rep.thrust_range.0 = self.rep.thrust_range.0.min(th);
+        self.rep.thrust_range.1 = self.rep.thrust_range.1.max(th);
+        if th > t_max {
+            self.note(leg, Limit::Thrust, th, t_max, t);
+        } else if th < t_min {
+            self.note(leg, Limit::Thrust, th, t_min, t);
+        }
+        if self.factors {
+            slow.f2 = slow.f2.max(if th >= mg {
+                (th - mg) / (t_max - mg)
+            } else {
+                (mg - th) / (mg - t_min)
+            });
+        }
+        for &w2 in st.motor_w2.iter() {
+            // Below zero (or NaN) there is no speed: 0 rad/s. The range is
+            // kept squared (√ is monotone: the same figures) and √ taken
+            // only near a bound.
+            let w2c = if w2 >= 0.0 { w2 } else { 0.0 };
+            self.w2_lo = self.w2_lo.min(w2c);
+            self.w2_hi = self.w2_hi.max(w2c);
+            if w2c > self.w_max_sq_near {
+                let w = w2c.sqrt();
+                if w > w_max {
+                    self.note(leg, Limit::MotorSpeed, w, w_max, t);
+                }
+            } else if w2c < self.w_min_sq_near {
+                let w = w2c.sqrt();
+                if w < w_min {
+                    self.note(leg, Limit::MotorSpeed, w, w_min, t);
                 }
             }
-        }
-        if factors {
-            factor[leg] = factor[leg].max(f).max(f2.sqrt());
-        }
-    }
-    for (leg, &(c, t)) in steepest.iter().enumerate() {
-        let tilt = c.acos();
-        if c < cos_tilt_max && tilt > tilt_max + 1e-9 {
-            note(leg, Limit::Tilt, tilt, tilt_max, t);
+            if self.factors {
+                slow.f2 = slow.f2.max(if w2 >= w2_hover {
+                    (w2 - w2_hover) / (w2_max - w2_hover)
+                } else {
+                    (w2_hover - w2) / (w2_hover - w2_min)
+                });
+            }
         }
     }
-    if w2_lo <= w2_hi {
-        rep.motor_speed_range = (w2_lo.sqrt(), w2_hi.sqrt());
+
+    /// Corridor: |offset_a| + l against δ (margin) and D (clearance).
+    fn corridor(&mut self, pt: &Point) {
+        let g = &self.setup.legs[pt.leg];
+        let Some(c) = &g.corridor else {
+            return;
+        };
+        let off = g.lateral * (pt.pos[0] - g.from);
+        let worst_off = off.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let l = pt.arm[0];
+        let r = &mut self.rep.corridors[self.corridor_idx[pt.leg]];
+        let margin = c.half_width - worst_off - l;
+        r.min_margin = r.min_margin.min(margin);
+        r.min_clearance = r.min_clearance.min(c.physical_half_width - worst_off - l);
+        if margin < 0.0 {
+            r.violations += 1;
+            self.note(pt.leg, Limit::Corridor, worst_off + l, c.half_width, pt.t);
+        }
     }
-    if min_cos_tilt.is_finite() {
-        rep.max_tilt = rep.max_tilt.max(min_cos_tilt.acos());
-    }
-    let mut violations: Vec<Violation> = worst
-        .into_iter()
-        .flat_map(|w| w.into_iter().flatten().map(|(_, v)| v))
-        .collect();
-    violations.sort_by_key(|a| (a.leg, a.limit.priority()));
-    rep.violations = violations;
-    Verification {
-        report: rep,
-        leg_factor: factor,
+
+    /// Tilt breaches (one acos per leg), the ranges, the sorted breaches.
+    fn finish(mut self) -> Verification {
+        let tilt_max = self.setup.vehicle.limits.tilt_max;
+        for leg in 0..self.steepest.len() {
+            let (c, t) = self.steepest[leg];
+            let tilt = c.acos();
+            if c < self.cos_tilt_max && tilt > tilt_max + 1e-9 {
+                self.note(leg, Limit::Tilt, tilt, tilt_max, t);
+            }
+        }
+        let mut rep = self.rep;
+        if self.w2_lo <= self.w2_hi {
+            rep.motor_speed_range = (self.w2_lo.sqrt(), self.w2_hi.sqrt());
+        }
+        if self.min_cos_tilt.is_finite() {
+            rep.max_tilt = rep.max_tilt.max(self.min_cos_tilt.acos());
+        }
+        let mut violations: Vec<Violation> = self
+            .worst
+            .into_iter()
+            .flat_map(|w| w.into_iter().flatten().map(|(_, v)| v))
+            .collect();
+        violations.sort_by_key(|a| (a.leg, a.limit.priority()));
+        rep.violations = violations;
+        Verification {
+            report: rep,
+            leg_factor: self.factor,
+        }
     }
 }
 

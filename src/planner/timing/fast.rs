@@ -18,7 +18,9 @@
 
 use super::{coarse_config, confirm, give_up, initial, with_config};
 use crate::planner::error::PlanError;
-use crate::planner::qp::{GridRow, Setup, SolveError};
+use crate::planner::problem::Setup;
+use crate::planner::qp::SolveError;
+use crate::planner::rows::GridRow;
 use crate::planner::{evaluate_warm, to_plan_error, Counts, Plan, PlanProgress};
 
 /// Most trial timings before the best one found is taken.

@@ -16,7 +16,7 @@ mod fast;
 mod search;
 
 use super::error::PlanError;
-use super::qp::Setup;
+use super::problem::Setup;
 use super::{evaluate, refusals, to_plan_error, Counts, Plan, PlanProgress, PlannerConfig};
 use serde::{Deserialize, Serialize};
 use std::fmt;

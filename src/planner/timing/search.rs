@@ -10,7 +10,7 @@
 
 use super::{coarse_config, confirm, give_up, initial, with_config};
 use crate::planner::error::PlanError;
-use crate::planner::qp::Setup;
+use crate::planner::problem::Setup;
 use crate::planner::{evaluate, to_plan_error, Counts, Plan, PlanProgress};
 
 pub(crate) fn allocate(

@@ -1,0 +1,238 @@
+//! Rows checked on the verification grid rather than on control points.
+
+use super::corridor::corridor_row;
+use super::{Ineq, Row, RATE_MARGIN};
+use crate::planner::bernstein::{basis, falling};
+use crate::planner::error::Limit;
+use crate::planner::poly::PolySeg;
+use crate::planner::problem::Setup;
+use nalgebra::Vector3;
+
+/// A row `grid_refinement` added at one instant of one leg: where the
+/// check found a breach. Trial timings of the automatic timing start from
+/// the previous trial's rows (at the same normalized time), so that each
+/// solve does not rediscover them a round at a time. Any such row holds for
+/// every plan that keeps its limit at that instant, so starting with it
+/// loses no plan that keeps every limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GridRow {
+    pub leg: usize,
+    /// Channel of `grid_refinement` (0..6 velocity, acceleration; 6 cruise
+    /// speed; 7..10 corridor samples).
+    pub channel: usize,
+    /// Normalized time on the leg, 0..1.
+    pub s: f64,
+    /// Sign of the value bounded.
+    pub sign: f64,
+}
+
+/// Rows checked on the verification grid rather than on control points,
+/// added at each local worst breach ("solve, check, add"):
+/// - per-axis velocity and acceleration (and a leg's cruise speed along it):
+///   the control polygon of a rest-to-rest degree-7 piece overstates its
+///   peak speed about threefold, so a hull bound would cost much time;
+/// - the corridor in `Samples` mode, where the paper's h points only hold
+///   at those instants.
+///
+/// `None` when nothing is broken. `seen` keeps rows from being added twice.
+pub(crate) fn grid_refinement(
+    setup: &Setup,
+    durations: &[f64],
+    x: &[f64],
+    kinematic: bool,
+    seen: &mut std::collections::HashSet<(usize, usize, usize)>,
+) -> Option<Vec<(Ineq, GridRow)>> {
+    let np1 = setup.np1();
+    let v = setup.vehicle;
+    let mut extra = Vec::new();
+    let mut broken = false;
+    for (i, g) in setup.legs.iter().enumerate() {
+        let samples_corridor = g.corridor.filter(|c| setup.samples_for(c).is_some());
+        if !kinematic && samples_corridor.is_none() {
+            continue;
+        }
+        let t = durations[i];
+        let control: [Vec<f64>; 4] =
+            std::array::from_fn(|d| x[setup.var(i, d, 0)..][..np1].to_vec());
+        let poly = PolySeg::new(0.0, t, &control, 2);
+        let steps = grid_steps(setup, t);
+        let grid = |j: usize| j as f64 / steps as f64;
+        // Channels: 0..3 velocity, 3..6 acceleration per axis, 6 cruise
+        // speed along the leg, 7..10 corridor per axis. Each gives (value,
+        // bound) at s; both signs are covered by |value|.
+        let mut channels: Vec<usize> = Vec::new();
+        if kinematic {
+            channels.extend(0..6);
+            if g.speed.is_some() {
+                channels.push(6);
+            }
+        }
+        if samples_corridor.is_some() {
+            channels.extend(7..10);
+        }
+        for ch in channels {
+            let eval = |s: f64| -> (f64, f64) {
+                match ch {
+                    0..=2 => {
+                        let vb = g.speed.map_or(v.limits.velocity_max[ch], |sp| {
+                            sp.min(v.limits.velocity_max[ch])
+                        });
+                        (poly.value(ch, 1, s), vb)
+                    }
+                    3..=5 => (poly.value(ch - 3, 2, s), v.limits.acceleration_max[ch - 3]),
+                    6 => {
+                        let vel: f64 = (0..3).map(|a| g.dir[a] * poly.value(a, 1, s)).sum();
+                        (vel, g.speed.unwrap_or(f64::INFINITY))
+                    }
+                    _ => {
+                        let r = Vector3::new(
+                            poly.value(0, 0, s),
+                            poly.value(1, 0, s),
+                            poly.value(2, 0, s),
+                        );
+                        let d = g.lateral * (r - g.from);
+                        let l = poly.value(3, 0, s);
+                        let c = samples_corridor.expect("corridor channel");
+                        // |d_a| + l ≤ δ  ⇔  |d_a| ≤ δ − l.
+                        (d[ch - 7], c.half_width - l)
+                    }
+                }
+            };
+            let vals: Vec<(f64, f64)> = (0..=steps).map(|j| eval(grid(j))).collect();
+            let excess = |j: usize| vals[j].0.abs() - vals[j].1;
+            let any_broken = (0..=steps).any(|j| excess(j) > vals[j].1.abs() * 1e-9 + 1e-12);
+            if !any_broken {
+                continue;
+            }
+            broken = true;
+            // Rows at every local maximum of |value| close to its bound, so
+            // that neighbouring peaks do not need a round each.
+            #[allow(clippy::needless_range_loop)] // j is also a grid index
+            for j in 0..=steps {
+                let e = excess(j);
+                let near = e > -0.02 * vals[j].1.abs();
+                let left = if j > 0 {
+                    excess(j - 1)
+                } else {
+                    f64::NEG_INFINITY
+                };
+                let right = if j < steps {
+                    excess(j + 1)
+                } else {
+                    f64::NEG_INFINITY
+                };
+                if !(near && e >= left && e > right && seen.insert((i, ch, j))) {
+                    continue;
+                }
+                let s = grid(j);
+                let sign = vals[j].0.signum();
+                if let Some(row) = grid_row(setup, durations, i, ch, s, sign) {
+                    let g = GridRow {
+                        leg: i,
+                        channel: ch,
+                        s,
+                        sign,
+                    };
+                    extra.push((row, g));
+                }
+            }
+        }
+    }
+    (broken && !extra.is_empty()).then_some(extra)
+}
+
+/// Steps of the verification grid on a leg of duration `t`.
+pub(crate) fn grid_steps(setup: &Setup, t: f64) -> usize {
+    (t / setup.cfg.verify_step).ceil().max(1.0) as usize
+}
+
+/// The row of `grid_refinement`'s channel `ch` at normalized time `s` of
+/// leg `i`, bounding the value of sign `sign`; `None` for a corridor axis
+/// the leg runs along.
+pub(crate) fn grid_row(
+    setup: &Setup,
+    durations: &[f64],
+    i: usize,
+    ch: usize,
+    s: f64,
+    sign: f64,
+) -> Option<Ineq> {
+    let g = &setup.legs[i];
+    let v = setup.vehicle;
+    let t = durations[i];
+    match ch {
+        0..=6 => {
+            let order = if (3..=5).contains(&ch) { 2 } else { 1 };
+            let dims: Vec<(usize, f64)> = match ch {
+                0..=2 => vec![(ch, 1.0)],
+                3..=5 => vec![(ch - 3, 1.0)],
+                _ => (0..3).map(|a| (a, g.dir[a])).collect(),
+            };
+            let bound = match ch {
+                0..=2 => g.speed.map_or(v.limits.velocity_max[ch], |sp| {
+                    sp.min(v.limits.velocity_max[ch])
+                }),
+                3..=5 => v.limits.acceleration_max[ch - 3],
+                _ => g.speed?,
+            };
+            Some(kinematic_row(setup, i, t, s, order, &dims, sign, bound))
+        }
+        _ => {
+            let c = g.corridor.filter(|c| setup.samples_for(c).is_some())?;
+            corridor_row(
+                setup,
+                i,
+                &basis(setup.degree, s),
+                c.half_width,
+                ch - 7,
+                sign,
+            )
+        }
+    }
+}
+
+/// sign·Σ_dims w·x_dim^{(order)}(s) ≤ bound at one instant, written on the
+/// differenced control points (scaled by T^order/(n!/(n−order)!)).
+#[allow(clippy::too_many_arguments)]
+fn kinematic_row(
+    setup: &Setup,
+    leg: usize,
+    t: f64,
+    s: f64,
+    order: usize,
+    dims: &[(usize, f64)],
+    sign: f64,
+    bound: f64,
+) -> Ineq {
+    let n = setup.degree;
+    let b = basis(n - order, s);
+    let diff = crate::planner::bernstein::difference(n, order);
+    let scale = t.powi(order as i32) / falling(n, order);
+    let mut e = Vec::new();
+    for &(dim, w) in dims {
+        if w == 0.0 {
+            continue;
+        }
+        for (r, bk) in b.iter().enumerate() {
+            for (k, dk) in diff[r].iter().enumerate() {
+                if *dk != 0.0 {
+                    e.push((setup.var(leg, dim, k), sign * w * bk * dk));
+                }
+            }
+        }
+    }
+    let bound = bound * scale;
+    Ineq {
+        row: Row {
+            entries: e,
+            rhs: bound * (1.0 - RATE_MARGIN),
+        },
+        bound,
+        leg,
+        limit: if order == 2 {
+            Limit::Acceleration
+        } else {
+            Limit::Velocity
+        },
+    }
+}
