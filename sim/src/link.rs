@@ -1,59 +1,27 @@
-//! The SITL's side of the MAVLink link: endpoint strings, one UDP socket,
-//! and seeded datagram loss in both directions.
+//! The SITL's side of the MAVLink link: a UDP socket (`udpout:`, `udpin:`)
+//! or a serial port (`serial:DEVICE:BAUD`, as a flight controller's UART
+//! is wired to a companion computer), with seeded loss in both directions.
+//! Endpoint strings and framing are the wire layer's, the same the
+//! service uses.
 
-use crate::codec;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
+use morphlink_wire::frame::{encode_v2, parse_datagram, FrameParser, Parsed};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::io;
+use std::io::{self, Read, Write};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
-use std::str::FromStr;
 use std::time::Duration;
 
-/// Why an endpoint string was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum EndpointError {
-    #[error("endpoint `{0}`: expected udpout:HOST:PORT or udpin:HOST:PORT")]
-    Syntax(String),
-    #[error("endpoint `{0}`: cannot resolve the address")]
-    Resolve(String),
-}
+pub use morphlink_wire::endpoint::{Endpoint, EndpointError};
 
-/// Where the SITL talks to its offboard computer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Endpoint {
-    /// Send to this address (and answer from the same socket).
-    UdpOut(SocketAddr),
-    /// Listen here; send to whoever was heard from last.
-    UdpIn(SocketAddr),
-}
+/// How long a write to a serial port may wait for room before the frame
+/// counts as a send error (a UART slower than the telemetry, or nobody
+/// reading a pty): the control loop must not wait on it.
+const SERIAL_WRITE_TIMEOUT: Duration = Duration::from_millis(10);
 
-impl FromStr for Endpoint {
-    type Err = EndpointError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let (kind, addr) = s
-            .split_once(':')
-            .ok_or_else(|| EndpointError::Syntax(s.to_string()))?;
-        if !addr.contains(':') {
-            return Err(EndpointError::Syntax(s.to_string()));
-        }
-        let resolve = || -> Result<SocketAddr, EndpointError> {
-            addr.to_socket_addrs()
-                .map_err(|_| EndpointError::Resolve(s.to_string()))?
-                .find(|a| a.is_ipv4())
-                .ok_or_else(|| EndpointError::Resolve(s.to_string()))
-        };
-        match kind {
-            "udpout" | "udp-out" => Ok(Endpoint::UdpOut(resolve()?)),
-            "udpin" | "udp" => Ok(Endpoint::UdpIn(resolve()?)),
-            _ => Err(EndpointError::Syntax(s.to_string())),
-        }
-    }
-}
-
-/// Datagram counters of a link.
+/// Counters of a link. On UDP a unit is a datagram; on a serial line,
+/// which has no datagrams, a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 pub struct LinkCounters {
     pub sent: u64,
@@ -65,43 +33,94 @@ pub struct LinkCounters {
     pub send_errors: u64,
 }
 
-/// One UDP socket speaking MAVLink 2 as `header`.
+/// What carries the bytes.
+enum Transport {
+    Udp {
+        sock: UdpSocket,
+        peer: Option<SocketAddr>,
+        fixed_peer: bool,
+        buf: Vec<u8>,
+    },
+    Serial {
+        port: Box<dyn serialport::SerialPort>,
+        /// Frames are found in the byte stream as they complete.
+        parser: FrameParser,
+        buf: Vec<u8>,
+    },
+}
+
+/// One link speaking MAVLink 2 as `header`.
 pub struct Link {
-    sock: UdpSocket,
-    peer: Option<SocketAddr>,
-    fixed_peer: bool,
+    transport: Transport,
     loss: f64,
     rng: ChaCha8Rng,
     header: MavHeader,
     counters: LinkCounters,
-    buf: Vec<u8>,
+}
+
+fn resolve(ep: &Endpoint) -> io::Result<SocketAddr> {
+    let addr = ep.socket_addr_string().unwrap_or_default();
+    addr.to_socket_addrs()?
+        .find(|a| a.is_ipv4())
+        .ok_or_else(|| io::Error::new(io::ErrorKind::NotFound, format!("{ep}: no IPv4 address")))
 }
 
 impl Link {
-    /// Open `ep`. `loss` ∈ [0, 1) is the fraction of datagrams dropped each
-    /// way, drawn from `seed`.
+    /// Open `ep`. `loss` ∈ [0, 1) is the fraction of datagrams (frames, on
+    /// a serial line) dropped each way, drawn from `seed`.
     pub fn open(
-        ep: Endpoint,
+        ep: &Endpoint,
         system_id: u8,
         component_id: u8,
         loss: f64,
         seed: u64,
     ) -> io::Result<Self> {
-        let (sock, peer, fixed_peer) = match ep {
-            Endpoint::UdpOut(to) => {
+        let transport = match ep {
+            Endpoint::UdpOut { .. } => {
+                let to = resolve(ep)?;
                 let bind: SocketAddr = if to.ip().is_loopback() {
                     "127.0.0.1:0".parse().expect("literal address")
                 } else {
                     "0.0.0.0:0".parse().expect("literal address")
                 };
-                (UdpSocket::bind(bind)?, Some(to), true)
+                Transport::Udp {
+                    sock: UdpSocket::bind(bind)?,
+                    peer: Some(to),
+                    fixed_peer: true,
+                    buf: vec![0; 65536],
+                }
             }
-            Endpoint::UdpIn(at) => (UdpSocket::bind(at)?, None, false),
+            Endpoint::UdpIn { .. } => Transport::Udp {
+                sock: UdpSocket::bind(resolve(ep)?)?,
+                peer: None,
+                fixed_peer: false,
+                buf: vec![0; 65536],
+            },
+            Endpoint::Serial { device, baud } => {
+                // Raw 8N1 without flow control, as the service opens its end.
+                let port = serialport::new(device, *baud)
+                    .data_bits(serialport::DataBits::Eight)
+                    .parity(serialport::Parity::None)
+                    .stop_bits(serialport::StopBits::One)
+                    .flow_control(serialport::FlowControl::None)
+                    .timeout(SERIAL_WRITE_TIMEOUT)
+                    .open()
+                    .map_err(|e| io::Error::other(format!("{ep}: {e}")))?;
+                Transport::Serial {
+                    port,
+                    parser: FrameParser::new(),
+                    buf: vec![0; 4096],
+                }
+            }
+            Endpoint::TcpIn { .. } | Endpoint::TcpOut { .. } => {
+                return Err(io::Error::new(
+                    io::ErrorKind::Unsupported,
+                    format!("{ep}: the SITL speaks udpin, udpout or serial"),
+                ))
+            }
         };
         Ok(Self {
-            sock,
-            peer,
-            fixed_peer,
+            transport,
             loss,
             // A stream of its own so loss never shifts the physics' draws.
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x6c6f_7373_6c69_6e6b),
@@ -111,12 +130,18 @@ impl Link {
                 sequence: 0,
             },
             counters: LinkCounters::default(),
-            buf: vec![0; 65536],
         })
     }
 
+    /// The UDP socket's own address (a serial line has none).
     pub fn local_addr(&self) -> io::Result<SocketAddr> {
-        self.sock.local_addr()
+        match &self.transport {
+            Transport::Udp { sock, .. } => sock.local_addr(),
+            Transport::Serial { .. } => Err(io::Error::new(
+                io::ErrorKind::Unsupported,
+                "a serial link has no socket address",
+            )),
+        }
     }
 
     pub fn counters(&self) -> LinkCounters {
@@ -129,29 +154,35 @@ impl Link {
 
     /// Send one message in its own datagram (if there is a peer yet).
     pub fn send(&mut self, msg: &MavMessage) {
-        let Some(peer) = self.peer else { return };
-        let frame = codec::encode(self.header, msg);
-        self.header.sequence = self.header.sequence.wrapping_add(1);
-        if self.lose() {
-            self.counters.dropped_out += 1;
+        if let Transport::Udp { peer: None, .. } = self.transport {
             return;
         }
-        match self.sock.send_to(&frame, peer) {
-            Ok(_) => self.counters.sent += 1,
-            Err(_) => self.counters.send_errors += 1,
-        }
+        let frame = encode_v2(self.header, msg);
+        self.header.sequence = self.header.sequence.wrapping_add(1);
+        self.send_frame(&frame);
     }
 
     /// Send a ready-made frame.
     pub fn send_frame(&mut self, frame: &[u8]) {
-        let Some(peer) = self.peer else { return };
+        if let Transport::Udp { peer: None, .. } = self.transport {
+            return;
+        }
         if self.lose() {
             self.counters.dropped_out += 1;
             return;
         }
-        match self.sock.send_to(frame, peer) {
-            Ok(_) => self.counters.sent += 1,
-            Err(_) => self.counters.send_errors += 1,
+        let sent = match &mut self.transport {
+            Transport::Udp { sock, peer, .. } => {
+                sock.send_to(frame, peer.expect("checked above")).is_ok()
+            }
+            Transport::Serial { port, .. } => port
+                .set_timeout(SERIAL_WRITE_TIMEOUT)
+                .and_then(|()| Ok(port.write_all(frame)?))
+                .is_ok(),
+        };
+        match sent {
+            true => self.counters.sent += 1,
+            false => self.counters.send_errors += 1,
         }
     }
 
@@ -162,39 +193,84 @@ impl Link {
         h
     }
 
-    /// Wait up to `timeout` for one datagram (`None` if nothing came or it
-    /// was dropped by `--loss`). A zero timeout polls.
-    pub fn recv(&mut self, timeout: Duration) -> io::Result<Option<Vec<u8>>> {
-        let res = if timeout.is_zero() {
-            self.sock.set_nonblocking(true)?;
-            let r = self.sock.recv_from(&mut self.buf);
-            self.sock.set_nonblocking(false)?;
-            r
-        } else {
-            self.sock.set_read_timeout(Some(timeout))?;
-            self.sock.recv_from(&mut self.buf)
+    /// Wait up to `timeout` for input and return the frames (and skipped
+    /// garbage) it completed: one datagram's on UDP (nothing if `--loss`
+    /// dropped it), the frames the bytes read finished on a serial line. A
+    /// zero timeout polls.
+    pub fn recv(&mut self, timeout: Duration) -> io::Result<Option<Vec<Parsed>>> {
+        let got = match &mut self.transport {
+            Transport::Udp {
+                sock,
+                peer,
+                fixed_peer,
+                buf,
+            } => match udp_recv(sock, buf, timeout)? {
+                None => return Ok(None),
+                Some((n, from)) => {
+                    if self.loss > 0.0 && self.rng.random::<f64>() < self.loss {
+                        self.counters.dropped_in += 1;
+                        return Ok(None);
+                    }
+                    self.counters.received += 1;
+                    if !*fixed_peer {
+                        *peer = Some(from);
+                    }
+                    parse_datagram(&buf[..n])
+                }
+            },
+            Transport::Serial { port, parser, buf } => {
+                port.set_timeout(timeout)?;
+                match port.read(buf) {
+                    Ok(0) => return Err(io::ErrorKind::UnexpectedEof.into()),
+                    Ok(n) => parser.push(&buf[..n]),
+                    Err(e) if e.kind() == io::ErrorKind::TimedOut => return Ok(None),
+                    Err(e) => return Err(e),
+                }
+                std::iter::from_fn(|| parser.next_frame()).collect()
+            }
         };
-        match res {
-            Ok((n, from)) => {
+        if matches!(self.transport, Transport::Udp { .. }) {
+            return Ok(Some(got));
+        }
+        // Serial: loss per frame (a stream has no datagrams).
+        let mut kept = Vec::with_capacity(got.len());
+        for p in got {
+            if matches!(p, Parsed::Frame(_)) {
                 if self.lose() {
                     self.counters.dropped_in += 1;
-                    return Ok(None);
+                    continue;
                 }
                 self.counters.received += 1;
-                if !self.fixed_peer {
-                    self.peer = Some(from);
-                }
-                Ok(Some(self.buf[..n].to_vec()))
             }
-            Err(e)
-                if e.kind() == io::ErrorKind::WouldBlock || e.kind() == io::ErrorKind::TimedOut =>
-            {
-                Ok(None)
-            }
-            // Linux reports an earlier send's ICMP "port unreachable" here.
-            Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(None),
-            Err(e) => Err(e),
+            kept.push(p);
         }
+        Ok(Some(kept))
+    }
+}
+
+/// One datagram within `timeout` (zero: poll), `None` if none came.
+fn udp_recv(
+    sock: &UdpSocket,
+    buf: &mut [u8],
+    timeout: Duration,
+) -> io::Result<Option<(usize, SocketAddr)>> {
+    let res = if timeout.is_zero() {
+        sock.set_nonblocking(true)?;
+        let r = sock.recv_from(buf);
+        sock.set_nonblocking(false)?;
+        r
+    } else {
+        sock.set_read_timeout(Some(timeout))?;
+        sock.recv_from(buf)
+    };
+    match res {
+        Ok(got) => Ok(Some(got)),
+        Err(e) if e.kind() == io::ErrorKind::WouldBlock || e.kind() == io::ErrorKind::TimedOut => {
+            Ok(None)
+        }
+        // Linux reports an earlier send's ICMP "port unreachable" here.
+        Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(None),
+        Err(e) => Err(e),
     }
 }
 
@@ -203,23 +279,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn endpoints_parse_and_bad_ones_say_why() {
-        assert_eq!(
-            "udpout:127.0.0.1:14580".parse::<Endpoint>().unwrap(),
-            Endpoint::UdpOut("127.0.0.1:14580".parse().unwrap())
-        );
-        assert_eq!(
-            "udpin:0.0.0.0:14540".parse::<Endpoint>().unwrap(),
-            Endpoint::UdpIn("0.0.0.0:14540".parse().unwrap())
-        );
-        assert!(matches!(
-            "tcp:1.2.3.4:5".parse::<Endpoint>(),
-            Err(EndpointError::Syntax(_))
-        ));
-        assert!(matches!(
-            "udpout:14580".parse::<Endpoint>(),
-            Err(EndpointError::Syntax(_))
-        ));
-        assert!("udpout:no.such.host.invalid:1".parse::<Endpoint>().is_err());
+    fn endpoints_the_sitl_cannot_serve_say_why() {
+        let tcp: Endpoint = "tcpout:127.0.0.1:5760".parse().unwrap();
+        let e = Link::open(&tcp, 1, 1, 0.0, 0).err().unwrap();
+        assert!(e.to_string().contains("udpin, udpout or serial"), "{e}");
+        let nowhere: Endpoint = "udpout:no.such.host.invalid:1".parse().unwrap();
+        assert!(Link::open(&nowhere, 1, 1, 0.0, 0).is_err());
+        let missing: Endpoint = "serial:/dev/no-such-tty:57600".parse().unwrap();
+        let e = Link::open(&missing, 1, 1, 0.0, 0).err().unwrap();
+        assert!(e.to_string().contains("/dev/no-such-tty"), "{e}");
     }
 }

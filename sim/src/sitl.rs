@@ -2,7 +2,6 @@
 //! the wall clock (`speed` × real time) or in lockstep with the client.
 //! See `sim/README.md` for the messages and the lockstep protocol.
 
-use crate::codec::{self, BadFrame, Frame};
 use crate::fc::{FcConfig, FlightController, FlightMode};
 use crate::link::{Endpoint, Link, LinkCounters};
 use crate::plant::{ActuatorCommand, Plant, PlantError, PlantState};
@@ -10,6 +9,9 @@ use crate::PlantConfig;
 use mavlink::dialects::common::*;
 use mavlink::{MavHeader, MessageData};
 use morphlink_vehicle::Vehicle;
+use morphlink_wire::frame::{Parsed, Unparsed};
+use morphlink_wire::payload::{CommandAckView, CommandView};
+use morphlink_wire::text::{name10, status_chunk};
 use nalgebra::Vector3;
 use std::collections::VecDeque;
 use std::fs::File;
@@ -355,7 +357,7 @@ impl Sitl {
             Some(s) => Plant::try_with_state(opts.vehicle.clone(), opts.plant.clone(), s)?,
         };
         let link = Link::open(
-            opts.fc,
+            &opts.fc,
             opts.system_id,
             opts.component_id,
             opts.loss,
@@ -557,7 +559,7 @@ impl Sitl {
                 continue;
             }
             if let Some(d) = self.link.recv(wait)? {
-                if self.datagram(&d, t, Some(t_ms)) {
+                if self.frames(d, t, Some(t_ms)) {
                     return Ok(());
                 }
             }
@@ -581,12 +583,12 @@ impl Sitl {
             let left = deadline - now;
             if left > COARSE {
                 if let Some(d) = self.link.recv(left - COARSE)? {
-                    self.datagram(&d, t, None);
+                    self.frames(d, t, None);
                 }
                 continue;
             }
             while let Some(d) = self.link.recv(Duration::ZERO)? {
-                self.datagram(&d, t, None);
+                self.frames(d, t, None);
             }
             std::thread::sleep(SLICE.min(left));
         }
@@ -595,65 +597,76 @@ impl Sitl {
     /// Take every datagram already waiting.
     fn poll(&mut self, timeout: Duration, t: f64) -> Result<(), SitlError> {
         while let Some(d) = self.link.recv(timeout)? {
-            self.datagram(&d, t, None);
+            self.frames(d, t, None);
         }
         Ok(())
     }
 
-    /// Parse one datagram; queue its messages. Returns whether it carried
-    /// the setpoint of lockstep step `step_ms`.
-    fn datagram(&mut self, d: &[u8], t: f64, step_ms: Option<u64>) -> bool {
+    /// Queue the messages of what one read brought (a datagram, or the
+    /// frames a serial read completed). Returns whether it carried the
+    /// setpoint of lockstep step `step_ms`.
+    fn frames(&mut self, items: Vec<Parsed>, t: f64, step_ms: Option<u64>) -> bool {
         let mut stepped = false;
-        for frame in codec::decode(d) {
-            match frame {
-                Frame::Message(header, msg) => {
-                    if let Some(target) = target_of(&msg) {
-                        if target != 0 && target != self.opts.system_id {
-                            continue;
-                        }
+        for item in items {
+            let frame = match item {
+                Parsed::Frame(f) => f,
+                Parsed::Garbage {
+                    crc_failure,
+                    truncated,
+                    ..
+                } => {
+                    match (crc_failure, truncated) {
+                        (true, _) => self.bad.bad_crc += 1,
+                        (false, true) => self.bad.truncated += 1,
+                        (false, false) => self.bad.garbage += 1,
                     }
-                    if self.opts.lockstep {
-                        if let Some(stamp) = FlightController::step_stamp_ms(&msg) {
-                            let now_ms = (t * 1000.0).round() as u64;
-                            if stamp < now_ms {
-                                // A repeat for a step already taken.
-                                self.stale += 1;
-                                continue;
-                            }
-                            if step_ms.is_some() && valid_setpoint_shape(&msg) {
-                                stepped = true;
-                            }
-                        }
-                    }
-                    self.pending.push_back(Pending {
-                        at: t + self.opts.latency,
-                        header,
-                        msg,
-                    });
+                    self.warn_bad();
+                    continue;
                 }
-                Frame::Bad(b) => self.bad_frame(b),
+            };
+            let (header, msg) = match frame.msg {
+                Ok(msg) => (frame.header, msg),
+                Err(raw) => {
+                    if raw.reason == Unparsed::UnknownId {
+                        self.bad.unknown_ids += 1;
+                    } else {
+                        self.bad.unparsable += 1;
+                        if raw.msg_id == COMMAND_LONG_DATA::ID {
+                            self.unsupported_command_ack(raw.header, &raw.payload);
+                        }
+                    }
+                    self.warn_bad();
+                    continue;
+                }
+            };
+            if let Some(target) = target_of(&msg) {
+                if target != 0 && target != self.opts.system_id {
+                    continue;
+                }
             }
+            if self.opts.lockstep {
+                if let Some(stamp) = FlightController::step_stamp_ms(&msg) {
+                    let now_ms = (t * 1000.0).round() as u64;
+                    if stamp < now_ms {
+                        // A repeat for a step already taken.
+                        self.stale += 1;
+                        continue;
+                    }
+                    if step_ms.is_some() && valid_setpoint_shape(&msg) {
+                        stepped = true;
+                    }
+                }
+            }
+            self.pending.push_back(Pending {
+                at: t + self.opts.latency,
+                header,
+                msg,
+            });
         }
         stepped
     }
 
-    fn bad_frame(&mut self, b: BadFrame) {
-        match b {
-            BadFrame::Garbage { .. } => self.bad.garbage += 1,
-            BadFrame::Truncated => self.bad.truncated += 1,
-            BadFrame::BadCrc { .. } => self.bad.bad_crc += 1,
-            BadFrame::UnknownId { .. } => self.bad.unknown_ids += 1,
-            BadFrame::Unparsable {
-                header,
-                msg_id,
-                payload,
-            } => {
-                self.bad.unparsable += 1;
-                if msg_id == COMMAND_LONG_DATA::ID {
-                    self.unsupported_command_ack(header, &payload);
-                }
-            }
-        }
+    fn warn_bad(&self) {
         let total = self.bad_total();
         if total == 1 || total.is_power_of_two() {
             tracing::warn!("{total} bad messages so far (ignored)");
@@ -663,30 +676,17 @@ impl Sitl {
     /// A COMMAND_LONG whose MAV_CMD the dialect does not know still gets
     /// its COMMAND_ACK (UNSUPPORTED), built from the raw payload.
     fn unsupported_command_ack(&mut self, from: MavHeader, payload: &[u8]) {
-        let mut p = [0u8; 33];
-        let n = payload.len().min(33);
-        p[..n].copy_from_slice(&payload[..n]);
-        let command = [p[28], p[29]];
-        let ack = [
-            command[0],
-            command[1],
-            MavResult::MAV_RESULT_UNSUPPORTED as u8,
-            0,
-            0,
-            0,
-            0,
-            0,
-            from.system_id as u8,
-            from.component_id,
-        ];
+        let Some(cmd) = CommandView::from_payload(COMMAND_LONG_DATA::ID, payload) else {
+            return;
+        };
+        let ack = CommandAckView {
+            command: cmd.command,
+            result: MavResult::MAV_RESULT_UNSUPPORTED as u8,
+            target_system: from.system_id as u8,
+            target_component: from.component_id,
+        };
         let header = self.link.next_header();
-        let frame = codec::encode_raw(
-            header,
-            COMMAND_ACK_DATA::ID,
-            COMMAND_ACK_DATA::EXTRA_CRC,
-            &ack,
-        );
-        self.link.send_frame(&frame);
+        self.link.send_frame(&ack.frame(header));
     }
 
     /// Hand the FC every queued message whose latency has passed.
@@ -729,16 +729,11 @@ impl Sitl {
         }
     }
 
+    /// One STATUSTEXT, cut at 50 bytes: the service forwards each FC text
+    /// as one of its own, so the FC does not chunk.
     fn statustext(&mut self, severity: MavSeverity, text: &str) {
-        let mut bytes = [0u8; 50];
-        let n = text.len().min(50);
-        bytes[..n].copy_from_slice(&text.as_bytes()[..n]);
-        self.link.send(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-            severity,
-            text: bytes.into(),
-            id: 0,
-            chunk_seq: 0,
-        }));
+        self.link
+            .send(&status_chunk(severity, text.as_bytes(), 0, 0));
     }
 
     /// The messages due at physics step `i`, ATTITUDE (the lockstep marker)
@@ -902,13 +897,6 @@ impl Sitl {
 /// about 0.48 G, inclination 63°): the simulated magnetometer reads it
 /// rotated into the body frame.
 const EARTH_FIELD_NED: Vector3<f64> = Vector3::new(0.216, 0.008, 0.424);
-
-fn name10(s: &str) -> mavlink::types::CharArray<10> {
-    let mut b = [0u8; 10];
-    let n = s.len().min(10);
-    b[..n].copy_from_slice(&s.as_bytes()[..n]);
-    b.into()
-}
 
 fn target_of(msg: &MavMessage) -> Option<u8> {
     match msg {

@@ -26,51 +26,27 @@ use mavlink::dialects::common::{
 use mavlink::MavHeader;
 
 use super::Remote;
-use crate::link::frame::{crc_extra, encode_v2_raw};
-use crate::link::RawFrame;
+use morphlink_wire::payload::{CommandAckView, CommandView};
 
-const COMMAND_INT_ID: u32 = 75;
-const COMMAND_LONG_ID: u32 = 76;
-const COMMAND_ACK_ID: u32 = 77;
 /// MAV_RESULT_UNSUPPORTED.
 pub const RESULT_UNSUPPORTED: u8 = 3;
 
 /// A COMMAND_LONG / COMMAND_INT the dialect could not parse (an unknown
-/// MAV_CMD): enough of it to answer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RawCommand {
-    pub command: u16,
-    pub target_system: u8,
-    pub target_component: u8,
-}
-
-impl RawCommand {
-    /// Read the command id and target from an unparsed COMMAND_LONG or
-    /// COMMAND_INT (both keep them at the same payload offsets).
-    pub fn of(raw: &RawFrame) -> Option<RawCommand> {
-        if raw.msg_id != COMMAND_LONG_ID && raw.msg_id != COMMAND_INT_ID {
-            return None;
-        }
-        let p = raw.padded_payload(35);
-        Some(RawCommand {
-            command: u16::from_le_bytes([p[28], p[29]]),
-            target_system: p[30],
-            target_component: p[31],
-        })
-    }
-}
+/// MAV_CMD): enough of it to answer (the wire layer's view of it).
+pub type RawCommand = CommandView;
 
 /// A COMMAND_ACK frame for a command id the dialect cannot name (so
 /// `MavMessage::COMMAND_ACK` cannot carry it): every command gets an ACK,
 /// unknown ones MAV_RESULT_UNSUPPORTED. `header` is ours, with the link's
 /// sequence number.
 pub fn raw_command_ack(header: MavHeader, command: u16, result: u8, to: Remote) -> Vec<u8> {
-    let mut payload = [0u8; 10];
-    payload[0..2].copy_from_slice(&command.to_le_bytes());
-    payload[2] = result;
-    payload[8] = to.system_id;
-    payload[9] = to.component_id;
-    encode_v2_raw(header, COMMAND_ACK_ID, crc_extra(COMMAND_ACK_ID), &payload)
+    CommandAckView {
+        command,
+        result,
+        target_system: to.system_id,
+        target_component: to.component_id,
+    }
+    .frame(header)
 }
 
 /// An identical COMMAND_LONG (same confirmation and sequence number)
@@ -416,8 +392,9 @@ mod tests {
 
     #[test]
     fn unknown_commands_get_an_unsupported_ack() {
-        use crate::link::frame::{parse_datagram, Parsed};
         use mavlink::MavlinkVersion;
+        use morphlink_wire::frame::{crc_extra, encode_v2_raw, parse_datagram, Parsed};
+        use morphlink_wire::payload::{COMMAND_ACK_ID, COMMAND_LONG_ID};
         // COMMAND_LONG for MAV_CMD 60001, unknown to the dialect.
         let mut payload = vec![0u8; 33];
         payload[28..30].copy_from_slice(&60001u16.to_le_bytes());
@@ -457,9 +434,16 @@ mod tests {
         };
         assert_eq!(a.msg_id, COMMAND_ACK_ID);
         assert_eq!(a.version, MavlinkVersion::V2);
-        let p = a.msg.unwrap_err().padded_payload(10);
-        assert_eq!(u16::from_le_bytes([p[0], p[1]]), 60001);
-        assert_eq!((p[2], p[8], p[9]), (RESULT_UNSUPPORTED, 255, 190));
+        let raw = a.msg.unwrap_err();
+        assert_eq!(
+            CommandAckView::from_payload(raw.msg_id, &raw.payload),
+            Some(CommandAckView {
+                command: 60001,
+                result: RESULT_UNSUPPORTED,
+                target_system: 255,
+                target_component: 190
+            })
+        );
     }
 
     #[test]

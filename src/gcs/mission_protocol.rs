@@ -33,8 +33,9 @@ use num_traits::FromPrimitive;
 use thiserror::Error;
 
 use super::{status_text, Output, Remote};
-use crate::link::{RawFrame, Unparsed};
 use crate::mission::{MissionItem, MissionItemFloat, MissionItemInt};
+use morphlink_wire::payload::MissionItemView;
+use morphlink_wire::{RawFrame, Unparsed};
 
 /// Timeouts and limits (the spec's defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -349,19 +350,19 @@ impl MissionProtocol {
     /// MAV_MISSION_UNSUPPORTED_FRAME (instead of a silent timeout).
     pub fn handle_unparsed(&mut self, now: Duration, from: Remote, raw: &RawFrame) -> Out {
         let mut out = Out::new();
-        const ITEM: u32 = 39;
-        const ITEM_INT: u32 = 73;
-        if !(raw.msg_id == ITEM || raw.msg_id == ITEM_INT)
-            || !matches!(raw.reason, Unparsed::InvalidEnum { .. })
-        {
+        let Some(item) = MissionItemView::of(raw) else {
+            return out;
+        };
+        if !matches!(raw.reason, Unparsed::InvalidEnum { .. }) {
             return out;
         }
-        // Both messages share this layout; MAVLink 2 trims trailing zeros.
-        let p = raw.padded_payload(38);
-        let seq = u16::from_le_bytes([p[28], p[29]]);
-        let command = u16::from_le_bytes([p[30], p[31]]);
-        let (ts, tc, frame, mission_type) = (p[32], p[33], p[34], p[37]);
-        if !self.for_us(ts, tc) || mission_type != 0 {
+        let MissionItemView {
+            seq,
+            command,
+            frame,
+            ..
+        } = item;
+        if !self.for_us(item.target_system, item.target_component) || item.mission_type != 0 {
             return out;
         }
         let next = match &self.upload {

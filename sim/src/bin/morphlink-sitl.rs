@@ -21,7 +21,8 @@ use std::time::Duration;
     about = "Simulated morphing quadrotor + flight controller over MAVLink 2"
 )]
 struct Cli {
-    /// Link to the offboard computer: udpout:HOST:PORT or udpin:HOST:PORT.
+    /// Link to the offboard computer: udpout:HOST:PORT, udpin:HOST:PORT or
+    /// serial:DEVICE:BAUD (a UART or pty, raw 8N1).
     #[arg(long, default_value = "udpout:127.0.0.1:14580")]
     fc: Endpoint,
     /// Vehicle file (TOML); default: the built-in seed vehicle.
