@@ -1,8 +1,8 @@
-//! The FC over a serial port (`serve --fc serial:DEVICE:BAUD`), end to end
-//! through a pseudo-terminal pair: the service opens the pty's slave as its
-//! serial port; this test carries the master side's bytes to and from the
-//! lockstep SITL's UDP link, frame by frame (as a UART-to-UDP bridge
-//! would). Heartbeat, FC state and a take-off command flown through it.
+//! The FC over a serial port, end to end: `serve --fc serial:DEVICE:BAUD`
+//! on one pseudo-terminal, the lockstep SITL (`morphlink-sitl --fc
+//! serial:DEVICE:BAUD`) on another, and this test as the cable between
+//! their masters (bytes copied verbatim both ways). Heartbeat, FC state,
+//! arming and a take-off flown through it.
 #![cfg(target_os = "linux")]
 
 use std::fs::File;
@@ -10,7 +10,6 @@ use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{
@@ -18,7 +17,7 @@ use mavlink::dialects::common::{
 };
 use mavlink::MavHeader;
 use morphlink::gcs::command::command_long;
-use morphlink::link::frame::{encode_v2, parse_datagram, FrameParser};
+use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
 
 struct Proc(Child);
@@ -72,36 +71,19 @@ fn pty() -> (File, OwnedFd, String) {
     (master, slave, path)
 }
 
-/// Carry bytes between the pty master and the SITL's UDP link.
-fn bridge(master: File, udp: UdpSocket) {
-    let sitl: Arc<Mutex<Option<SocketAddr>>> = Arc::default();
-    let (mut to_pty, mut from_pty) = (master.try_clone().unwrap(), master);
-    let (udp_in, udp_out) = (udp.try_clone().unwrap(), udp);
-    let peer = sitl.clone();
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 2048];
-        while let Ok((n, from)) = udp_in.recv_from(&mut buf) {
-            *peer.lock().unwrap() = Some(from);
-            if to_pty.write_all(&buf[..n]).is_err() {
-                return;
-            }
-        }
-    });
-    std::thread::spawn(move || {
-        let mut parser = FrameParser::new();
-        let mut buf = [0u8; 2048];
-        while let Ok(n) = from_pty.read(&mut buf) {
-            if n == 0 {
-                return;
-            }
-            parser.push(&buf[..n]);
-            while let Some(p) = parser.next_frame() {
-                if let (Parsed::Frame(f), Some(to)) = (p, *sitl.lock().unwrap()) {
-                    let _ = udp_out.send_to(&f.raw, to);
+/// A null-modem cable between two pty masters: every byte one end's
+/// program writes reaches the other's, verbatim, in both directions.
+fn null_modem(a: File, b: File) {
+    for (mut from, mut to) in [(a.try_clone().unwrap(), b.try_clone().unwrap()), (b, a)] {
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = from.read(&mut buf) {
+                if n == 0 || to.write_all(&buf[..n]).is_err() {
+                    return;
                 }
             }
-        }
-    });
+        });
+    }
 }
 
 struct Gcs {
@@ -162,13 +144,13 @@ impl Gcs {
 
 #[test]
 fn the_fc_over_a_serial_port_is_flown_like_over_udp() {
-    let (master, _slave, device) = pty();
-    let udp = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let bridge_addr = udp.local_addr().unwrap();
-    bridge(master, udp);
+    // serve on one pty, the SITL on the other, the cable between them.
+    let (serve_master, _serve_slave, serve_device) = pty();
+    let (sitl_master, _sitl_slave, sitl_device) = pty();
+    null_modem(serve_master, sitl_master);
     let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
         .args(["serve", "--gcs", "udpin:127.0.0.1:0", "--fc"])
-        .arg(format!("serial:{device}:115200"))
+        .arg(format!("serial:{serve_device}:115200"))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -178,14 +160,18 @@ fn the_fc_over_a_serial_port_is_flown_like_over_udp() {
     let fc_line = lines.next().unwrap().unwrap();
     let _serve = Proc(serve);
     assert!(
-        fc_line.starts_with(&format!("LISTEN fc serial:{device}:115200")),
+        fc_line.starts_with(&format!("LISTEN fc serial:{serve_device}:115200")),
         "{fc_line}"
     );
     let gcs_addr: SocketAddr = gcs_line.split_whitespace().nth(3).unwrap().parse().unwrap();
     let sitl = env!("CARGO_BIN_EXE_morphlink").replace("/morphlink", "/morphlink-sitl");
     let _sitl = Proc(
         Command::new(sitl)
-            .args(["--fc", &format!("udpout:{bridge_addr}"), "--lockstep"])
+            .args([
+                "--fc",
+                &format!("serial:{sitl_device}:115200"),
+                "--lockstep",
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
