@@ -12,9 +12,10 @@
 //! (default 2 seeds, amplitudes 0.1,0.3,0.6,1.0 m; the full sweep of
 //! docs/benchmarks.md is `-- 20 0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9,1.0`).
 
+mod common;
+
 use morphlink::cmd::plan::{load_mission, plan_mission};
-use morphlink::cmd::sim::{flight_config, ModeArg, NoiseModelArg, SimArgs};
-use morphlink::control::ControlConfig;
+use morphlink::cmd::sim::ModeArg;
 use morphlink::flight::outcome::Failure;
 use morphlink::flight::settling::settling;
 use morphlink::flight::{fly, CorridorLeg};
@@ -31,12 +32,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
-    // CONTROL_JSON: a ControlConfig (partial, JSON) to fly instead of the
-    // default, for trying settings.
-    let control: Option<ControlConfig> = match std::env::var("CONTROL_JSON") {
-        Ok(j) => Some(serde_json::from_str(&j)?),
-        Err(_) => None,
-    };
+    let control = common::control_override()?;
     let v = Vehicle::paper();
     let path = PathBuf::from("mission/paper_corridor.plan");
     let mission = load_mission(&path, &v)?;
@@ -66,28 +62,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut lost = [0usize; 3];
                 for &amp in &amps {
                     for seed in 1..=seeds {
-                        let a = SimArgs {
-                            mission: path.clone(),
-                            vehicle: None,
-                            out: PathBuf::new(),
+                        let cfg = common::sim_config(
+                            &path,
+                            &plan,
                             seed,
-                            noise: 0.01,
-                            noise_bias: false,
-                            noise_model: NoiseModelArg::Measurement,
-                            no_governor: false,
-                            disturbance: Some(format!("{amp}@{time}:{dir}")),
-                            plant_vehicle: None,
                             mode,
-                            export_mpc_qp: None,
-                        };
-                        let mut cfg = flight_config(&a, &plan)?;
-                        if let Some(c) = &control {
-                            // Try other settings (same mode).
-                            cfg.control = ControlConfig {
-                                mode: cfg.control.mode,
-                                ..c.clone()
-                            };
-                        }
+                            Some(format!("{amp}@{time}:{dir}")),
+                            None,
+                            control.as_ref(),
+                        )?;
                         let log = fly(&v, &plan.trajectory, &cfg)?;
                         let s = &log.summary;
                         n += 1;

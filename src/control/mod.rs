@@ -72,6 +72,7 @@ pub mod estimator;
 pub mod governor;
 pub mod median;
 pub mod mpc;
+pub mod observer;
 pub mod qp;
 
 use crate::planner::trajectory::Trajectory;
@@ -80,6 +81,7 @@ use median::MedianFilter;
 use morphlink_vehicle::{frames, ArmServo, FlatState, Vehicle};
 use mpc::{AugmentedMpc, MoveBounds, MpcError};
 use nalgebra::{DMatrix, Matrix3, Rotation3, UnitQuaternion, Vector3, Vector4};
+pub use observer::{DisturbanceObserver, ObserverConfig};
 use qp::QpStatus;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -132,6 +134,12 @@ pub struct ControlConfig {
     /// attitude loop has no authority, so the position loop's thrust bound is
     /// `[T_min + h·(T_max − T_min), T_max − h·(T_max − T_min)]`.
     pub thrust_headroom: f64,
+    /// The headroom while the vehicle tracks its plan (position error below
+    /// 0.05 m), growing linearly to `thrust_headroom` at 0.2 m. Model error
+    /// (a vehicle 15 % heavier, 10 % less thrust) needs the thrust range's
+    /// ends to fly the plan; a burst needs the torque authority that the
+    /// headroom keeps. `None`: `thrust_headroom` always.
+    pub thrust_headroom_tracking: Option<f64>,
     /// Time constants (s) of the first-order lag with which the attitude and
     /// thrust follow the position loop's commands (roll/pitch, thrust); part
     /// of the position model (see the module doc). `None`: 0.04 s / 0.02 s
@@ -174,6 +182,11 @@ pub struct ControlConfig {
     /// (`Controller::attitude_priority_thrust`). `None`: off (the thrust
     /// headroom only).
     pub attitude_priority: Option<f64>,
+    /// Disturbance observer of the position loop ([`observer`]): a constant
+    /// force error (mass, thrust coefficient, wind, drag) estimated from the
+    /// velocity and cancelled through the feed-forward. `None`: off (the
+    /// MPC's embedded integrator alone).
+    pub disturbance_observer: Option<ObserverConfig>,
 }
 
 impl Default for ControlConfig {
@@ -200,6 +213,9 @@ impl Default for ControlConfig {
             mode: OutputMode::Direct,
             torque_step_fraction: 0.6,
             thrust_headroom: 0.15,
+            // mission/perturbed: mass +15 % sags 0.41 m into the corridor
+            // wall with 0.15 throughout, 0.012 m with 0.05 while tracking.
+            thrust_headroom_tracking: Some(0.05),
             attitude_lag_s: None,
             feedforward_lead_s: None,
             position_ny: None,
@@ -208,6 +224,7 @@ impl Default for ControlConfig {
             // Issue 10 sweep (docs/benchmarks.md): 0 tumbles where the
             // headroom alone tumbled 48 of 120 Direct flights.
             attitude_priority: Some(0.7),
+            disturbance_observer: Some(ObserverConfig::default()),
         }
     }
 }
@@ -231,8 +248,12 @@ pub enum ControlError {
     TiltRate(f64),
     #[error("attitude_priority must be in [0, 1) (got {0})")]
     AttitudePriority(f64),
+    #[error("disturbance_observer needs a finite bandwidth > 0 and max_accel ≥ 0 (got {0:?})")]
+    Observer(ObserverConfig),
     #[error("thrust_headroom must be in [0, 0.5) (got {0})")]
     ThrustHeadroom(f64),
+    #[error("thrust_headroom_tracking must be in [0, thrust_headroom] (got {0})")]
+    ThrustHeadroomTracking(f64),
     #[error(transparent)]
     Mpc(#[from] MpcError),
 }
@@ -268,6 +289,11 @@ impl ControlConfig {
         if !(self.thrust_headroom >= 0.0 && self.thrust_headroom < 0.5) {
             return Err(ControlError::ThrustHeadroom(self.thrust_headroom));
         }
+        if let Some(h) = self.thrust_headroom_tracking {
+            if !(h >= 0.0 && h <= self.thrust_headroom) {
+                return Err(ControlError::ThrustHeadroomTracking(h));
+            }
+        }
         if let Some(l) = self.attitude_lag_s {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ControlError::Lag(l));
@@ -276,6 +302,11 @@ impl ControlConfig {
         if let Some(a) = self.attitude_priority {
             if !(a.is_finite() && (0.0..1.0).contains(&a)) {
                 return Err(ControlError::AttitudePriority(a));
+            }
+        }
+        if let Some(o) = self.disturbance_observer {
+            if !o.is_valid() {
+                return Err(ControlError::Observer(o));
             }
         }
         if let Some(r) = self.tilt_rate_max {
@@ -515,6 +546,12 @@ pub struct Controller {
     measured_lag: bool,
     /// Plan clock of the current step (on time unless a governor scales it).
     clock: PlanClock,
+    observer: Option<DisturbanceObserver>,
+    /// The observer's roll, pitch, thrust compensation, held between
+    /// position steps; part of the feed-forward.
+    pos_comp: [f64; 3],
+    /// The thrust headroom in force (`thrust_headroom_tracking` … `thrust_headroom`).
+    headroom: f64,
 }
 
 /// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
@@ -678,6 +715,11 @@ impl Controller {
             ff_lead,
             measured_lag,
             clock: PlanClock::on_time(0.0),
+            observer: cfg.disturbance_observer.map(|o| {
+                DisturbanceObserver::new(o, vehicle.body.mass, vehicle.body.gravity, lag[1])
+            }),
+            pos_comp: [0.0; 3],
+            headroom: cfg.thrust_headroom,
             cfg,
         })
     }
@@ -777,10 +819,11 @@ impl Controller {
         }
     }
 
-    /// The thrust range the position loop may use (motor range less headroom).
+    /// The thrust range the position loop may use (motor range less the
+    /// headroom in force).
     pub fn thrust_bounds(&self) -> (f64, f64) {
         let (lo, hi) = self.vehicle.thrust_range();
-        let h = self.cfg.thrust_headroom * (hi - lo);
+        let h = self.headroom * (hi - lo);
         (lo + h, hi - h)
     }
 
@@ -806,7 +849,16 @@ impl Controller {
         let e = rz.inverse() * (est.pos - ff0.pos);
         let ed = rz.inverse() * (est.vel - ff0.vel);
         let first = self.pos_x_prev.is_none();
-        let ffu = |f: &Feedforward| [f.roll, f.pitch, f.thrust];
+        self.headroom = match self.cfg.thrust_headroom_tracking {
+            Some(h) => {
+                let w = ((e.norm() - 0.05) / 0.15).clamp(0.0, 1.0);
+                h + (self.cfg.thrust_headroom - h) * w
+            }
+            None => self.cfg.thrust_headroom,
+        };
+        self.pos_comp = self.observe(est, reference, t, ff0);
+        let comp = self.pos_comp;
+        let ffu = |f: &Feedforward| [f.roll + comp[0], f.pitch + comp[1], f.thrust + comp[2]];
         if first {
             // Start as if the feed-forward had been flying: no correction yet.
             self.pos_applied = ffu(ff0);
@@ -827,8 +879,8 @@ impl Controller {
             let now = self.feedforward_at(reference, t);
             let r = est.attitude.to_rotation_matrix().into_inner();
             let (roll, pitch, _) = frames::euler_from_rotation(&r);
-            sl[0] = frames::wrap_pi(roll - now.roll);
-            sl[1] = frames::wrap_pi(pitch - now.pitch);
+            sl[0] = frames::wrap_pi(roll - now.roll - comp[0]);
+            sl[1] = frames::wrap_pi(pitch - now.pitch - comp[1]);
         }
         let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
         let prev = self.pos_x_prev.unwrap_or(x);
@@ -893,13 +945,50 @@ impl Controller {
     fn target(&self, ff: &Feedforward) -> (f64, f64, f64, f64) {
         let tilt = self.vehicle.limits.tilt_max;
         let (tmin, tmax) = self.thrust_bounds();
-        let c = self.pos_correction;
+        let c: [f64; 3] = std::array::from_fn(|k| self.pos_correction[k] + self.pos_comp[k]);
         (
             (ff.roll + c[0]).clamp(-tilt, tilt),
             (ff.pitch + c[1]).clamp(-tilt, tilt),
             ff.yaw,
             (ff.thrust + c[2]).clamp(tmin, tmax),
         )
+    }
+
+    /// Advance the disturbance observer over the last position period with
+    /// the thrust really commanded then; its compensation at heading `yaw`
+    /// (zero without an observer).
+    fn observe(
+        &mut self,
+        est: &Estimate,
+        reference: &Trajectory,
+        t: f64,
+        ff0: &Feedforward,
+    ) -> [f64; 3] {
+        if self.observer.is_none() {
+            return [0.0; 3];
+        }
+        let thrust = self
+            .last_output
+            .map_or_else(|| self.vehicle.hover_thrust(), |o| o.thrust);
+        // Flown relative to the plan now (not the lead-sampled one).
+        let now = self.feedforward_at(reference, t);
+        let r = est.attitude.to_rotation_matrix().into_inner();
+        let (roll, pitch, _) = frames::euler_from_rotation(&r);
+        let flown = [
+            frames::wrap_pi(roll - now.roll),
+            frames::wrap_pi(pitch - now.pitch),
+            thrust - now.thrust,
+        ];
+        let dt = self.dt_pos;
+        let o = self.observer.as_mut().expect("checked above");
+        o.update(dt, &(est.vel - ff0.vel), flown, ff0.yaw);
+        o.compensation(ff0.yaw)
+    }
+
+    /// The position disturbance observer's estimate, NED m/s² (`None`
+    /// without one).
+    pub fn disturbance_estimate(&self) -> Option<Vector3<f64>> {
+        self.observer.as_ref().map(DisturbanceObserver::estimate)
     }
 
     /// Run the attitude loop; returns the total torque.
@@ -1138,7 +1227,7 @@ impl Controller {
         };
         let (lo, hi) = self.vehicle.thrust_range();
         let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
-        let base = 2.0 * self.cfg.thrust_headroom;
+        let base = 2.0 * self.headroom;
         let e = attitude_error + 0.1 * rate_error;
         let w = ((e - 0.05) / 0.15).clamp(0.0, 1.0);
         let reserve = base + (top - base).max(0.0) * w;
