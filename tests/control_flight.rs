@@ -469,3 +469,60 @@ fn centred_noise_attitude_error_meets_the_target() {
         }
     }
 }
+
+/// Issue 10 item 3: the plant flies a perturbed vehicle file while the
+/// controller keeps the nominal one; the model error is absorbed (max xy
+/// ≤ 0.02 m), not just tolerated, with the corridor kept and no u/Δu
+/// violation. Direct mode: every perturbation. Attitude mode: the ones the
+/// FC's fixed-gain attitude loop absorbs (its ×1.3 inertia and ×2 motor lag
+/// are open, docs/benchmarks.md).
+#[test]
+fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let files = [
+        "mass_plus15",
+        "mass_minus15",
+        "inertia_x0.7",
+        "inertia_x1.3",
+        "kf_minus10",
+        "motor_lag_x2",
+        "servo_slow_x2",
+        "arm_bias_5mm",
+        "wind_3ms",
+    ];
+    for name in files {
+        let path = format!("mission/perturbed/{name}.toml");
+        let plant = Vehicle::load(Some(std::path::Path::new(&path))).expect("perturbed file loads");
+        assert_ne!(plant, v, "{name} must differ from the nominal vehicle");
+        for mode in [OutputMode::Direct, OutputMode::Attitude] {
+            if mode == OutputMode::Attitude && matches!(name, "inertia_x1.3" | "motor_lag_x2") {
+                continue;
+            }
+            let mut cfg = FlightConfig {
+                legs: legs.clone(),
+                plant_vehicle: Some(plant.clone()),
+                ..FlightConfig::default()
+            };
+            cfg.control.mode = mode;
+            let s = fly(&v, &tr, &cfg).unwrap().summary;
+            let clearance = s.min_clearance_m.expect("corridor flown");
+            eprintln!(
+                "{name} {mode:?}: xy {:.4} m, z {:.4} m, clearance {clearance:.3} m",
+                s.max_xy_error_m, s.max_z_error_m
+            );
+            assert!(s.failures.is_empty(), "{name} {mode:?}: {:?}", s.failures);
+            assert!(
+                s.max_xy_error_m <= 0.02,
+                "{name} {mode:?}: xy {}",
+                s.max_xy_error_m
+            );
+            assert!(clearance >= 0.0, "{name} {mode:?}: clearance {clearance}");
+            assert_eq!(
+                s.u_violations.count + s.du_violations.count,
+                0,
+                "{name} {mode:?}"
+            );
+        }
+    }
+}

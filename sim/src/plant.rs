@@ -328,9 +328,17 @@ impl Plant {
     /// [`Plant::with_state`] with configuration and state checked.
     pub fn try_with_state(
         vehicle: Vehicle,
-        cfg: PlantConfig,
+        mut cfg: PlantConfig,
         mut s: PlantState,
     ) -> Result<Self, PlantError> {
+        // The vehicle file's model errors (`[plant]`): its wind adds to the
+        // configured one and blows through the drag model.
+        let wind = Vector3::from(vehicle.plant.wind);
+        if wind != Vector3::zeros() {
+            cfg.wind.enabled = true;
+            cfg.drag.enabled = true;
+            cfg.wind.velocity = (Vector3::from(cfg.wind.velocity) + wind).into();
+        }
         cfg.validate()?;
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if !finite(s.pos.as_slice()) {
@@ -432,9 +440,11 @@ impl Plant {
 
     /// The state as the vehicle reports it: the true state plus the
     /// configured measurement noise on position and roll/pitch/yaw (the
-    /// draw of the latest step). Without noise this is the true state.
+    /// draw of the latest step) and the vehicle file's arm-sensor bias.
+    /// Without either this is the true state.
     pub fn measured(&self) -> PlantState {
         let mut s = self.state;
+        s.arm += self.vehicle.plant.arm_sensor_bias;
         if self.cfg.measurement_noise.amplitude > 0.0 {
             let n = &self.noise;
             s.pos += Vector3::new(n[0], n[1], n[2]);

@@ -384,6 +384,26 @@ fn wind_through_drag_pushes_a_hovering_vehicle_downwind() {
     assert!(p.state().vel.x.abs() < 1e-3);
 }
 
+/// A vehicle file's `[plant]` model errors: its wind blows through the
+/// drag model without any plant setting, and the arm sensor's bias is in
+/// what the vehicle reports, not in the truth.
+#[test]
+fn a_vehicle_files_wind_and_arm_bias_reach_the_plant() {
+    let mut v = Vehicle::paper();
+    v.plant.wind = [0.0, 3.0, 0.0];
+    v.plant.arm_sensor_bias = 0.005;
+    let s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -5.0), 0.18);
+    let mut p = Plant::with_state(v.clone(), PlantConfig::default(), s);
+    assert!(p.config().drag.enabled && p.config().wind.enabled);
+    p.advance(&ActuatorCommand::hover(&v, 0.15), 0.3);
+    assert!(p.state().vel.y > 0.05, "{}", p.state().vel);
+    let (truth, reported) = (p.state().arm, p.measured().arm);
+    assert!(
+        (reported - truth - 0.005).abs() < 1e-12,
+        "{truth} {reported}"
+    );
+}
+
 /// An independent fine-step integration: rotation matrix instead of
 /// quaternion, 10 µs RK4, written from the equations, not from the plant.
 fn reference(

@@ -32,5 +32,5 @@ pub mod servo;
 pub use actuator::ActuatorScaling;
 pub use effectiveness::{Allocation, Effectiveness};
 pub use flatness::{FlatInputs, FlatOutput, FlatState};
-pub use params::{Vehicle, VehicleError};
+pub use params::{PlantEffects, Vehicle, VehicleError};
 pub use servo::ArmServo;

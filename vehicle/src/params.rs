@@ -92,6 +92,22 @@ pub struct Servo {
     pub angle_rate_max: f64,
 }
 
+/// How the real airframe differs from what a controller can know of it:
+/// read only by a simulated plant, so that a perturbed vehicle file
+/// (`mission/perturbed/`, issue 10 item 3) carries every model error the
+/// plant flies. The planner and the controllers ignore it. All off by
+/// default.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlantEffects {
+    /// Added to the arm length the vehicle reports, m (a miscalibrated arm
+    /// sensor: the controller builds B(l) and I(l) at the wrong length).
+    pub arm_sensor_bias: f64,
+    /// Constant wind, NED, m/s (the air's velocity). Non-zero turns the
+    /// plant's drag model on with its default coefficients.
+    pub wind: [f64; 3],
+}
+
 /// A morphing quadrotor: everything the planner, the MPC and the SITL need to
 /// know about the airframe.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -102,6 +118,16 @@ pub struct Vehicle {
     pub motor: Motor,
     pub limits: Limits,
     pub servo: Servo,
+    /// `[plant]`: model errors only a simulated plant applies.
+    #[serde(default, skip_serializing_if = "PlantEffects::is_none")]
+    pub plant: PlantEffects,
+}
+
+impl PlantEffects {
+    /// Nothing set.
+    pub fn is_none(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 const RPM_TO_RAD_S: f64 = std::f64::consts::PI / 30.0;
@@ -241,6 +267,23 @@ impl Vehicle {
                 why: "must be finite and below servo.angle_max",
             });
         }
+        let p = &self.plant;
+        if !(p.arm_sensor_bias.is_finite() && p.arm_sensor_bias.abs() < a.min) {
+            return Err(VehicleError::Invalid {
+                field: "plant.arm_sensor_bias",
+                value: p.arm_sensor_bias,
+                why: "must be finite and smaller than arm.min",
+            });
+        }
+        for w in p.wind {
+            if !(w.is_finite() && w.abs() <= 30.0) {
+                return Err(VehicleError::Invalid {
+                    field: "plant.wind",
+                    value: w,
+                    why: "must be finite, |v| ≤ 30 m/s per axis",
+                });
+            }
+        }
         let srv = crate::ArmServo::new(self);
         for (field, len) in [("arm.min", a.min), ("arm.max", a.max)] {
             let alpha = srv.static_angle(len);
@@ -319,6 +362,22 @@ impl Vehicle {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plant_effects_are_optional_checked_and_left_out_when_unset() {
+        let v = Vehicle::paper();
+        assert!(v.plant.is_none());
+        assert!(!toml::to_string(&v).unwrap().contains("[plant]"));
+        let text = format!("{PAPER_VEHICLE_TOML}\n[plant]\narm_sensor_bias = 0.005\n");
+        let b = Vehicle::from_toml(&text).unwrap();
+        assert_eq!(b.plant.arm_sensor_bias, 0.005);
+        assert_eq!(b.plant.wind, [0.0; 3]);
+        let bad = format!("{PAPER_VEHICLE_TOML}\n[plant]\nwind = [0.0, 1e9, 0.0]\n");
+        let e = Vehicle::from_toml(&bad).unwrap_err().to_string();
+        assert!(e.contains("plant.wind"), "{e}");
+        let bad = format!("{PAPER_VEHICLE_TOML}\n[plant]\nwnd = [0.0, 1.0, 0.0]\n");
+        assert!(Vehicle::from_toml(&bad).is_err());
+    }
 
     #[test]
     fn paper_vehicle_hovers_mid_range_and_has_the_real_thrust_range() {
