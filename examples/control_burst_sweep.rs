@@ -80,11 +80,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let off = dir * amp;
                 let mut cfg = FlightConfig {
                     legs: legs.clone(),
-                    disturbance: Some(DisturbanceConfig {
-                        time,
-                        offset: [off.x, off.y, off.z],
-                        duration: None,
-                    }),
+                    disturbance: Some(DisturbanceConfig::at(time, [off.x, off.y, off.z])),
                     ..FlightConfig::default()
                 };
                 cfg.control.mode = mode;

@@ -296,11 +296,10 @@ fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
     let side = along.cross(&Vector3::z()).normalize() * 0.3;
     let cfg = FlightConfig {
         legs,
-        disturbance: Some(morphlink_sim::DisturbanceConfig {
-            time: 3.0,
-            offset: [side.x, side.y, side.z],
-            duration: None,
-        }),
+        disturbance: Some(morphlink_sim::DisturbanceConfig::at(
+            3.0,
+            [side.x, side.y, side.z],
+        )),
         ..FlightConfig::default()
     };
     let s = fly(&v, &tr, &cfg).unwrap().summary;
@@ -334,11 +333,10 @@ fn triple_paper_bursts_just_before_the_corridor_are_held_off_by_the_governor() {
     let flight = |offset: Vector3<f64>, governed: bool| {
         let mut cfg = FlightConfig {
             legs: legs.clone(),
-            disturbance: Some(morphlink_sim::DisturbanceConfig {
-                time: t_burst,
-                offset: [offset.x, offset.y, offset.z],
-                duration: None,
-            }),
+            disturbance: Some(morphlink_sim::DisturbanceConfig::at(
+                t_burst,
+                [offset.x, offset.y, offset.z],
+            )),
             ..FlightConfig::default()
         };
         if !governed {

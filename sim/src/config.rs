@@ -204,7 +204,9 @@ impl Default for StateNoiseConfig {
 
 /// A position disturbance (seed §4.3): the true position is displaced by
 /// `offset` at `time`; a burst (`duration` set) displaces it back by
-/// −`offset` after `duration` (the seed's "bidirectional burst").
+/// −`offset` after `duration` (the seed's "bidirectional burst"). With
+/// `near`, `time` is the earliest moment and the burst waits for the
+/// vehicle to come near a point.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DisturbanceConfig {
@@ -214,6 +216,21 @@ pub struct DisturbanceConfig {
     pub offset: [f64; 3],
     #[serde(default)]
     pub duration: Option<f64>,
+    /// Fire only once the true position is within `radius` of `point`
+    /// (e.g. just before a corridor entrance: a plant that does not know
+    /// the plan cannot time a burst by it).
+    #[serde(default)]
+    pub near: Option<NearTrigger>,
+}
+
+/// Where a [`DisturbanceConfig`] waits for the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NearTrigger {
+    /// NED, m.
+    pub point: [f64; 3],
+    /// m, > 0.
+    pub radius: f64,
 }
 
 /// Motor `motor` (1–4) stops at `time` and stays stopped.
@@ -225,6 +242,16 @@ pub struct MotorFailure {
 }
 
 impl DisturbanceConfig {
+    /// A displacement by `offset` at `time`, no return, no trigger.
+    pub fn at(time: f64, offset: [f64; 3]) -> Self {
+        Self {
+            time,
+            offset,
+            duration: None,
+            near: None,
+        }
+    }
+
     pub fn offset(&self) -> Vector3<f64> {
         Vector3::from(self.offset)
     }
@@ -299,11 +326,10 @@ impl BurstSpec {
             BurstDirection::Ned(u) => u,
             BurstDirection::Side => across?,
         };
-        Some(DisturbanceConfig {
-            time: self.time,
-            offset: (u * self.amplitude).into(),
-            duration: None,
-        })
+        Some(DisturbanceConfig::at(
+            self.time,
+            (u * self.amplitude).into(),
+        ))
     }
 }
 
@@ -393,6 +419,17 @@ impl PlantConfig {
             nonneg("disturbance.time", d.time)?;
             for v in d.offset {
                 check("disturbance.offset", v, v.is_finite(), "must be finite")?;
+            }
+            if let Some(n) = d.near {
+                for v in n.point {
+                    check("disturbance.near.point", v, v.is_finite(), "must be finite")?;
+                }
+                check(
+                    "disturbance.near.radius",
+                    n.radius,
+                    n.radius.is_finite() && n.radius > 0.0,
+                    "must be a finite number > 0",
+                )?;
             }
             if let Some(dur) = d.duration {
                 check(

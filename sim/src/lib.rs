@@ -25,6 +25,7 @@ pub mod sitl;
 pub use attitude::{AttitudeController, AttitudeGains};
 pub use config::{
     BurstDirection, BurstSpec, CrashLimits, DisturbanceConfig, DragConfig, MeasurementNoiseConfig,
-    MotorFailure, MotorNoiseConfig, PlantConfig, PlantConfigError, StateNoiseConfig, WindConfig,
+    MotorFailure, MotorNoiseConfig, NearTrigger, PlantConfig, PlantConfigError, StateNoiseConfig,
+    WindConfig,
 };
 pub use plant::{rotor_positions, ActuatorCommand, Plant, PlantError, PlantState, Touchdown};

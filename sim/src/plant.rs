@@ -274,6 +274,8 @@ pub struct Plant {
     noise: [f64; 6],
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
+    /// When the disturbance fired (its `time`, or later with `near`).
+    disturbance_fired: Option<f64>,
     /// Touch-downs since the start, the latest, and the crash (if any):
     /// after a crash the vehicle stays down.
     touchdowns: u64,
@@ -388,6 +390,7 @@ impl Plant {
             noise: [0.0; 6],
             disturbance_offset: Vector3::zeros(),
             disturbance_stage: 0,
+            disturbance_fired: None,
             touchdowns: 0,
             last_touchdown: None,
             crash: None,
@@ -452,6 +455,11 @@ impl Plant {
             s.attitude = UnitQuaternion::from_euler_angles(r + n[3], p + n[4], y + n[5]);
         }
         s
+    }
+
+    /// When the configured disturbance fired, s (`None`: not yet).
+    pub fn disturbance_time(&self) -> Option<f64> {
+        self.disturbance_fired
     }
 
     /// Total position displacement injected by disturbances so far, m.
@@ -579,12 +587,16 @@ impl Plant {
             }
         }
         if let Some(d) = self.cfg.disturbance.clone() {
-            if self.disturbance_stage == 0 && t >= d.time {
+            let near = d
+                .near
+                .is_none_or(|n| (self.state.pos - Vector3::from(n.point)).norm() <= n.radius);
+            if self.disturbance_stage == 0 && t >= d.time && near {
                 self.disturbance_stage = 1;
+                self.disturbance_fired = Some(self.state.t);
                 self.apply_position_disturbance(d.offset());
             }
-            if let Some(dur) = d.duration {
-                if self.disturbance_stage == 1 && t >= d.time + dur {
+            if let (Some(dur), Some(fired)) = (d.duration, self.disturbance_fired) {
+                if self.disturbance_stage == 1 && t >= fired + dur {
                     self.disturbance_stage = 2;
                     self.apply_position_disturbance(-d.offset());
                 }

@@ -335,6 +335,7 @@ fn burst_disturbance_displaces_the_true_position_at_its_time() {
             time: 0.5,
             offset: [0.1, 0.0, 0.0],
             duration: Some(0.2),
+            near: None,
         }),
         ..Default::default()
     };
@@ -382,6 +383,54 @@ fn wind_through_drag_pushes_a_hovering_vehicle_downwind() {
     p.advance(&ActuatorCommand::hover(&v, 0.18), 0.3);
     assert!(p.state().vel.y > 0.05, "{}", p.state().vel);
     assert!(p.state().vel.x.abs() < 1e-3);
+}
+
+/// `disturbance.near`: the burst waits past its time until the vehicle is
+/// within the radius of the point (a corridor entrance the plant cannot
+/// know from a plan), then fires once, and returns after its duration.
+#[test]
+fn a_near_triggered_burst_waits_for_the_vehicle_to_arrive() {
+    let v = Vehicle::paper();
+    let cfg = PlantConfig {
+        ground: false,
+        disturbance: Some(DisturbanceConfig {
+            near: Some(morphlink_sim::NearTrigger {
+                point: [1.0, 0.0, -1.0],
+                radius: 0.1,
+            }),
+            duration: Some(0.1),
+            ..DisturbanceConfig::at(0.1, [0.0, 0.2, 0.0])
+        }),
+        ..Default::default()
+    };
+    let mut s = Plant::hover_state(&v, Vector3::new(0.0, 0.0, -1.0), 0.18);
+    s.vel = Vector3::new(1.0, 0.0, 0.0);
+    let mut p = Plant::with_state(v.clone(), cfg, s);
+    let hover = ActuatorCommand::hover(&v, 0.18);
+    p.advance(&hover, 0.85);
+    assert_eq!(p.disturbance_time(), None, "still 0.15 m short at 0.85 s");
+    assert!(p.state().pos.y.abs() < 1e-9);
+    p.advance(&hover, 0.06);
+    let fired = p.disturbance_time().expect("fired on arrival");
+    assert!((0.899..=0.901).contains(&fired), "{fired}");
+    assert!((p.state().pos.y - 0.2).abs() < 1e-6, "{}", p.state().pos);
+    p.advance(&hover, 0.1);
+    assert!(p.state().pos.y.abs() < 1e-6, "back after the duration");
+    let bad = PlantConfig {
+        disturbance: Some(DisturbanceConfig {
+            near: Some(morphlink_sim::NearTrigger {
+                point: [0.0; 3],
+                radius: 0.0,
+            }),
+            ..DisturbanceConfig::at(1.0, [0.0; 3])
+        }),
+        ..Default::default()
+    };
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("near.radius"));
 }
 
 /// A vehicle file's `[plant]` model errors: its wind blows through the
