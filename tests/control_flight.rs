@@ -296,11 +296,10 @@ fn a_three_times_paper_sideways_burst_at_3s_keeps_the_corridor() {
     let side = along.cross(&Vector3::z()).normalize() * 0.3;
     let cfg = FlightConfig {
         legs,
-        disturbance: Some(morphlink_sim::DisturbanceConfig {
-            time: 3.0,
-            offset: [side.x, side.y, side.z],
-            duration: None,
-        }),
+        disturbance: Some(morphlink_sim::DisturbanceConfig::at(
+            3.0,
+            [side.x, side.y, side.z],
+        )),
         ..FlightConfig::default()
     };
     let s = fly(&v, &tr, &cfg).unwrap().summary;
@@ -334,11 +333,10 @@ fn triple_paper_bursts_just_before_the_corridor_are_held_off_by_the_governor() {
     let flight = |offset: Vector3<f64>, governed: bool| {
         let mut cfg = FlightConfig {
             legs: legs.clone(),
-            disturbance: Some(morphlink_sim::DisturbanceConfig {
-                time: t_burst,
-                offset: [offset.x, offset.y, offset.z],
-                duration: None,
-            }),
+            disturbance: Some(morphlink_sim::DisturbanceConfig::at(
+                t_burst,
+                [offset.x, offset.y, offset.z],
+            )),
             ..FlightConfig::default()
         };
         if !governed {
@@ -466,6 +464,63 @@ fn centred_noise_attitude_error_meets_the_target() {
                 d.max_attitude_error_rad
             );
             assert!(d.max_xy_error_m <= 0.02);
+        }
+    }
+}
+
+/// Issue 10 item 3: the plant flies a perturbed vehicle file while the
+/// controller keeps the nominal one; the model error is absorbed (max xy
+/// ≤ 0.02 m), not just tolerated, with the corridor kept and no u/Δu
+/// violation. Direct mode: every perturbation. Attitude mode: the ones the
+/// FC's fixed-gain attitude loop absorbs (its ×1.3 inertia and ×2 motor lag
+/// are open, docs/benchmarks.md).
+#[test]
+fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let files = [
+        "mass_plus15",
+        "mass_minus15",
+        "inertia_x0.7",
+        "inertia_x1.3",
+        "kf_minus10",
+        "motor_lag_x2",
+        "servo_slow_x2",
+        "arm_bias_5mm",
+        "wind_3ms",
+    ];
+    for name in files {
+        let path = format!("mission/perturbed/{name}.toml");
+        let plant = Vehicle::load(Some(std::path::Path::new(&path))).expect("perturbed file loads");
+        assert_ne!(plant, v, "{name} must differ from the nominal vehicle");
+        for mode in [OutputMode::Direct, OutputMode::Attitude] {
+            if mode == OutputMode::Attitude && matches!(name, "inertia_x1.3" | "motor_lag_x2") {
+                continue;
+            }
+            let mut cfg = FlightConfig {
+                legs: legs.clone(),
+                plant_vehicle: Some(plant.clone()),
+                ..FlightConfig::default()
+            };
+            cfg.control.mode = mode;
+            let s = fly(&v, &tr, &cfg).unwrap().summary;
+            let clearance = s.min_clearance_m.expect("corridor flown");
+            eprintln!(
+                "{name} {mode:?}: xy {:.4} m, z {:.4} m, clearance {clearance:.3} m",
+                s.max_xy_error_m, s.max_z_error_m
+            );
+            assert!(s.failures.is_empty(), "{name} {mode:?}: {:?}", s.failures);
+            assert!(
+                s.max_xy_error_m <= 0.02,
+                "{name} {mode:?}: xy {}",
+                s.max_xy_error_m
+            );
+            assert!(clearance >= 0.0, "{name} {mode:?}: clearance {clearance}");
+            assert_eq!(
+                s.u_violations.count + s.du_violations.count,
+                0,
+                "{name} {mode:?}"
+            );
         }
     }
 }

@@ -274,6 +274,8 @@ pub struct Plant {
     noise: [f64; 6],
     disturbance_offset: Vector3<f64>,
     disturbance_stage: u8,
+    /// When the disturbance fired (its `time`, or later with `near`).
+    disturbance_fired: Option<f64>,
     /// Touch-downs since the start, the latest, and the crash (if any):
     /// after a crash the vehicle stays down.
     touchdowns: u64,
@@ -328,9 +330,17 @@ impl Plant {
     /// [`Plant::with_state`] with configuration and state checked.
     pub fn try_with_state(
         vehicle: Vehicle,
-        cfg: PlantConfig,
+        mut cfg: PlantConfig,
         mut s: PlantState,
     ) -> Result<Self, PlantError> {
+        // The vehicle file's model errors (`[plant]`): its wind adds to the
+        // configured one and blows through the drag model.
+        let wind = Vector3::from(vehicle.plant.wind);
+        if wind != Vector3::zeros() {
+            cfg.wind.enabled = true;
+            cfg.drag.enabled = true;
+            cfg.wind.velocity = (Vector3::from(cfg.wind.velocity) + wind).into();
+        }
         cfg.validate()?;
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         if !finite(s.pos.as_slice()) {
@@ -380,6 +390,7 @@ impl Plant {
             noise: [0.0; 6],
             disturbance_offset: Vector3::zeros(),
             disturbance_stage: 0,
+            disturbance_fired: None,
             touchdowns: 0,
             last_touchdown: None,
             crash: None,
@@ -432,9 +443,11 @@ impl Plant {
 
     /// The state as the vehicle reports it: the true state plus the
     /// configured measurement noise on position and roll/pitch/yaw (the
-    /// draw of the latest step). Without noise this is the true state.
+    /// draw of the latest step) and the vehicle file's arm-sensor bias.
+    /// Without either this is the true state.
     pub fn measured(&self) -> PlantState {
         let mut s = self.state;
+        s.arm += self.vehicle.plant.arm_sensor_bias;
         if self.cfg.measurement_noise.amplitude > 0.0 {
             let n = &self.noise;
             s.pos += Vector3::new(n[0], n[1], n[2]);
@@ -442,6 +455,11 @@ impl Plant {
             s.attitude = UnitQuaternion::from_euler_angles(r + n[3], p + n[4], y + n[5]);
         }
         s
+    }
+
+    /// When the configured disturbance fired, s (`None`: not yet).
+    pub fn disturbance_time(&self) -> Option<f64> {
+        self.disturbance_fired
     }
 
     /// Total position displacement injected by disturbances so far, m.
@@ -569,12 +587,16 @@ impl Plant {
             }
         }
         if let Some(d) = self.cfg.disturbance.clone() {
-            if self.disturbance_stage == 0 && t >= d.time {
+            let near = d
+                .near
+                .is_none_or(|n| (self.state.pos - Vector3::from(n.point)).norm() <= n.radius);
+            if self.disturbance_stage == 0 && t >= d.time && near {
                 self.disturbance_stage = 1;
+                self.disturbance_fired = Some(self.state.t);
                 self.apply_position_disturbance(d.offset());
             }
-            if let Some(dur) = d.duration {
-                if self.disturbance_stage == 1 && t >= d.time + dur {
+            if let (Some(dur), Some(fired)) = (d.duration, self.disturbance_fired) {
+                if self.disturbance_stage == 1 && t >= fired + dur {
                     self.disturbance_stage = 2;
                     self.apply_position_disturbance(-d.offset());
                 }
