@@ -47,9 +47,10 @@ pub struct PlanArgs {
     /// Weight of the arm-acceleration term μl.
     #[arg(long)]
     pub mu_l: Option<f64>,
-    /// How durations the mission leaves open are chosen: `fast` (a few
-    /// trial solves) or `search` (the slow reference search, to compare).
-    #[arg(long, default_value_t = TimingMethod::Search)]
+    /// How durations the mission leaves open are chosen: `fast` (the
+    /// default: a line search per leg) or `search` (the slower reference
+    /// search, to compare).
+    #[arg(long, default_value_t = TimingMethod::Fast)]
     pub timing: TimingMethod,
 }
 

@@ -30,6 +30,11 @@ pub(crate) struct Setup<'a> {
     pub legs: Vec<LegGeom>,
     pub cfg: &'a PlannerConfig,
     pub degree: usize,
+    /// Solve as a trial timing: one Clarabel attempt with few iterations
+    /// and no retry ladder. A trial the solver cannot settle quickly is
+    /// near infeasible and counts as breaking; on long_corridors such
+    /// retries were most of the fast timing's time.
+    pub quick: bool,
 }
 
 impl Setup<'_> {
@@ -208,5 +213,6 @@ pub(crate) fn validate<'a>(
         legs: out,
         cfg,
         degree: cfg.degree,
+        quick: false,
     })
 }

@@ -135,7 +135,7 @@ pub(crate) fn solve(
             e.recenter(&straight_lines(setup));
             let (pz, qz) = e.project_cost(&p, &q, setup.np1());
             let none = CscMatrix::new(0, e.n_free, vec![0; e.n_free + 1], vec![], vec![]);
-            let (status, sol) = clarabel_solve(&pz, &qz, &none, &[], &[])?;
+            let (status, sol) = clarabel_solve(&pz, &qz, &none, &[], &[], setup.quick)?;
             if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                 return None;
             }
@@ -167,7 +167,7 @@ pub(crate) fn solve(
             .filter_map(|(c, &a)| a.then_some(c))
             .collect();
         let out = match &reduced {
-            Some(r) => match solve_reduced(r, eqs.len(), &rows) {
+            Some(r) => match solve_reduced(r, eqs.len(), &rows, setup.quick) {
                 Some(out) => out,
                 // A numerical failure on the reduced problem: the full one.
                 None => solve_once(setup, &p, &q, &eqs, &rows),
@@ -297,7 +297,7 @@ struct Reduced {
 /// alone that they break (the full problem then says which). The output is
 /// in the full problem's terms: x for every control point, duals with zeros
 /// in place of the `n_eq` eliminated equalities and of the rows left out.
-fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq]) -> Option<SolveOutput> {
+fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq], quick: bool) -> Option<SolveOutput> {
     // A row on pinned points alone is a constant: left out when it holds.
     let mut kept = Vec::with_capacity(ineqs.len());
     let mut rows: Vec<Row> = Vec::with_capacity(ineqs.len());
@@ -319,7 +319,7 @@ fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq]) -> Option<SolveOutpu
         cones.push(NonnegativeConeT(rows.len()));
     }
     let t = Instant::now();
-    let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones)?;
+    let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones, quick)?;
     if is_numerical_failure(status) {
         return None;
     }

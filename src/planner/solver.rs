@@ -12,6 +12,10 @@ use clarabel::solver::{
 };
 use std::time::Instant;
 
+/// Interior-point iterations of a quick (trial) solve; these QPs take
+/// about 10 to 30 when they are not close to infeasible.
+const QUICK_MAX_ITER: u32 = 50;
+
 /// P, q, A, b and the cone sizes, kept for `export_qp`.
 pub(crate) type Problem = (CscMatrix<f64>, Vec<f64>, CscMatrix<f64>, Vec<f64>, Cones);
 
@@ -75,6 +79,7 @@ pub(crate) fn clarabel_solve(
     a: &CscMatrix<f64>,
     b: &[f64],
     cones: &[SupportedConeT<f64>],
+    quick: bool,
 ) -> Option<(SolverStatus, ClarabelSolution)> {
     // Default settings without iterative refinement first: the KKT solves
     // are accurate enough here (convergence is judged on the true
@@ -82,15 +87,21 @@ pub(crate) fn clarabel_solve(
     // numerical failure retry with refinement, stronger regularization and
     // more iterations, then also without equilibration.
     let mut solver = None;
-    for attempt in 0..3 {
+    let (attempts, max_iter) = if quick { (1, QUICK_MAX_ITER) } else { (3, 400) };
+    for attempt in 0..attempts {
         let mut settings = DefaultSettings {
             verbose: false,
             iterative_refinement_enable: attempt >= 1,
+            max_iter: if quick {
+                max_iter
+            } else {
+                DefaultSettings::<f64>::default().max_iter
+            },
             ..DefaultSettings::default()
         };
         if attempt >= 1 {
             settings.static_regularization_constant = 1e-7;
-            settings.max_iter = 400;
+            settings.max_iter = max_iter;
             settings.reduced_tol_gap_abs = 1e-6;
             settings.reduced_tol_gap_rel = 1e-6;
             settings.reduced_tol_feas = 1e-6;
@@ -133,7 +144,7 @@ pub(crate) fn solve_once(
         vec![ZeroConeT(eqs.len()), NonnegativeConeT(ineqs.len())]
     };
     let t = Instant::now();
-    let Some((status, sol)) = clarabel_solve(p, q, &a, &b, &cones) else {
+    let Some((status, sol)) = clarabel_solve(p, q, &a, &b, &cones, setup.quick) else {
         return SolveOutput {
             status: SolverStatus::NumericalError,
             x: vec![],

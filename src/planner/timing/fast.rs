@@ -1,20 +1,23 @@
-//! The fast time allocation (default): every leg searches its own
-//! shortest duration at the same time, sharing each trial solve.
+//! The fast time allocation (the default): a line search per leg, legs of
+//! one colour at a time, sharing each trial solve.
 //!
-//! The reference search shrinks one leg per trial; here one trial tries a
-//! shrink on every leg at once, each by its own step (10 % first). A trial
-//! that keeps every limit is taken whole. One that breaks limits names the
-//! legs to blame (those whose limits broke, or that the QP's infeasibility
-//! certificate weighs: on the paper mission the binding limits are the
-//! QP's own velocity and acceleration rows, which no slow-down factor can
-//! see coming), and only those go back and halve their step. A leg is done
-//! when its step is below 0.7 %. So the trials needed grow with the
-//! halvings of one leg's step, not with the number of legs.
+//! The reference search shrinks one leg per trial, so its trials grow with
+//! the number of legs. Here the legs are coloured alternately (even, odd)
+//! and the colours take turns, one trial shrinking every leg of one colour at once, each by its own
+//! step. The binding limits are the QP's own velocity and acceleration
+//! rows, and a leg's breach comes from itself or from a neighbour shrinking
+//! next to it; with every other leg held, a breach names its culprit: the
+//! leg itself if it moved, else its two moving neighbours. Only those go
+//! back and halve their step (in log); the others keep theirs. A leg is
+//! done when its step is above `FINEST_STEP`. Two sweeps (the second with
+//! small steps, for legs whose neighbours moved after them).
 //!
-//! Each trial also starts from the previous trial's grid rows (velocity,
-//! acceleration, corridor samples where they bound), so that its "solve,
-//! check, add" rounds do not rediscover them one round at a time. The
-//! result is confirmed on the configured grid like the search's.
+//! The start is the kinematic estimate, with only the legs a trial blames
+//! stretched until one timing keeps every limit (stretching all of them
+//! left the others far from their bound). Each trial starts from the
+//! previous trial's grid rows, so its "solve, check, add" rounds do not
+//! rediscover them one round at a time. The result is confirmed on the
+//! configured grid like the search's.
 
 use super::{coarse_config, confirm, give_up, initial, with_config};
 use crate::planner::error::PlanError;
@@ -24,40 +27,26 @@ use crate::planner::rows::GridRow;
 use crate::planner::{evaluate_warm, to_plan_error, Counts, Plan, PlanProgress};
 
 /// Most trial timings before the best one found is taken.
-const MAX_TRIALS: usize = 24;
-/// Trials that stretch every free leg before giving up on finding one
+const MAX_TRIALS: usize = 40;
+/// Trials that stretch the blamed legs before giving up on finding one
 /// timing that keeps every limit.
-const MAX_GROWTH: usize = 10;
-/// Growth of every free leg while no timing has kept every limit.
+const MAX_GROWTH: usize = 16;
+/// Stretch of a blamed leg while no timing has kept every limit.
 const GROW: f64 = 1.15;
-/// First shrink tried on each leg.
-const FIRST_STEP: f64 = 0.9;
+/// First shrink tried on each leg, per sweep.
+const SWEEP_STEPS: [f64; 2] = [0.9, 0.96];
 /// A leg is done when its shrink step is this close to 1.
-const FINEST_STEP: f64 = 0.993;
-
-/// One free leg's line search: the shrink factor it tries next.
-#[derive(Debug, Clone, Copy)]
-struct LegSearch {
-    step: f64,
-}
-
-impl LegSearch {
-    fn done(&self) -> bool {
-        self.step >= FINEST_STEP
-    }
-
-    /// The shrink broke a limit: try half of it (in log) next time.
-    fn refine(&mut self) {
-        self.step = self.step.sqrt();
-    }
-}
+const FINEST_STEP: f64 = 0.985;
+/// Colours: legs i and i + COLOURS move in the same trials.
+const COLOURS: usize = 2;
 
 pub(crate) fn allocate(
     fine: &Setup,
     progress: &mut dyn FnMut(PlanProgress),
 ) -> Result<Plan, PlanError> {
     let coarse_cfg = coarse_config(fine.cfg);
-    let setup = with_config(fine, &coarse_cfg);
+    let mut setup = with_config(fine, &coarse_cfg);
+    setup.quick = true;
     let nl = setup.legs.len();
     let free: Vec<bool> = setup.legs.iter().map(|g| g.duration.is_none()).collect();
     let mut trial = Trial {
@@ -71,20 +60,26 @@ pub(crate) fn allocate(
         progress,
     };
 
-    // A timing that keeps every limit: the estimate, stretched as needed.
+    // A timing that keeps every limit: the estimate, its blamed legs
+    // stretched (and their neighbours, which the breach may come from).
     let mut t = initial(&setup);
-    let mut best = loop {
+    let everyone: Vec<usize> = (0..nl).filter(|&i| free[i]).collect();
+    let mut best_t = loop {
         match trial.run(&t) {
             Outcome::Clean => break Some(t.clone()),
             _ if trial.trials >= MAX_GROWTH => break None,
-            _ => t
-                .iter_mut()
-                .zip(&free)
-                .filter(|(_, f)| **f)
-                .for_each(|(x, _)| *x *= GROW),
+            Outcome::Broke(blamed) => {
+                let mut grow = culprits(&blamed, &everyone);
+                if grow.is_empty() {
+                    grow.clone_from(&everyone);
+                }
+                for i in grow {
+                    t[i] *= GROW;
+                }
+            }
         }
     };
-    let Some(mut best_t) = best.take() else {
+    let Some(mut best_t) = best_t.take() else {
         let Trial {
             mut counts,
             last,
@@ -95,58 +90,65 @@ pub(crate) fn allocate(
         return give_up(fine, last, &mut counts, trials, reason);
     };
 
-    // Then every leg shrinks at once, each by its own step: a trial that
-    // keeps every limit is taken whole; one that breaks limits takes the
-    // legs it blames back to their best duration and halves their step
-    // (the others try their shrink again with them).
-    let mut search: Vec<Option<LegSearch>> = (0..nl)
-        .map(|i| free[i].then_some(LegSearch { step: FIRST_STEP }))
-        .collect();
-    let mut t = best_t.clone();
-    let shrink_all = |t: &mut Vec<f64>, search: &[Option<LegSearch>], best_t: &[f64]| {
-        for i in 0..nl {
-            if let Some(ls) = search[i].filter(|ls| !ls.done()) {
-                t[i] = best_t[i] * ls.step;
+    'sweeps: for first in SWEEP_STEPS {
+        let mut step: Vec<f64> = vec![first; nl];
+        // The colours take turns, one trial each, so that neither runs
+        // ahead and leaves the other pinned by its short legs.
+        for colour in (0..COLOURS).cycle() {
+            let searching = |i: usize| free[i] && step[i] < FINEST_STEP;
+            if !(0..nl).any(searching) {
+                break;
             }
-        }
-    };
-    shrink_all(&mut t, &search, &best_t);
-    while trial.trials < MAX_TRIALS && search.iter().flatten().any(|ls| !ls.done()) {
-        match trial.run(&t) {
-            Outcome::Clean => {
-                best_t.clone_from(&t);
-            }
-            Outcome::Broke(blamed) => {
-                // Only a leg that moved can be to blame; if the breach is
-                // on one that did not, every leg that moved is.
-                let moved: Vec<usize> = (0..nl).filter(|&i| t[i] != best_t[i]).collect();
-                let mut blamed: Vec<usize> =
-                    blamed.into_iter().filter(|i| moved.contains(i)).collect();
-                if blamed.is_empty() {
-                    blamed = moved;
-                }
-                for i in blamed {
-                    if let Some(ls) = &mut search[i] {
-                        ls.refine();
-                    }
-                    t[i] = best_t[i];
-                }
-                // Only the legs still searching move in the next trial.
-                for i in 0..nl {
-                    if search[i].is_some_and(|ls| ls.done()) {
-                        t[i] = best_t[i];
-                    }
-                }
-                if t == best_t {
-                    shrink_all(&mut t, &search, &best_t);
-                }
+            let movers: Vec<usize> = (colour..nl)
+                .step_by(COLOURS)
+                .filter(|&i| searching(i))
+                .collect();
+            if movers.is_empty() {
                 continue;
             }
+            if trial.trials >= MAX_TRIALS {
+                break 'sweeps;
+            }
+            let mut t = best_t.clone();
+            for &i in &movers {
+                t[i] *= step[i];
+            }
+            match trial.run(&t) {
+                Outcome::Clean => best_t = t,
+                Outcome::Broke(blamed) => {
+                    let mut back = culprits(&blamed, &movers);
+                    if back.is_empty() {
+                        back = movers;
+                    }
+                    for i in back {
+                        step[i] = step[i].sqrt();
+                    }
+                }
+            }
         }
-        shrink_all(&mut t, &search, &best_t);
     }
     let Trial { mut counts, .. } = trial;
     confirm(fine, &free, best_t, &mut counts)
+}
+
+/// The moving legs a breach on `blamed` legs comes from: a blamed leg that
+/// moved, else the moving neighbours of one that did not.
+fn culprits(blamed: &[usize], movers: &[usize]) -> Vec<usize> {
+    let mut out: Vec<usize> = Vec::new();
+    for &j in blamed {
+        if movers.contains(&j) {
+            out.push(j);
+        } else {
+            out.extend(
+                [j.wrapping_sub(1), j + 1]
+                    .into_iter()
+                    .filter(|k| movers.contains(k)),
+            );
+        }
+    }
+    out.sort_unstable();
+    out.dedup();
+    out
 }
 
 /// What one trial timing gave.
@@ -192,6 +194,8 @@ impl Trial<'_, '_, '_> {
             }
             Err(e) => {
                 let bad = match &e {
+                    // The certificate's heaviest row names the leg to slow.
+                    SolveError::Infeasible { leg: Some(l), .. } => vec![*l],
                     SolveError::Infeasible { implicated, .. } if !implicated.is_empty() => {
                         implicated.clone()
                     }
@@ -206,6 +210,8 @@ impl Trial<'_, '_, '_> {
             ?t,
             clean = matches!(out, Outcome::Clean),
             solves = self.counts.solves,
+            solve_ms = self.counts.solve_ms,
+            why = %self.reason,
             "fast timing trial"
         );
         (self.progress)(PlanProgress {

@@ -3,8 +3,8 @@
 //!
 //! Two methods share the trapezoid estimate they start from and the final
 //! confirmation on the configured grid:
-//! - [`fast`] (the default): every leg line-searches its own duration in
-//!   the same trials, each trial starting from the previous one's rows;
+//! - [`fast`] (the default): a line search per leg, alternate legs moving
+//!   in the same trials, each trial starting from the previous one's rows;
 //! - [`search`] (`--timing search`): the reference search over ~50 trial
 //!   timings, kept to compare against.
 //!
@@ -26,14 +26,14 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
-    /// Every leg shrinks at once, each by its own step, sharing trial
-    /// solves: 2–5× fewer QP solves than the search, but not faster on the
-    /// paper mission and up to 8 % longer flights on the shipped files
-    /// (docs/benchmarks.md, Planner), so it is not the default yet.
-    Fast,
-    /// The reference search: ~50 trial timings, hundreds of QP solves; the
-    /// shortest flights found so far.
+    /// A line search per leg, alternate legs sharing each trial solve
+    /// (the default): shorter flights than the search on every shipped
+    /// mission file and fewer QP solves, though still tens of trials
+    /// (docs/benchmarks.md, Planner).
     #[default]
+    Fast,
+    /// The reference search: ~50 trial timings, hundreds of QP solves,
+    /// kept to compare against (`--timing search`).
     Search,
 }
 
@@ -92,6 +92,7 @@ fn with_config<'a>(setup: &Setup<'a>, cfg: &'a PlannerConfig) -> Setup<'a> {
         legs: setup.legs.clone(),
         cfg,
         degree: setup.degree,
+        quick: setup.quick,
     }
 }
 
