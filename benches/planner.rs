@@ -5,7 +5,7 @@
 //! baseline. Each iteration is a whole `plan` call: build the QP, solve
 //! ("solve, check, add"), build the trajectory and verify it on the 1 ms
 //! grid. Each automatic-timing row prints the duration flown next to the
-//! reference search's, from the same run.
+//! reference search's, from the same run (only when that row is selected).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use morphlink::cmd::plan::{load_mission, plan_mission};
@@ -100,8 +100,9 @@ fn benches(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_automatic_timing");
     g.sample_size(10);
     let auto = paper_legs(None);
-    flown("paper", &v, &start, &auto, true);
+    let mut shown = false;
     g.bench_function("fast", |b| {
+        once(&mut shown, || flown("paper", &v, &start, &auto, true));
         b.iter(|| plan(&v, &start, black_box(&auto), &fast).unwrap())
     });
     g.bench_function("search", |b| {
@@ -114,10 +115,13 @@ fn benches(c: &mut Criterion) {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/long_corridors.plan");
     let lc = load_mission(std::path::Path::new(path), &v).unwrap();
     let lc_start = StartState::hover(lc.start, v.arm.nominal);
-    flown("long_corridors", &v, &lc_start, &lc.legs, true);
     let mut g = c.benchmark_group("long_corridors_automatic_timing");
     g.sample_size(10);
+    let mut shown = false;
     g.bench_function("fast", |b| {
+        once(&mut shown, || {
+            flown("long_corridors", &v, &lc_start, &lc.legs, true)
+        });
         b.iter(|| plan_mission(&v, black_box(&lc), &fast).unwrap())
     });
     g.finish();
@@ -130,8 +134,11 @@ fn benches(c: &mut Criterion) {
     let k = first.legs.iter().position(|l| l.t_end > at).unwrap();
     let moving = morphlink::service::replan::state_at(&first.trajectory, at);
     let rest = auto[k..].to_vec();
-    flown("re-plan at 4 s", &v, &moving, &rest, true);
+    let mut shown = false;
     c.bench_function("replan_paper_in_flight_fast", |b| {
+        once(&mut shown, || {
+            flown("re-plan at 4 s", &v, &moving, &rest, true)
+        });
         b.iter(|| plan(&v, &moving, black_box(&rest), &fast).unwrap())
     });
 
@@ -141,8 +148,11 @@ fn benches(c: &mut Criterion) {
     for n in [50, 100, 200] {
         let legs = zigzag(n, true, None);
         // The reference search needs minutes from 100 legs on.
-        flown(&format!("{n} legs"), &v, &s0, &legs, n <= 50);
+        let mut shown = false;
         g.bench_with_input(BenchmarkId::from_parameter(n), &legs, |b, legs| {
+            once(&mut shown, || {
+                flown(&format!("{n} legs"), &v, &s0, legs, n <= 50)
+            });
             b.iter(|| plan(&v, &s0, black_box(legs), &fast).unwrap())
         });
     }
@@ -172,6 +182,15 @@ fn benches(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+/// Run `f` the first time only: criterion calls a bench's closure again
+/// for each phase, and only for the benches its filter selects.
+fn once(done: &mut bool, f: impl FnOnce()) {
+    if !*done {
+        *done = true;
+        f();
+    }
 }
 
 /// Print the duration the fast timing flies (and the reference search's,
