@@ -74,7 +74,13 @@ class Observer:
         self.t.start()
 
     def run(self):
+        beat = 0.0
         while not self.stop:
+            # A ground station heartbeats: the vehicle forgets a peer silent
+            # for 10 s (LNK_PEER_TMO), and a long flight outlasts that.
+            if time.time() - beat >= 1:
+                self.m.mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                beat = time.time()
             msg = self.m.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
@@ -302,6 +308,13 @@ class MavProxy:
     def expect(self, text, timeout=60):
         """Read MAVProxy's output until a line containing `text`."""
         return self.expect_line(lambda line: text in line, timeout, repr(text))
+
+    def said(self, pred, timeout=60, what="the line wanted"):
+        """A line already read meeting `pred`, else the next one."""
+        for line in self.log:
+            if pred(line):
+                return line
+        return self.expect_line(pred, timeout, what)
 
     def expect_line(self, pred, timeout=60, what="the line wanted"):
         deadline = time.time() + timeout
