@@ -124,7 +124,7 @@ fn main() {
     }
     if let Some(p) = a.rt_priority {
         // Threads started from here on (relay, GCS, flood) inherit it.
-        if let Err(e) = morphlink_sim::realtime::set_fifo(p) {
+        if let Err(e) = morphlink_wire::realtime::set_fifo(p) {
             eprintln!("serve bench: {e}");
             std::process::exit(2);
         }

@@ -28,6 +28,8 @@ use morphlink::link::frame::{crc_extra, encode_v2, encode_v2_raw, parse_datagram
 use morphlink::link::{Endpoint, Parsed};
 use morphlink::mission::{GeoPoint, MissionItem};
 use morphlink::service::{self, ServeConfig};
+use morphlink_test_station::Station;
+use morphlink_wire::payload::CommandAckView;
 
 const GCS_SYS: u8 = 255;
 /// Another ground station, for the GCS_SYSID_* rows.
@@ -152,7 +154,7 @@ impl Rig {
         });
         g.send_raw(&encode_v2(h, &read));
         let deadline = Instant::now() + Duration::from_secs_f64(WAIT);
-        let mark = (g.sys, h.component_id, h.sequence, 20);
+        let mark = (g.st.system_id, h.component_id, h.sequence, 20);
         while !self.foreign_at_fc().contains(&mark) {
             assert!(
                 Instant::now() < deadline,
@@ -244,18 +246,12 @@ enum Reply {
     Text(String),
 }
 
+/// The shared test ground station, with the reply queue these rows read.
 struct Gcs {
-    sock: UdpSocket,
-    sys: u8,
-    seq: u8,
-    comp: u8,
-    signer: Option<mavlink::SigningData>,
+    st: Station,
     queue: VecDeque<Reply>,
     heartbeats: u32,
     partial: Option<(u16, String)>,
-    /// Send our HEARTBEAT while waiting (a ground station does; a peer
-    /// that only asks does not).
-    beats: bool,
 }
 
 fn text(b: &[u8]) -> String {
@@ -265,66 +261,52 @@ fn text(b: &[u8]) -> String {
 
 impl Gcs {
     fn new(to: SocketAddr) -> Gcs {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.connect(to).unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(100)))
-            .unwrap();
+        let mut st = Station::connect(to, Duration::from_millis(100)).unwrap();
+        st.system_id = GCS_SYS;
         Gcs {
-            sock,
-            sys: GCS_SYS,
-            seq: 0,
-            comp: 190,
-            signer: None,
+            st,
             queue: VecDeque::new(),
             heartbeats: 0,
             partial: None,
-            beats: true,
         }
     }
 
     fn header(&mut self) -> MavHeader {
-        self.seq = self.seq.wrapping_add(1);
-        MavHeader {
-            system_id: self.sys as u32,
-            component_id: self.comp,
-            sequence: self.seq,
-        }
+        self.st.header()
     }
 
     fn frame(&mut self, msg: &MavMessage) -> Vec<u8> {
-        let h = self.header();
-        match &self.signer {
-            Some(d) => morphlink::link::signing::encode_signed(d, h, msg),
-            None => encode_v2(h, msg),
-        }
+        self.st.frame(msg)
     }
 
     fn send(&mut self, msg: &MavMessage) {
-        let f = self.frame(msg);
-        self.sock.send(&f).unwrap();
+        self.st.send(msg)
     }
 
     fn send_raw(&self, bytes: &[u8]) {
-        self.sock.send(bytes).unwrap();
+        self.st.send_raw(bytes)
     }
 
     fn heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            ..Default::default()
+        self.st.heartbeat()
+    }
+
+    /// Sign what we send with `key` (the service's signing).
+    fn sign(&mut self, key: mavlink::SigningData) {
+        self.st.signer = Some(Box::new(move |h, m| {
+            morphlink::link::signing::encode_signed(&key, h, m)
         }));
     }
 
     /// Read what is there; queue the replies addressed to us (or to all).
     fn pump(&mut self) -> bool {
-        let mut buf = [0u8; 4096];
-        let Ok(n) = self.sock.recv(&mut buf) else {
+        let frames = self.st.recv();
+        if frames.is_empty() {
             return false;
-        };
-        for p in parse_datagram(&buf[..n]) {
-            let Parsed::Frame(f) = p else { continue };
-            let to_us = |ts: u8, tc: u8| ts == self.sys && (tc == self.comp || tc == 0);
+        }
+        for f in frames {
+            let (sys, comp) = (self.st.system_id, self.st.component_id);
+            let to_us = |ts: u8, tc: u8| ts == sys && (tc == comp || tc == 0);
             let r = match &f.msg {
                 Ok(MavMessage::HEARTBEAT(_)) => {
                     self.heartbeats += 1;
@@ -349,11 +331,9 @@ impl Gcs {
                 }
                 Ok(MavMessage::STATUSTEXT(s)) => self.chunk(s),
                 // A COMMAND_ACK for a command the dialect cannot name.
-                Err(raw) if raw.msg_id == 77 => {
-                    let p = raw.padded_payload(10);
-                    to_us(p[8], p[9])
-                        .then(|| Reply::CommandAck(u16::from_le_bytes([p[0], p[1]]), p[2]))
-                }
+                Err(raw) => CommandAckView::from_payload(raw.msg_id, &raw.payload)
+                    .filter(|a| to_us(a.target_system, a.target_component))
+                    .map(|a| Reply::CommandAck(a.command, a.result)),
                 _ => None,
             };
             if let Some(r) = r {
@@ -393,7 +373,6 @@ impl Gcs {
     fn until(&mut self, mut end: impl FnMut(&Reply) -> bool) -> Vec<Reply> {
         let deadline = Instant::now() + Duration::from_secs_f64(WAIT);
         let mut got = Vec::new();
-        let mut beat = Instant::now();
         loop {
             while let Some(r) = self.queue.pop_front() {
                 let done = end(&r);
@@ -403,10 +382,6 @@ impl Gcs {
                 }
             }
             assert!(Instant::now() < deadline, "no end reply; got {got:?}");
-            if self.beats && beat.elapsed() > Duration::from_secs(1) {
-                self.heartbeat();
-                beat = Instant::now();
-            }
             self.pump();
         }
     }
@@ -416,13 +391,9 @@ impl Gcs {
     fn wait_heartbeats(&mut self, n: u32) {
         let deadline = Instant::now() + Duration::from_secs_f64(WAIT);
         let target = self.heartbeats + n;
-        let mut beat = Instant::now() - Duration::from_secs(2);
+        self.heartbeat();
         while self.heartbeats < target {
             assert!(Instant::now() < deadline, "no HEARTBEAT from the vehicle");
-            if beat.elapsed() > Duration::from_secs(1) {
-                self.heartbeat();
-                beat = Instant::now();
-            }
             self.pump();
         }
     }
@@ -484,24 +455,20 @@ impl Gcs {
                 mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
             },
         ));
-        let mut buf = [0u8; 4096];
         let deadline = Instant::now() + Duration::from_secs_f64(WAIT);
         let mut items: Vec<MissionItem> = Vec::new();
         let mut count = None;
+        let comp = self.st.component_id;
         while Instant::now() < deadline {
-            let Ok(n) = self.sock.recv(&mut buf) else {
-                continue;
-            };
-            for p in parse_datagram(&buf[..n]) {
-                let Parsed::Frame(f) = p else { continue };
+            for f in self.st.recv() {
                 match f.msg {
                     Ok(MavMessage::MISSION_COUNT(c))
-                        if c.target_component == self.comp && count.is_none() =>
+                        if c.target_component == comp && count.is_none() =>
                     {
                         count = Some(c.count);
                     }
                     Ok(MavMessage::MISSION_ITEM_INT(d))
-                        if d.target_component == self.comp && d.seq as usize == items.len() =>
+                        if d.target_component == comp && d.seq as usize == items.len() =>
                     {
                         items.push(item_from_int(&d));
                     }
@@ -1527,8 +1494,8 @@ fn hostile_table() {
     for (i, c) in rows.iter().enumerate() {
         // Each row is a sender of its own (component 100 + row): per-sender
         // state (de-dup, text rate limits) never carries over.
-        g.comp = 100 + i as u8;
-        g.sys = c.sender;
+        g.st.component_id = 100 + i as u8;
+        g.st.system_id = c.sender;
         if let Err(e) = run_row(&rig, &mut g, c, &mission) {
             failed.push(format!("row {i} \"{}\": {e}", c.name));
         }
@@ -1570,10 +1537,10 @@ fn signing_abuse_and_replay_after_restart() {
     let signer = || SigningData::from_config(SigningConfig::new(key, 1, true, false));
     let rig = Rig::start(cfg(), false);
     let mut g = Gcs::new(rig.gcs_addr);
-    g.signer = Some(signer());
+    g.sign(signer());
     // An unsigned peer that only sends HEARTBEATs.
     let mut spy = Gcs::new(rig.gcs_addr);
-    spy.comp = 66;
+    spy.st.component_id = 66;
     spy.heartbeat();
     g.wait_heartbeats(2);
     spy.heartbeat();
@@ -1625,8 +1592,8 @@ fn signing_abuse_and_replay_after_restart() {
     // Restarted with the same files: the captured frame is still a replay.
     let rig = Rig::start(cfg(), false);
     let mut g = Gcs::new(rig.gcs_addr);
-    g.comp = 191;
-    g.signer = Some(signer());
+    g.st.component_id = 191;
+    g.sign(signer());
     g.wait_heartbeats(1);
     let attacker = Gcs::new(rig.gcs_addr);
     attacker.send_raw(&captured);
@@ -1663,8 +1630,8 @@ fn many_source_ports_get_replies_but_no_telemetry() {
     let mut others: Vec<Gcs> = (0..40)
         .map(|i| {
             let mut o = Gcs::new(rig.gcs_addr);
-            o.comp = 10 + i;
-            o.beats = false;
+            o.st.component_id = 10 + i;
+            o.st.beats = false;
             o
         })
         .collect();

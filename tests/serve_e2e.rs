@@ -4,22 +4,20 @@
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::{
     MavCmd, MavMessage, MavMissionResult, MavMissionType, MavModeFlag, MavProtocolCapability,
-    MavResult, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
-    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
+    MavResult, MavType, COMMAND_LONG_DATA, MISSION_COUNT_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_LIST_DATA,
 };
-use mavlink::MavHeader;
 use morphlink::gcs::command::command_long;
 use morphlink::gcs::mission_protocol::{item_from_int, item_to_int};
-use morphlink::link::frame::{encode_v2, parse_datagram};
-use morphlink::link::Parsed;
 use morphlink::mission::{load_mission_file, GeoPoint, LocalProjection, MissionItem};
+use morphlink_test_station::Station;
 
 struct Proc(Child);
 impl Drop for Proc {
@@ -112,85 +110,28 @@ fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
     }
 }
 
-struct Gcs {
-    sock: UdpSocket,
-    seq: u8,
-    /// Sign what we send (a service started with --signing-key).
-    signer: Option<mavlink::SigningData>,
+/// The shared test ground station, with this file's mission and command
+/// steps.
+struct Gcs(Station);
+
+impl std::ops::Deref for Gcs {
+    type Target = Station;
+    fn deref(&self) -> &Station {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Gcs {
+    fn deref_mut(&mut self) -> &mut Station {
+        &mut self.0
+    }
 }
 
 impl Gcs {
     fn new(to: SocketAddr) -> Gcs {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        sock.connect(to).unwrap();
-        sock.set_read_timeout(Some(Duration::from_millis(200)))
-            .unwrap();
-        let mut g = Gcs {
-            sock,
-            seq: 0,
-            signer: None,
-        };
+        let mut g = Gcs(Station::connect(to, Duration::from_millis(200)).unwrap());
         g.heartbeat();
         g
-    }
-
-    fn send(&mut self, msg: &MavMessage) {
-        self.seq = self.seq.wrapping_add(1);
-        let h = MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: self.seq,
-        };
-        let bytes = match &self.signer {
-            Some(d) => morphlink::link::signing::encode_signed(d, h, msg),
-            None => encode_v2(h, msg),
-        };
-        self.sock.send(&bytes).unwrap();
-    }
-
-    fn heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            ..Default::default()
-        }));
-    }
-
-    /// The next message for which `pick` says Some, within `secs`; keeps
-    /// sending our heartbeat meanwhile.
-    fn wait<T>(&mut self, secs: f64, pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
-        match self.wait_opt(secs, pick) {
-            Some(t) => t,
-            None => panic!("no matching message within {secs} s"),
-        }
-    }
-
-    fn wait_opt<T>(
-        &mut self,
-        secs: f64,
-        mut pick: impl FnMut(&MavMessage) -> Option<T>,
-    ) -> Option<T> {
-        let deadline = Instant::now() + Duration::from_secs_f64(secs);
-        let mut beat = Instant::now();
-        let mut buf = [0u8; 4096];
-        while Instant::now() < deadline {
-            if beat.elapsed() > Duration::from_secs(1) {
-                self.heartbeat();
-                beat = Instant::now();
-            }
-            let Ok(n) = self.sock.recv(&mut buf) else {
-                continue;
-            };
-            for p in parse_datagram(&buf[..n]) {
-                if let Parsed::Frame(f) = p {
-                    if let Ok(m) = &f.msg {
-                        if let Some(t) = pick(m) {
-                            return Some(t);
-                        }
-                    }
-                }
-            }
-        }
-        None
     }
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
@@ -745,9 +686,10 @@ fn signing_key_signs_the_ground_station_link_only() {
     };
     // Unsigned from the ground station: ignored.
     assert_eq!(ack(g, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0), None);
-    g.signer = Some(SigningData::from_config(SigningConfig::new(
-        key, 1, true, false,
-    )));
+    let signing = SigningData::from_config(SigningConfig::new(key, 1, true, false));
+    g.signer = Some(Box::new(move |h, m| {
+        morphlink::link::signing::encode_signed(&signing, h, m)
+    }));
     // Telemetry goes only to a peer that sent a correctly signed HEARTBEAT.
     g.heartbeat();
     assert_eq!(
@@ -761,21 +703,15 @@ fn signing_key_signs_the_ground_station_link_only() {
     );
     // Everything to the ground station is signed, the FC's relayed
     // GLOBAL_POSITION_INT (passed on, not the service's own) included.
-    let mut buf = [0u8; 4096];
     let (mut own, mut relayed) = (0, 0);
     let deadline = Instant::now() + Duration::from_secs(5);
     while Instant::now() < deadline && (own < 5 || relayed < 5) {
-        let Ok(n) = g.sock.recv(&mut buf) else {
-            continue;
-        };
-        for p in parse_datagram(&buf[..n]) {
-            if let Parsed::Frame(f) = p {
-                assert!(f.signed, "unsigned frame {} to the GCS", f.msg_id);
-                if f.msg_id == 33 {
-                    relayed += 1;
-                } else {
-                    own += 1;
-                }
+        for f in g.recv() {
+            assert!(f.signed, "unsigned frame {} to the GCS", f.msg_id);
+            if f.msg_id == 33 {
+                relayed += 1;
+            } else {
+                own += 1;
             }
         }
     }

@@ -7,18 +7,14 @@
 
 use std::fs::File;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::os::fd::{FromRawFd, OwnedFd};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use mavlink::dialects::common::{
-    MavCmd, MavMessage, MavModeFlag, MavResult, MavType, HEARTBEAT_DATA,
-};
-use mavlink::MavHeader;
+use mavlink::dialects::common::{MavCmd, MavMessage, MavModeFlag, MavResult};
 use morphlink::gcs::command::command_long;
-use morphlink::link::frame::{encode_v2, parse_datagram};
-use morphlink::link::Parsed;
+use morphlink_test_station::Station;
 
 struct Proc(Child);
 impl Drop for Proc {
@@ -86,55 +82,16 @@ fn null_modem(a: File, b: File) {
     }
 }
 
-struct Gcs {
-    sock: UdpSocket,
-    seq: u8,
-}
+/// The shared test ground station, with the command this test sends.
+struct Gcs(Station);
 
 impl Gcs {
-    fn send(&mut self, msg: &MavMessage) {
-        self.seq = self.seq.wrapping_add(1);
-        let h = MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: self.seq,
-        };
-        self.sock.send(&encode_v2(h, msg)).unwrap();
-    }
-
-    fn heartbeat(&mut self) {
-        self.send(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            mavtype: MavType::MAV_TYPE_GCS,
-            ..Default::default()
-        }));
-    }
-
-    /// The first message `pick` takes within `secs` (heartbeating meanwhile).
-    fn wait<T>(&mut self, secs: f64, mut pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
-        let deadline = Instant::now() + Duration::from_secs_f64(secs);
-        let mut beat = Instant::now() - Duration::from_secs(2);
-        let mut buf = [0u8; 4096];
-        while Instant::now() < deadline {
-            if beat.elapsed() > Duration::from_secs(1) {
-                self.heartbeat();
-                beat = Instant::now();
-            }
-            let Ok(n) = self.sock.recv(&mut buf) else {
-                continue;
-            };
-            for p in parse_datagram(&buf[..n]) {
-                if let Parsed::Frame(f) = p {
-                    if let Some(t) = f.msg.as_ref().ok().and_then(&mut pick) {
-                        return t;
-                    }
-                }
-            }
-        }
-        panic!("no matching message within {secs} s");
+    fn wait<T>(&mut self, secs: f64, pick: impl FnMut(&MavMessage) -> Option<T>) -> T {
+        self.0.wait(secs, pick)
     }
 
     fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
-        self.send(&command_long(command, p, (1, 1), 0));
+        self.0.send(&command_long(command, p, (1, 1), 0));
         self.wait(10.0, |m| match m {
             MavMessage::COMMAND_ACK(a) if a.command == command => Some(a.result),
             _ => None,
@@ -177,11 +134,7 @@ fn the_fc_over_a_serial_port_is_flown_like_over_udp() {
             .spawn()
             .unwrap(),
     );
-    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    sock.connect(gcs_addr).unwrap();
-    sock.set_read_timeout(Some(Duration::from_millis(200)))
-        .unwrap();
-    let mut g = Gcs { sock, seq: 0 };
+    let mut g = Gcs(Station::connect(gcs_addr, Duration::from_millis(200)).unwrap());
 
     // The FC's state came in over the pty.
     g.wait(10.0, |m| {

@@ -28,6 +28,7 @@ use morphlink::gcs::mission_protocol::item_to_int;
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
 use morphlink::mission::{cmd, frame, GeoPoint, MissionItem};
+use morphlink_test_station::Station;
 
 // ---- binaries and processes --------------------------------------------
 
@@ -245,32 +246,20 @@ pub fn machine() -> String {
 
 /// A ground station on one UDP socket: MAVLink 2 through the `mavlink`
 /// crate's messages (framing by `morphlink::link::frame`).
-pub struct Gcs {
-    sock: UdpSocket,
-    seq: u8,
-    system_id: u8,
-    beat: Instant,
-    /// STATUSTEXTs seen by any wait, in order, chunks joined.
-    pub texts: Vec<String>,
-    /// A chunked STATUSTEXT still arriving: its id and text so far.
-    pending: Option<(u16, String)>,
+pub struct Gcs(Station);
+
+impl std::ops::Deref for Gcs {
+    type Target = Station;
+    fn deref(&self) -> &Station {
+        &self.0
+    }
 }
 
 impl Gcs {
     pub fn connect(to: SocketAddr, system_id: u8) -> Result<Gcs, String> {
-        let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-        sock.connect(to).map_err(|e| e.to_string())?;
-        sock.set_read_timeout(Some(Duration::from_millis(50)))
-            .map_err(|e| e.to_string())?;
-        let mut g = Gcs {
-            sock,
-            seq: 0,
-            system_id,
-            beat: Instant::now(),
-            texts: Vec::new(),
-            pending: None,
-        };
-        g.heartbeat();
+        let mut st = Station::connect(to, Duration::from_millis(50)).map_err(|e| e.to_string())?;
+        st.system_id = system_id;
+        let mut g = Gcs(st);
         g.wait(10.0, |m| {
             matches!(m, MavMessage::HEARTBEAT(_)).then_some(())
         })
@@ -279,73 +268,13 @@ impl Gcs {
     }
 
     pub fn send(&mut self, msg: &MavMessage) {
-        self.seq = self.seq.wrapping_add(1);
-        let h = MavHeader {
-            system_id: self.system_id.into(),
-            component_id: 190,
-            sequence: self.seq,
-        };
-        let _ = self.sock.send(&encode_v2(h, msg));
-    }
-
-    fn heartbeat(&mut self) {
-        self.beat = Instant::now();
-        self.send(&gcs_heartbeat());
+        self.0.send(msg)
     }
 
     /// The first message within `secs` for which `pick` says `Some`;
     /// keeps our 1 Hz heartbeat going and records STATUSTEXTs.
-    pub fn wait<T>(
-        &mut self,
-        secs: f64,
-        mut pick: impl FnMut(&MavMessage) -> Option<T>,
-    ) -> Option<T> {
-        let deadline = Instant::now() + Duration::from_secs_f64(secs);
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            if self.beat.elapsed() >= Duration::from_secs(1) {
-                self.heartbeat();
-            }
-            let Ok(n) = self.sock.recv(&mut buf) else {
-                continue;
-            };
-            for p in parse_datagram(&buf[..n]) {
-                let Parsed::Frame(f) = p else { continue };
-                let Ok(m) = &f.msg else { continue };
-                if let MavMessage::STATUSTEXT(s) = m {
-                    self.status_text(s.id, &s.text[..]);
-                }
-                if let Some(t) = pick(m) {
-                    return Some(t);
-                }
-            }
-        }
-        None
-    }
-
-    /// Join STATUSTEXT chunks (MAVLink 2: same non-zero id, the last one
-    /// shorter than 50 characters).
-    fn status_text(&mut self, id: u16, raw: &[u8]) {
-        let t = text(raw);
-        let last_chunk = t.len() < raw.len();
-        if id == 0 {
-            self.texts.push(t);
-            return;
-        }
-        let mut joined = match self.pending.take() {
-            Some((pid, so_far)) if pid == id => so_far,
-            Some((_, other)) => {
-                self.texts.push(other);
-                String::new()
-            }
-            None => String::new(),
-        };
-        joined.push_str(&t);
-        if last_chunk {
-            self.texts.push(joined);
-        } else {
-            self.pending = Some((id, joined));
-        }
+    pub fn wait<T>(&mut self, secs: f64, pick: impl FnMut(&MavMessage) -> Option<T>) -> Option<T> {
+        self.0.wait_opt(secs, pick)
     }
 
     /// Wait for a STATUSTEXT arriving from now on that contains one of

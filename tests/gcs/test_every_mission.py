@@ -19,7 +19,7 @@ import pytest
 from pymavlink import mavutil
 
 from conftest import REPO
-from test_real_gcs import MavProxy, Observer, is_subsequence, until
+from test_real_gcs import MavProxy, Observer, is_subsequence, mavsdk_autopilot, until, upload_and_download
 
 L = mavutil.mavlink
 
@@ -95,17 +95,13 @@ def mavsdk_case(name):
 
 @pytest.mark.parametrize("name", [mavsdk_case(n) for n in FLOWN] + list(REFUSED) + [BENCH])
 def test_mavsdk_uploads_and_flies(vehicle, name):
-    from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.mission_raw import MissionRaw, MissionRawError
     from mavsdk.plugins.telemetry import Telemetry
 
     obs = Observer(vehicle.m)
-    mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    mav, system = mavsdk_autopilot(vehicle.addrs["gcs"])
     try:
-        mav.add_any_connection("udpout://" + vehicle.addrs["gcs"])
-        system = mav.first_autopilot(10.0)
-        assert system is not None
         tel, act, mr = Telemetry(system), Action(system), MissionRaw(system)
         modes = []
         tel.subscribe_flight_mode(lambda m, _ud: (not modes or modes[-1] != m) and modes.append(m))
@@ -126,10 +122,7 @@ def test_mavsdk_uploads_and_flies(vehicle, name):
             print(f"\n{name}: MAVSDK upload_mission raised {refused.value.result}; texts {texts}")
             assert mr.download_mission() == []  # nothing held before, nothing half-taken
             return
-        mr.upload_mission(items)
-        down = mr.download_mission()
-        key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
-        assert [key(i) for i in down] == [key(i) for i in items]
+        upload_and_download(mr, items)
 
         act.arm()
         until("armed", tel.armed, 5)

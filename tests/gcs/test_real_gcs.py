@@ -137,19 +137,35 @@ def until(what, pred, timeout=60):
         time.sleep(0.05)
 
 
-def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tmp_path):
+def mavsdk_autopilot(addr):
+    """MAVSDK as a ground station on the service's GCS port `addr`, and the
+    autopilot it found there."""
     from mavsdk import ComponentType, Configuration, Mavsdk
+    mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    mav.add_any_connection("udpout://" + addr)
+    system = mav.first_autopilot(10.0)
+    if system is None:
+        mav.destroy()
+        raise AssertionError("MAVSDK found no autopilot within 10 s")
+    return mav, system
+
+
+def upload_and_download(mr, items):
+    """MAVSDK mission_raw upload, then download: the same items come back."""
+    mr.upload_mission(items)
+    key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
+    assert [key(i) for i in mr.download_mission()] == [key(i) for i in items]
+
+
+def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tmp_path):
     from mavsdk.plugins.action import Action, ActionError, ActionResult
     from mavsdk.plugins.mission_raw import MissionRaw, MissionRawError, MissionRawResult
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import FlightMode, Telemetry
 
     obs = Observer(vehicle.m)
-    mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    mav, system = mavsdk_autopilot(vehicle.addrs["gcs"])
     try:
-        mav.add_any_connection("udpout://" + vehicle.addrs["gcs"])
-        system = mav.first_autopilot(10.0)
-        assert system is not None
         tel, act, mr, par = Telemetry(system), Action(system), MissionRaw(system), Param(system)
         modes = []
         tel.subscribe_flight_mode(lambda m, _ud: (not modes or modes[-1] != m) and modes.append(m))
@@ -173,10 +189,7 @@ def test_mavsdk_connects_trusts_health_uploads_and_flies_every_phase(vehicle, tm
         items = mr.import_qgroundcontrol_mission(str(path)).mission_items
         assert [(i.command, i.frame) for i in items] == [(it["command"], it["frame"])
                                                          for it in plan["mission"]["items"]]
-        mr.upload_mission(items)
-        down = mr.download_mission()
-        key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
-        assert [key(i) for i in down] == [key(i) for i in items]
+        upload_and_download(mr, items)
 
         # Arm and disarm on the ground, then arm, take off, hold.
         act.arm()
