@@ -11,11 +11,17 @@ exports it: home first). The infeasible files are refused with a reason the
 client shows; the others are flown to their NAV_LAND and disarm.
 `bench_500.waypoints` (the 500-item upload benchmark, 565 s of flight) is
 uploaded and listed whole, then flown for its first legs and brought home
-with RTL: the rest of it repeats the same legs."""
+with RTL: the rest of it repeats the same legs.
+
+The SITL runs in lockstep (as in every test here): simulated time advances
+as fast as the service flies it, faster than any `--speed` it could keep up
+with, and the clients' own wall-clock timeouts (MAVSDK's 2.5 s mission ACK,
+MAVProxy's retries) meet the service's planning time as with a real vehicle."""
 import json
 import os
 
 import pytest
+from mavsdk.plugins.mission_raw import MissionRawError
 from pymavlink import mavutil
 
 from conftest import REPO
@@ -32,7 +38,8 @@ BENCH = "bench_500.waypoints"
 # Legs of the bench mission flown before RTL.
 BENCH_LEGS = 3
 SLOW_PLAN = pytest.mark.xfail(
-    strict=True, reason="planning slower than MAVSDK's 2.5 s ACK timeout until #13")
+    strict=True, raises=MissionRawError,
+    reason="planning slower than MAVSDK's 2.5 s ACK timeout until #13")
 
 
 def test_every_shipped_file_is_covered():
@@ -96,7 +103,7 @@ def mavsdk_case(name):
 @pytest.mark.parametrize("name", [mavsdk_case(n) for n in FLOWN] + list(REFUSED) + [BENCH])
 def test_mavsdk_uploads_and_flies(vehicle, name):
     from mavsdk.plugins.action import Action
-    from mavsdk.plugins.mission_raw import MissionRaw, MissionRawError
+    from mavsdk.plugins.mission_raw import MissionRaw
     from mavsdk.plugins.telemetry import Telemetry
 
     obs = Observer(vehicle.m)
