@@ -36,7 +36,7 @@
 //!   until the final MISSION_ACK, split into protocol and planning.
 //! - `plan`: the same mission validated and planned in-process (no I/O).
 
-mod serve_rig;
+use morphlink_test_station::rig as serve_rig;
 
 use std::time::{Duration, Instant};
 

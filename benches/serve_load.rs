@@ -15,7 +15,7 @@
 //! `Failsafe`/`Crash` STATUSTEXT on the way; the truth log gives the
 //! largest tilt and the touch-down speed.
 
-mod serve_rig;
+use morphlink_test_station::rig as serve_rig;
 
 use std::process::{Child, Command, Stdio};
 

@@ -6,7 +6,7 @@
 //!
 //! `cargo build --release --workspace && cargo bench --bench serve_upload`
 
-mod serve_rig;
+use morphlink_test_station::rig as serve_rig;
 
 use std::hint::black_box;
 use std::time::Duration;

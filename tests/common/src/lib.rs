@@ -1,9 +1,13 @@
 //! The ground station the process-level tests (`tests/serve_e2e.rs`,
 //! `tests/hostile.rs`, `tests/serve_serial.rs`) and the service benches
-//! (`benches/serve_rig`) share: one UDP socket connected to the service's
+//! (the rig below) share: one UDP socket connected to the service's
 //! GCS port, MAVLink 2 from a settable system / component id (signed if
 //! asked), our 1 Hz HEARTBEAT while waiting, and one receive loop. A crate
 //! of its own so each user takes what it needs without dead code.
+//!
+//! [`rig`]: the service benchmarks' processes, relays, floods and missions.
+
+pub mod rig;
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};

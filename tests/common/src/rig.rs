@@ -3,9 +3,9 @@
 //! station client on a plain UDP socket, a timestamping relay between the
 //! SITL and the service's FC port, a GCS flood, and the generated missions.
 //!
-//! Shared by `benches/serve.rs` (60 s latency runs, memory) and
-//! `benches/serve_upload.rs` (criterion); each uses a different subset.
-#![allow(dead_code)]
+//! Shared by `benches/serve.rs` (60 s latency runs, memory),
+//! `benches/serve_upload.rs` (criterion) and `benches/serve_load.rs`; each
+//! uses a different subset (a library module, so no dead-code allowance).
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
@@ -17,6 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::Station;
 use mavlink::dialects::common::{
     GpsFixType, MavAutopilot, MavCmd, MavMessage, MavMissionResult, MavMissionType, MavResult,
     MavType, COMMAND_LONG_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
@@ -28,9 +29,13 @@ use morphlink::gcs::mission_protocol::item_to_int;
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
 use morphlink::mission::{cmd, frame, GeoPoint, MissionItem};
-use morphlink_test_station::Station;
 
 // ---- binaries and processes --------------------------------------------
+
+/// The repository (this crate lives in `tests/common`).
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
 
 /// The release binaries (`cargo build --release --workspace`), or those in
 /// `MORPHLINK_BIN_DIR`.
@@ -43,7 +48,7 @@ impl Bins {
     pub fn find() -> Result<Bins, String> {
         let dir = std::env::var_os("MORPHLINK_BIN_DIR")
             .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release"));
+            .unwrap_or_else(|| repo().join("target/release"));
         let b = Bins {
             morphlink: dir.join("morphlink"),
             sitl: dir.join("morphlink-sitl"),
@@ -1051,7 +1056,7 @@ pub fn zigzag_mission(n: usize) -> Vec<MissionItem> {
 /// The paper mission of `mission/paper_corridor.plan` without its final
 /// NAV_LAND, so it ends hovering and can be started again in the air.
 pub fn paper_mission_hovering() -> Result<Vec<MissionItem>, String> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("mission/paper_corridor.plan");
+    let path = repo().join("mission/paper_corridor.plan");
     let mut items = morphlink::mission::load_mission_file(&path).map_err(|e| e.to_string())?;
     if items.last().is_some_and(|i| i.command == cmd::NAV_LAND) {
         items.pop();
