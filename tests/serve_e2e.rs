@@ -3,7 +3,6 @@
 //! event-driven (the next matching message) with bounded deadlines.
 
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -17,6 +16,7 @@ use mavlink::dialects::common::{
 use morphlink::gcs::command::command_long;
 use morphlink::gcs::mission_protocol::{item_from_int, item_to_int};
 use morphlink::mission::{load_mission_file, GeoPoint, LocalProjection, MissionItem};
+use morphlink_test_station::rig::{Bins, Serve};
 use morphlink_test_station::Station;
 
 struct Proc(Child);
@@ -36,7 +36,7 @@ fn sitl_bin() -> PathBuf {
 }
 
 struct Rig {
-    _serve: Proc,
+    _serve: Serve,
     _sitl: Proc,
     gcs: Gcs,
     truth: PathBuf,
@@ -58,29 +58,12 @@ fn rig_dir(name: &str) -> PathBuf {
 /// As [`rig`], with more SITL arguments.
 fn rig_with(name: &str, extra: &[&str], sitl_extra: &[&str]) -> Rig {
     let dir = rig_dir(name);
-    let mut serve = Command::new(env!("CARGO_BIN_EXE_morphlink"))
-        .args([
-            "serve",
-            "--gcs",
-            "udpin:127.0.0.1:0",
-            "--fc",
-            "udpin:127.0.0.1:0",
-        ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(serve.stdout.take().unwrap()).lines();
-    let mut addr = |side: &str| -> SocketAddr {
-        let l = lines.next().unwrap().unwrap();
-        let f: Vec<&str> = l.split_whitespace().collect();
-        assert_eq!((f[0], f[1]), ("LISTEN", side), "{l}");
-        f[3].parse().unwrap()
+    let bins = Bins {
+        morphlink: env!("CARGO_BIN_EXE_morphlink").into(),
+        sitl: sitl_bin(),
     };
-    let gcs_addr = addr("gcs");
-    let fc_addr = addr("fc");
-    let serve = Proc(serve);
+    let serve = Serve::start(&bins, extra).unwrap();
+    let (gcs_addr, fc_addr) = (serve.gcs, serve.fc);
     assert!(
         sitl_bin().exists(),
         "build morphlink-sitl first (cargo test --workspace)"
