@@ -3,9 +3,9 @@
 //! station client on a plain UDP socket, a timestamping relay between the
 //! SITL and the service's FC port, a GCS flood, and the generated missions.
 //!
-//! Shared by `benches/serve.rs` (60 s latency runs, memory) and
-//! `benches/serve_upload.rs` (criterion); each uses a different subset.
-#![allow(dead_code)]
+//! Shared by `benches/serve.rs` (60 s latency runs, memory),
+//! `benches/serve_upload.rs` (criterion) and `benches/serve_load.rs`; each
+//! uses a different subset (a library module, so no dead-code allowance).
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
@@ -17,6 +17,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::Station;
 use mavlink::dialects::common::{
     GpsFixType, MavAutopilot, MavCmd, MavMessage, MavMissionResult, MavMissionType, MavResult,
     MavType, COMMAND_LONG_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
@@ -31,6 +32,11 @@ use morphlink::mission::{cmd, frame, GeoPoint, MissionItem};
 
 // ---- binaries and processes --------------------------------------------
 
+/// The repository (this crate lives in `tests/common`).
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
 /// The release binaries (`cargo build --release --workspace`), or those in
 /// `MORPHLINK_BIN_DIR`.
 pub struct Bins {
@@ -42,7 +48,7 @@ impl Bins {
     pub fn find() -> Result<Bins, String> {
         let dir = std::env::var_os("MORPHLINK_BIN_DIR")
             .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release"));
+            .unwrap_or_else(|| repo().join("target/release"));
         let b = Bins {
             morphlink: dir.join("morphlink"),
             sitl: dir.join("morphlink-sitl"),
@@ -245,32 +251,20 @@ pub fn machine() -> String {
 
 /// A ground station on one UDP socket: MAVLink 2 through the `mavlink`
 /// crate's messages (framing by `morphlink::link::frame`).
-pub struct Gcs {
-    sock: UdpSocket,
-    seq: u8,
-    system_id: u8,
-    beat: Instant,
-    /// STATUSTEXTs seen by any wait, in order, chunks joined.
-    pub texts: Vec<String>,
-    /// A chunked STATUSTEXT still arriving: its id and text so far.
-    pending: Option<(u16, String)>,
+pub struct Gcs(Station);
+
+impl std::ops::Deref for Gcs {
+    type Target = Station;
+    fn deref(&self) -> &Station {
+        &self.0
+    }
 }
 
 impl Gcs {
     pub fn connect(to: SocketAddr, system_id: u8) -> Result<Gcs, String> {
-        let sock = UdpSocket::bind("127.0.0.1:0").map_err(|e| e.to_string())?;
-        sock.connect(to).map_err(|e| e.to_string())?;
-        sock.set_read_timeout(Some(Duration::from_millis(50)))
-            .map_err(|e| e.to_string())?;
-        let mut g = Gcs {
-            sock,
-            seq: 0,
-            system_id,
-            beat: Instant::now(),
-            texts: Vec::new(),
-            pending: None,
-        };
-        g.heartbeat();
+        let mut st = Station::connect(to, Duration::from_millis(50)).map_err(|e| e.to_string())?;
+        st.system_id = system_id;
+        let mut g = Gcs(st);
         g.wait(10.0, |m| {
             matches!(m, MavMessage::HEARTBEAT(_)).then_some(())
         })
@@ -279,73 +273,13 @@ impl Gcs {
     }
 
     pub fn send(&mut self, msg: &MavMessage) {
-        self.seq = self.seq.wrapping_add(1);
-        let h = MavHeader {
-            system_id: self.system_id.into(),
-            component_id: 190,
-            sequence: self.seq,
-        };
-        let _ = self.sock.send(&encode_v2(h, msg));
-    }
-
-    fn heartbeat(&mut self) {
-        self.beat = Instant::now();
-        self.send(&gcs_heartbeat());
+        self.0.send(msg)
     }
 
     /// The first message within `secs` for which `pick` says `Some`;
     /// keeps our 1 Hz heartbeat going and records STATUSTEXTs.
-    pub fn wait<T>(
-        &mut self,
-        secs: f64,
-        mut pick: impl FnMut(&MavMessage) -> Option<T>,
-    ) -> Option<T> {
-        let deadline = Instant::now() + Duration::from_secs_f64(secs);
-        let mut buf = [0u8; 2048];
-        while Instant::now() < deadline {
-            if self.beat.elapsed() >= Duration::from_secs(1) {
-                self.heartbeat();
-            }
-            let Ok(n) = self.sock.recv(&mut buf) else {
-                continue;
-            };
-            for p in parse_datagram(&buf[..n]) {
-                let Parsed::Frame(f) = p else { continue };
-                let Ok(m) = &f.msg else { continue };
-                if let MavMessage::STATUSTEXT(s) = m {
-                    self.status_text(s.id, &s.text[..]);
-                }
-                if let Some(t) = pick(m) {
-                    return Some(t);
-                }
-            }
-        }
-        None
-    }
-
-    /// Join STATUSTEXT chunks (MAVLink 2: same non-zero id, the last one
-    /// shorter than 50 characters).
-    fn status_text(&mut self, id: u16, raw: &[u8]) {
-        let t = text(raw);
-        let last_chunk = t.len() < raw.len();
-        if id == 0 {
-            self.texts.push(t);
-            return;
-        }
-        let mut joined = match self.pending.take() {
-            Some((pid, so_far)) if pid == id => so_far,
-            Some((_, other)) => {
-                self.texts.push(other);
-                String::new()
-            }
-            None => String::new(),
-        };
-        joined.push_str(&t);
-        if last_chunk {
-            self.texts.push(joined);
-        } else {
-            self.pending = Some((id, joined));
-        }
+    pub fn wait<T>(&mut self, secs: f64, pick: impl FnMut(&MavMessage) -> Option<T>) -> Option<T> {
+        self.0.wait_opt(secs, pick)
     }
 
     /// Wait for a STATUSTEXT arriving from now on that contains one of
@@ -1122,7 +1056,7 @@ pub fn zigzag_mission(n: usize) -> Vec<MissionItem> {
 /// The paper mission of `mission/paper_corridor.plan` without its final
 /// NAV_LAND, so it ends hovering and can be started again in the air.
 pub fn paper_mission_hovering() -> Result<Vec<MissionItem>, String> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("mission/paper_corridor.plan");
+    let path = repo().join("mission/paper_corridor.plan");
     let mut items = morphlink::mission::load_mission_file(&path).map_err(|e| e.to_string())?;
     if items.last().is_some_and(|i| i.command == cmd::NAV_LAND) {
         items.pop();
