@@ -160,12 +160,17 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
 /// Issue 10 item 7: a crash into the ground is a failure, said on the
 /// terminal, in summary.json, and in the exit status; the plant keeps the
 /// crashed vehicle down (the flight ends at the impact, not "completed").
-/// The case: a 1.0 m sideways burst at 3 s (low, 1.7 m up, Direct mode),
-/// which the controller still loses; if it ever survives it, this test must
-/// move to a case that still fails.
+/// The case: a 2.0 m sideways burst at 3 s without the governor (Direct
+/// mode), which the controller still loses (1.0 m, the case before, now
+/// completes since the tilt is bounded by the thrust attitude priority
+/// leaves); if it ever survives it, this test must move to a case that
+/// still fails.
 #[test]
 fn a_crash_into_the_ground_is_reported_as_a_failure() {
-    let (ok, text, s) = sim_outcome(&out_dir("crash"), &["--disturbance", "1.0@3:side"]);
+    let (ok, text, s) = sim_outcome(
+        &out_dir("crash"),
+        &["--disturbance", "2.0@3:side", "--no-governor"],
+    );
     let f = &s["flight"];
     assert!(!ok, "{text}");
     assert!(

@@ -524,3 +524,30 @@ fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
         }
     }
 }
+
+/// Issue 10 item 2: large sideways bursts low in the flight (1.7 m up)
+/// ended on the ground while attitude priority held the thrust mid-range
+/// and the position loop kept asking full tilt; the tilt is now bounded by
+/// what that thrust carries (`Controller::tilt_limit`). Direct mode,
+/// 0.6 and 1.0 m at 3 s: no tumble, no ground contact, completed.
+#[test]
+fn large_sideways_bursts_at_3s_no_longer_end_on_the_ground() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let c = legs[0];
+    let across = (c.to - c.from).normalize().cross(&Vector3::z()).normalize();
+    for amp in [0.6, 1.0] {
+        let side = across * amp;
+        let cfg = FlightConfig {
+            legs: legs.clone(),
+            disturbance: Some(morphlink_sim::DisturbanceConfig::at(
+                3.0,
+                [side.x, side.y, side.z],
+            )),
+            ..FlightConfig::default()
+        };
+        let s = fly(&v, &tr, &cfg).unwrap().summary;
+        assert!(s.failures.is_empty(), "{amp} m: {:?}", s.failures);
+        assert!(s.max_tilt_rad < 0.8, "{amp} m: tilt {}", s.max_tilt_rad);
+    }
+}

@@ -187,6 +187,14 @@ pub struct ControlConfig {
     /// velocity and cancelled through the feed-forward. `None`: off (the
     /// MPC's embedded integrator alone).
     pub disturbance_observer: Option<ObserverConfig>,
+    /// The position error the position loop acts on is clamped to this
+    /// (m; horizontal norm and vertical apart), as PX4 bounds the velocity
+    /// setpoint its position P-gain asks: beyond it the loop closes the gap
+    /// at a bounded speed it can still brake from inside its 0.4 s horizon.
+    /// Unclamped, a 0.6 m sideways burst drives the tilt between its
+    /// bounds for 20 s (3.7 m swings). Also the embedded integrator's
+    /// anti-windup: it sums the clamped error. `None` (default): unclamped.
+    pub position_error_max: Option<f64>,
 }
 
 impl Default for ControlConfig {
@@ -225,6 +233,10 @@ impl Default for ControlConfig {
             // headroom alone tumbled 48 of 120 Direct flights.
             attitude_priority: Some(0.7),
             disturbance_observer: Some(ObserverConfig::default()),
+            // Measured (docs/benchmarks.md): 0.3–0.6 m end the 20 s swing of
+            // a 0.6–1.0 m sideways burst but the slower return then runs
+            // out the governor's hold (flight incomplete): not the default.
+            position_error_max: None,
         }
     }
 }
@@ -244,6 +256,8 @@ pub enum ControlError {
     Lag([f64; 2]),
     #[error("feedforward_lead_s must be finite and ≥ 0 (got {0:?})")]
     Lead([f64; 2]),
+    #[error("position_error_max must be finite and > 0 (got {0})")]
+    ErrorMax(f64),
     #[error("tilt_rate_max must be finite and > 0 (got {0})")]
     TiltRate(f64),
     #[error("attitude_priority must be in [0, 1) (got {0})")]
@@ -307,6 +321,11 @@ impl ControlConfig {
         if let Some(o) = self.disturbance_observer {
             if !o.is_valid() {
                 return Err(ControlError::Observer(o));
+            }
+        }
+        if let Some(m) = self.position_error_max {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(ControlError::ErrorMax(m));
             }
         }
         if let Some(r) = self.tilt_rate_max {
@@ -552,6 +571,8 @@ pub struct Controller {
     pos_comp: [f64; 3],
     /// The thrust headroom in force (`thrust_headroom_tracking` … `thrust_headroom`).
     headroom: f64,
+    /// Top of the thrust band attitude priority left on the last step, N.
+    priority_top: f64,
 }
 
 /// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
@@ -623,6 +644,14 @@ pub fn attitude_input_matrix(v: &Vehicle, l: f64) -> DMatrix<f64> {
         b[(6 + k, k)] = 1.0 / (i[k] * tau_m);
     }
     b
+}
+
+/// `e` with its horizontal part (x, y) scaled to norm ≤ `max` and its z
+/// clamped to ±`max`.
+fn clamp_error(e: &Vector3<f64>, max: f64) -> Vector3<f64> {
+    let h = e.x.hypot(e.y);
+    let k = if h > max { max / h } else { 1.0 };
+    Vector3::new(e.x * k, e.y * k, e.z.clamp(-max, max))
 }
 
 /// log(R) as a rotation vector. Through the quaternion: the matrix route
@@ -720,6 +749,7 @@ impl Controller {
             }),
             pos_comp: [0.0; 3],
             headroom: cfg.thrust_headroom,
+            priority_top: f64::INFINITY,
             cfg,
         })
     }
@@ -827,17 +857,34 @@ impl Controller {
         (lo + h, hi - h)
     }
 
+    /// The tilt at which the thrust the vehicle may use now (the bound, or
+    /// the band attitude priority leaves) still carries its weight (as the
+    /// observer sees it): tilting further while the thrust is held for the
+    /// attitude trades height for speed, and a large sideways burst then
+    /// sank the vehicle into the ground. Never below a fifth of `tilt_max`.
+    fn tilt_limit(&self) -> f64 {
+        let tilt_max = self.vehicle.limits.tilt_max;
+        let top = self.thrust_bounds().1.min(self.priority_top);
+        let weight = self.vehicle.weight() + self.pos_comp[2].max(0.0);
+        let c = (weight / top).clamp(0.0, 1.0);
+        c.acos().clamp(0.2 * tilt_max, tilt_max)
+    }
+
     fn position_limits(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
         let l = &self.vehicle.limits;
+        let tilt = self.tilt_limit();
         let (tmin, tmax) = self.thrust_bounds();
         let mut dtilt = l.tilt_step_fraction * l.tilt_max;
         if let Some(r) = self.cfg.tilt_rate_max {
             dtilt = dtilt.min(r * self.dt_pos);
         }
         let dthrust = l.thrust_step_fraction_mg * self.vehicle.weight();
+        // A tilt bound that shrank below what is flown closes in at the
+        // move bound, so the QP stays feasible.
+        let t: [f64; 2] = std::array::from_fn(|r| tilt.max(self.pos_applied[r].abs() - dtilt));
         (
-            [-l.tilt_max, -l.tilt_max, tmin],
-            [l.tilt_max, l.tilt_max, tmax],
+            [-t[0], -t[1], tmin],
+            [t[0], t[1], tmax],
             [dtilt, dtilt, dthrust],
         )
     }
@@ -846,12 +893,16 @@ impl Controller {
     fn position_step(&mut self, est: &Estimate, reference: &Trajectory, t: f64, ff0: &Feedforward) {
         let nu = self.cfg.nu;
         let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), ff0.yaw);
-        let e = rz.inverse() * (est.pos - ff0.pos);
+        let e_true = rz.inverse() * (est.pos - ff0.pos);
+        let e = match self.cfg.position_error_max {
+            Some(m) => clamp_error(&e_true, m),
+            None => e_true,
+        };
         let ed = rz.inverse() * (est.vel - ff0.vel);
         let first = self.pos_x_prev.is_none();
         self.headroom = match self.cfg.thrust_headroom_tracking {
             Some(h) => {
-                let w = ((e.norm() - 0.05) / 0.15).clamp(0.0, 1.0);
+                let w = ((e_true.norm() - 0.05) / 0.15).clamp(0.0, 1.0);
                 h + (self.cfg.thrust_headroom - h) * w
             }
             None => self.cfg.thrust_headroom,
@@ -1128,7 +1179,8 @@ impl Controller {
         let thrust = match self.cfg.mode {
             OutputMode::Direct => {
                 let rate_error = (est.body_rate - ff.body_rate).norm();
-                let t = self.attitude_priority_thrust(attitude_error, rate_error, thrust);
+                let (t, top) = self.attitude_priority_thrust(attitude_error, rate_error, thrust);
+                self.priority_top = top;
                 self.torque_feasible_thrust(est, t)
             }
             OutputMode::Attitude => thrust,
@@ -1221,18 +1273,24 @@ impl Controller {
     /// narrowed about mid-range so the torque bounds grow from the
     /// headroom's to `attitude_priority` of their mid-range value; the
     /// position loop's thrust waits until the attitude is back.
-    fn attitude_priority_thrust(&self, attitude_error: f64, rate_error: f64, want: f64) -> f64 {
-        let Some(top) = self.cfg.attitude_priority else {
-            return want;
+    /// Returns the thrust and the band's top.
+    fn attitude_priority_thrust(
+        &self,
+        attitude_error: f64,
+        rate_error: f64,
+        want: f64,
+    ) -> (f64, f64) {
+        let Some(keep) = self.cfg.attitude_priority else {
+            return (want, f64::INFINITY);
         };
         let (lo, hi) = self.vehicle.thrust_range();
         let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
         let base = 2.0 * self.headroom;
         let e = attitude_error + 0.1 * rate_error;
         let w = ((e - 0.05) / 0.15).clamp(0.0, 1.0);
-        let reserve = base + (top - base).max(0.0) * w;
+        let reserve = base + (keep - base).max(0.0) * w;
         let band = (1.0 - reserve) * half;
-        want.clamp(mid - band, mid + band)
+        (want.clamp(mid - band, mid + band), mid + band)
     }
 
     fn hover_output(&self) -> ControlOutput {

@@ -182,13 +182,15 @@ fn position_errors_command_the_right_tilt_and_thrust() {
     assert!(pitch < 0.0, "must pitch nose down to go north, got {pitch}");
     assert!(roll > 0.0, "must roll right to go east, got {roll}");
     assert!(out.thrust > v.weight(), "must climb");
-    // A 10 m error saturates the tilt at its bound and the moves at theirs.
+    // A 10 m error saturates the tilt at its bound (tilt_max, or less while
+    // attitude priority holds the thrust: `tilt_limit`) and the moves at
+    // theirs.
     let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
     let est = estimate_at(Vector3::new(-10.0, 0.0, -1.0), 0.18);
     // The tilt moves at most tilt_rate_max per second (3 rad/s: 0.06 rad per
     // 20 ms step), so the bound is reached after 11 position steps.
     let step_max = 3.0 * c.position_period();
-    let mut last = 0.0;
+    let (mut last, mut bound) = (0.0, 0.0);
     for k in 0..100 {
         let out = c.step(&est, &tr, k as f64 * c.attitude_period());
         let d = out.diagnostics.position;
@@ -198,8 +200,10 @@ fn position_errors_command_the_right_tilt_and_thrust() {
         assert!(d.du[1].abs() <= step_max + 1e-12, "tilt move {}", d.du[1]);
         assert!((d.du_max[1] - step_max).abs() < 1e-12);
         last = d.u[1];
+        bound = d.u_min[1];
     }
-    assert!((last + v.limits.tilt_max).abs() < 1e-9, "pitch {last}");
+    assert!(bound >= -v.limits.tilt_max && bound <= -0.2 * v.limits.tilt_max);
+    assert!((last - bound).abs() < 1e-9, "pitch {last} at bound {bound}");
 }
 
 #[test]
