@@ -72,6 +72,7 @@ pub mod estimator;
 pub mod governor;
 pub mod median;
 pub mod mpc;
+pub mod pilot;
 pub mod qp;
 
 use crate::planner::trajectory::Trajectory;

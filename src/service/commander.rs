@@ -160,7 +160,7 @@ impl Core {
         if !self.fc_fresh() {
             return Err(Refusal::NoFcState);
         }
-        self.build_controller()
+        self.build_pilot()
             .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
         self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
         self.fs_armed();
@@ -189,7 +189,10 @@ impl Core {
         Ok(())
     }
 
+    /// Fly `traj` (its time = FC time − `offset`) in `mode`, then `after`.
+    /// The governor starts on time with no corridor to guard.
     pub(super) fn fly(&mut self, mode: FlightMode, traj: Trajectory, offset: f64, after: After) {
+        self.set_entrances(&[]);
         self.mode = mode;
         self.reference = Some(Reference {
             traj: Arc::new(traj),

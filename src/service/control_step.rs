@@ -9,26 +9,70 @@ use mavlink::dialects::common::{
 };
 
 use super::*;
-use crate::control::{ControlConfig, Estimate};
+use crate::control::pilot::PilotConfig;
+use crate::control::{ControlConfig, GovernorConfig};
+use crate::gcs::params::ParamProtocol;
 
 impl Core {
-    pub(super) fn build_controller(&mut self) -> Result<(), ControlError> {
-        let mode = if self.param("MPC_MODE") >= 1.0 {
-            OutputMode::Attitude
-        } else {
-            OutputMode::Direct
-        };
-        let cfg = ControlConfig {
-            position_rate_hz: self.param("MPC_POS_HZ") as f64,
-            attitude_rate_hz: self.param("MPC_ATT_HZ") as f64,
-            ny: self.param("MPC_NY") as usize,
-            nu: self.param("MPC_NU") as usize,
-            mode,
-            ..ControlConfig::default()
-        };
-        self.controller = Some(Controller::new(&self.vehicle, cfg)?);
-        self.output_mode = mode;
+    /// Build the pilot from the parameters (at arming: a running one is
+    /// not rebuilt mid-flight); the estimate so far is kept.
+    pub(super) fn build_pilot(&mut self) -> Result<(), PilotError> {
+        let mut pilot = pilot_of(&self.vehicle, &self.params)?;
+        pilot.keep_estimate(&self.pilot);
+        self.pilot = pilot;
+        self.output_mode = output_mode(&self.params);
         Ok(())
+    }
+
+    /// The reference's time now (FC time less its offset and the
+    /// governor's delay).
+    pub(super) fn ref_time(&self, r: &Reference) -> f64 {
+        let delay = self.pilot.governor().map_or(0.0, |g| g.delay());
+        self.fc_time() - r.offset - delay
+    }
+
+    /// A new reference: the governor guards `entrances` (its time), on
+    /// time from now.
+    pub(super) fn set_entrances(&mut self, entrances: &[f64]) {
+        if let Err(e) = self.pilot.set_entrances(entrances) {
+            tracing::error!("governor: {e}");
+        }
+        self.gov_hold_since = None;
+    }
+
+    /// Move the governor's clock on by the FC time since the last step
+    /// (none across a gap: the reference is renewed after one).
+    fn advance_governor(&mut self, t: f64) {
+        if let Some(dt) = self.last_step_t.map(|t0| t - t0) {
+            if dt > 0.0 && dt <= 0.1 {
+                self.pilot.advance(dt);
+            }
+        }
+        self.last_step_t = Some(t);
+    }
+
+    /// A governor hold is bounded: off the plan for GOV_HOLD_MAX seconds
+    /// before a corridor, the mission gives up to HOLD (braking from the
+    /// state as it is) and says so.
+    fn governor_gave_up(&mut self, t: f64) -> bool {
+        let holding =
+            self.mode == FlightMode::Mission && self.pilot.governor().is_some_and(|g| g.holding());
+        if !holding {
+            self.gov_hold_since = None;
+            return false;
+        }
+        let since = *self.gov_hold_since.get_or_insert(t);
+        let max = self.param("GOV_HOLD_MAX") as f64;
+        if t - since <= max {
+            return false;
+        }
+        self.text(
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("Governor: off the plan {max:.1} s before a corridor, holding"),
+        );
+        self.starting = None;
+        self.hold_here();
+        true
     }
 
     /// One control period, on each FC ATTITUDE. Always answers (a setpoint
@@ -37,16 +81,12 @@ impl Core {
         let t = a.time_boot_ms as f64 / 1000.0;
         let est = self.estimate(a);
         let flying = self.mode.flying();
-        if let (true, Some(est), Some(r), Some(ctl)) = (
-            flying,
-            est,
-            self.reference.clone(),
-            self.controller.as_mut(),
-        ) {
-            let tr = t - r.offset;
-            // The controller works in the reference's time base.
-            let est = Estimate { t: tr, ..est };
-            let out = ctl.step(&est, &r.traj, tr);
+        if let (true, Some(est), Some(r)) = (flying, est, self.reference.clone()) {
+            // The pilot works in the reference's time base; the governor
+            // may hold its clock (τ = tr) behind FC time.
+            let step = self.pilot.step(&est, &r.traj, t - r.offset);
+            self.advance_governor(t);
+            let (tr, est, out) = (step.clock.tau, step.estimate, step.output);
             let d = |k| {
                 let v = r.traj.eval(tr, k);
                 Vector3::new(v[0], v[1], v[2])
@@ -54,7 +94,7 @@ impl Core {
             self.target = Some(RefSample {
                 t,
                 pos: d(0),
-                vel: d(1),
+                vel: d(1) * step.clock.rate,
                 acc: d(2),
                 arm: r.traj.arm(tr),
             });
@@ -79,9 +119,7 @@ impl Core {
             match self.output_mode {
                 OutputMode::Direct => {
                     let mut controls = [0f32; 8];
-                    for (c, w) in controls.iter_mut().zip(out.motor_speed) {
-                        *c = self.scaling.motor_to_control(w);
-                    }
+                    controls[..4].copy_from_slice(&step.actuators.motors);
                     self.send_fc(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
                         SET_ACTUATOR_CONTROL_TARGET_DATA {
                             time_usec: a.time_boot_ms as u64 * 1000,
@@ -97,7 +135,7 @@ impl Core {
                     self.send_fc(&MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
                         time_boot_ms: a.time_boot_ms,
                         q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-                        thrust: self.scaling.thrust_to_normalized(out.thrust),
+                        thrust: step.actuators.thrust,
                         target_system: 1,
                         target_component: 1,
                         type_mask: AttitudeTargetTypemask::from_bits_truncate(1 | 2 | 4),
@@ -114,6 +152,9 @@ impl Core {
                     &format!("Failsafe: tracking error {err:.2} m, landing"),
                 );
                 self.land_from(est.pos);
+                return;
+            }
+            if self.governor_gave_up(t) {
                 return;
             }
             self.progress(t, tr, &r, &est);
@@ -145,7 +186,7 @@ impl Core {
 
     fn send_servo(&mut self, t_ms: u32, angle: f64) {
         let mut controls = [0f32; 8];
-        controls[0] = self.scaling.servo_to_control(angle);
+        controls[0] = self.pilot.scaling().servo_to_control(angle);
         self.send_fc(&MavMessage::SET_ACTUATOR_CONTROL_TARGET(
             SET_ACTUATOR_CONTROL_TARGET_DATA {
                 time_usec: t_ms as u64 * 1000,
@@ -155,5 +196,35 @@ impl Core {
                 target_component: 1,
             },
         ));
+    }
+}
+
+/// The pilot the parameters ask for.
+pub(super) fn pilot_of(vehicle: &Vehicle, params: &ParamProtocol) -> Result<Pilot, PilotError> {
+    let p = |name: &str| params.get(name).unwrap_or(0.0);
+    let control = ControlConfig {
+        position_rate_hz: p("MPC_POS_HZ") as f64,
+        attitude_rate_hz: p("MPC_ATT_HZ") as f64,
+        ny: p("MPC_NY") as usize,
+        nu: p("MPC_NU") as usize,
+        mode: output_mode(params),
+        ..ControlConfig::default()
+    };
+    let tau = p("EST_TAU") as f64;
+    let cfg = PilotConfig {
+        control,
+        // EST_TAU 0: the FC's state as it comes.
+        estimator_time_constant: (tau > 0.0).then_some(tau),
+        // The reference governor of `morphlink sim`, at its defaults.
+        governor: (p("GOV_ENABLE") >= 1.0).then(GovernorConfig::default),
+    };
+    Pilot::new(vehicle, cfg)
+}
+
+fn output_mode(params: &ParamProtocol) -> OutputMode {
+    if params.get("MPC_MODE").unwrap_or(0.0) >= 1.0 {
+        OutputMode::Attitude
+    } else {
+        OutputMode::Direct
     }
 }

@@ -240,8 +240,6 @@ pub fn tilt(roll: f64, pitch: f64) -> f64 {
 pub struct Failsafe {
     pub watch: StaleWatch,
     pub land: LandDetector,
-    /// The controller as built at arming: what a resume starts from.
-    pub fresh_controller: Option<crate::control::Controller>,
     /// The FC has flown offboard since arming.
     offboard_seen: bool,
     /// The FC took the vehicle over (offboard lost): the service follows.
@@ -273,7 +271,6 @@ impl Core {
 
     /// At arming: a new flight.
     pub(super) fn fs_armed(&mut self) {
-        self.fs.fresh_controller = self.controller.clone();
         self.fs.offboard_seen = false;
         self.fs.fc_led = false;
         // The detector keeps what it has seen (on the ground, most likely):
@@ -341,7 +338,7 @@ impl Core {
         let fc_t = a.time_boot_ms as f64 / 1000.0;
         if let Some(gap) = self.fs.watch.on_state(fc_t, self.wall_s(), timeout, missed) {
             self.fc.stale_reported = false;
-            self.fc.filter = None;
+            self.pilot.reset_estimator();
             // Nothing is flown on the state from before the gap.
             self.reference = None;
             self.fs.resume = Some((gap, a.time_boot_ms));
@@ -358,11 +355,12 @@ impl Core {
             return;
         }
         self.fs.resume = None;
-        self.fc.filter = None;
+        self.pilot.reset_estimator();
         if !self.mode.flying() || self.fs.fc_led {
             return;
         }
-        self.controller = self.fs.fresh_controller.clone().or(self.controller.take());
+        // The controller as built at arming, the estimate afresh.
+        self.pilot.restart();
         let landing = self.mode == FlightMode::Land;
         self.starting = None;
         if landing {
@@ -471,10 +469,10 @@ impl Core {
     /// The braking move from the FC's state now (position, velocity).
     pub(super) fn brake_here(&self) -> Option<Trajectory> {
         let (p, _) = self.fc.position.as_ref()?;
-        let pos = match &self.fc.filter {
-            Some((f, _, _)) => f.pos,
-            None => Vector3::new(p.x as f64, p.y as f64, p.z as f64),
-        };
+        let pos = self
+            .pilot
+            .filtered_position()
+            .unwrap_or(Vector3::new(p.x as f64, p.y as f64, p.z as f64));
         let vel = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
         Some(smooth_stop(
             self.fc_time(),

@@ -8,7 +8,7 @@ use mavlink::dialects::common::{
 use nalgebra::UnitQuaternion;
 
 use super::*;
-use crate::control::estimator::Complementary;
+use crate::control::estimator::{ArmSample, Measurement};
 use crate::control::Estimate;
 
 /// The latest FC state, each piece with the wall time it arrived.
@@ -16,13 +16,10 @@ use crate::control::Estimate;
 pub(super) struct FcState {
     pub attitude: Option<(ATTITUDE_DATA, Duration)>,
     pub position: Option<(LOCAL_POSITION_NED_DATA, Duration)>,
-    /// Arm length (m), its rate (m/s) and the FC time (ms) it was measured.
-    pub arm: Option<(f64, f64, u32)>,
+    /// The latest arm length, with its rate.
+    pub arm: Option<ArmSample>,
     pub armed: bool,
     pub stale_reported: bool,
-    /// Filtered position and attitude, the FC time (ms) of the last
-    /// attitude step and of the last position fix used.
-    pub filter: Option<(Complementary, u32, u32)>,
 }
 
 impl Core {
@@ -49,7 +46,7 @@ impl Core {
     }
 
     pub(super) fn current_arm(&self) -> f64 {
-        self.fc.arm.map_or(self.vehicle.arm.nominal, |a| a.0)
+        self.fc.arm.map_or(self.vehicle.arm.nominal, |a| a.len)
     }
 
     pub(super) fn on_fc(&mut self, ev: LinkEvent) {
@@ -93,15 +90,8 @@ impl Core {
                 self.forward_rate_limited(msg, &ev.raw);
             }
             MavMessage::NAMED_VALUE_FLOAT(n) if &n.name[..7] == b"ARM_LEN" => {
-                let l = n.value as f64;
-                let rate = match self.fc.arm {
-                    Some((l0, _, t0)) if n.time_boot_ms > t0 => {
-                        (l - l0) / ((n.time_boot_ms - t0) as f64 / 1000.0)
-                    }
-                    Some((_, r0, _)) => r0,
-                    None => 0.0,
-                };
-                self.fc.arm = Some((l, rate, n.time_boot_ms));
+                let arm = ArmSample::next(self.fc.arm, n.value as f64, n.time_boot_ms);
+                self.fc.arm = Some(arm);
             }
             MavMessage::ATTITUDE(a) => {
                 self.fc.attitude = Some((a.clone(), self.clock));
@@ -196,64 +186,45 @@ impl Core {
         self.out.push(Effect::ForwardToGcs(raw.to_vec()));
     }
 
-    /// Advance the complementary filter to this ATTITUDE: integrate the
-    /// latest velocity and these body rates, then pull toward the measured
-    /// attitude and, when a new LOCAL_POSITION_NED came, toward it
-    /// (extrapolated to now with its velocity). The FC's messages carry
-    /// sensor noise a real autopilot's EKF would have removed.
+    /// The pilot's estimator steps on each ATTITUDE with the latest
+    /// LOCAL_POSITION_NED and ARM_LEN (the FC's messages carry sensor noise
+    /// a real autopilot's EKF would have removed).
     pub(super) fn filter_step(&mut self, a: &ATTITUDE_DATA) {
-        let tau = self.param("EST_TAU") as f64;
         let Some((p, _)) = self.fc.position.as_ref() else {
             return;
         };
-        let att = UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64);
-        let pos = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-        let vel = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
-        let rate = Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64);
-        let (t, tp) = (a.time_boot_ms, p.time_boot_ms);
-        let fix = pos + vel * ((t as f64 - tp as f64) / 1000.0);
-        let usable = att.coords.iter().all(|v| v.is_finite())
-            && [pos, vel, rate].iter().flatten().all(|v| v.is_finite());
-        match self.fc.filter.as_mut() {
-            // A gap, time running backwards (FC reboot) or non-finite
-            // input restarts the filter at the measurement.
-            Some((f, t0, tp0)) if usable && t > *t0 && t - *t0 <= 100 => {
-                let dt = (t - *t0) as f64 / 1000.0;
-                f.predict(&vel, &rate, dt);
-                f.correct_attitude(&att, dt);
-                if tp > *tp0 {
-                    f.correct_position(&fix, (tp - *tp0) as f64 / 1000.0);
-                    *tp0 = tp;
-                }
-                *t0 = t;
-            }
-            _ => self.fc.filter = Some((Complementary::new(fix, att, tau), t, tp)),
-        }
+        let arm = self.fc.arm.unwrap_or(ArmSample {
+            len: self.vehicle.arm.nominal,
+            rate: 0.0,
+            t_ms: 0,
+        });
+        let m = Measurement {
+            t: a.time_boot_ms as f64 / 1000.0,
+            attitude: UnitQuaternion::from_euler_angles(
+                a.roll as f64,
+                a.pitch as f64,
+                a.yaw as f64,
+            ),
+            body_rate: Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64),
+            pos: Vector3::new(p.x as f64, p.y as f64, p.z as f64),
+            vel: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
+            pos_t: p.time_boot_ms as f64 / 1000.0,
+            arm: arm.len,
+            arm_rate: arm.rate,
+        };
+        self.pilot.observe(&m);
     }
 
+    /// The estimate to fly on at this ATTITUDE: none without an arm
+    /// length, or on a position older than the timeout (FC time).
     pub(super) fn estimate(&self, a: &ATTITUDE_DATA) -> Option<Estimate> {
         let (p, _) = self.fc.position.as_ref()?;
-        let (arm, arm_rate, _) = self.fc.arm?;
-        // Position older than the timeout (FC time) is not flown on.
+        self.fc.arm?;
         let age = (a.time_boot_ms as f64 - p.time_boot_ms as f64) / 1000.0;
         if age > self.param("FS_FC_TIMEOUT") as f64 {
             return None;
         }
-        let (pos, attitude) = match &self.fc.filter {
-            Some((f, t, _)) if *t == a.time_boot_ms => (f.pos, f.attitude),
-            _ => (
-                Vector3::new(p.x as f64, p.y as f64, p.z as f64),
-                UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64),
-            ),
-        };
-        Some(Estimate {
-            t: a.time_boot_ms as f64 / 1000.0,
-            pos,
-            vel: Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64),
-            attitude,
-            body_rate: Vector3::new(a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64),
-            arm,
-            arm_rate,
-        })
+        let t = a.time_boot_ms as f64 / 1000.0;
+        self.pilot.estimate().filter(|e| e.t == t)
     }
 }

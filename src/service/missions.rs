@@ -41,8 +41,8 @@ pub type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
 pub enum PlanStart {
     /// The mission's own start, in hover (on the ground, or not in mission).
     Hover,
-    /// In mission: from the reference `traj` (FC time = its time +
-    /// `offset`) at FC time `at`, where the new plan takes over.
+    /// In mission: from the reference `traj` at its time `at`, where the
+    /// new plan takes over.
     InFlight {
         traj: Arc<Trajectory>,
         at: f64,
@@ -189,8 +189,22 @@ impl Core {
             t,
             After::Hold,
         );
+        self.guard_corridors(&p);
         self.active = Some(p);
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission started");
+    }
+
+    /// The governor guards the corridor entrances of the plan flown (in
+    /// the plan's time, the reference's while it is flown).
+    fn guard_corridors(&mut self, p: &Planned) {
+        let entrances: Vec<f64> = p
+            .plan
+            .legs
+            .iter()
+            .filter(|l| l.corridor.is_some())
+            .map(|l| l.t_start)
+            .collect();
+        self.set_entrances(&entrances);
     }
 
     /// The plan of a mission start at a later leg is in: flown once the
@@ -244,11 +258,14 @@ impl Core {
     fn plan_upload(&mut self, items: Vec<MissionItem>, attempt: u32) {
         let start = match (&self.reference, self.mode) {
             (Some(r), FlightMode::Mission) if self.active.is_some() => {
-                let at = self.fc_time() + replan::margin(self.plan_wall_s, self.fc_rate, attempt);
+                // In the reference's time: a governor hold meanwhile only
+                // moves the take-over later.
+                let margin = replan::margin(self.plan_wall_s, self.fc_rate, attempt);
+                let at = self.ref_time(r) + margin;
                 PlanStart::InFlight {
                     traj: r.traj.clone(),
                     at,
-                    state: replan::state_at(&r.traj, at - r.offset),
+                    state: replan::state_at(&r.traj, at),
                 }
             }
             _ => PlanStart::Hover,
@@ -312,8 +329,7 @@ impl Core {
                     && self
                         .reference
                         .as_ref()
-                        .is_some_and(|r| Arc::ptr_eq(&r.traj, traj))
-                    && self.fc_time() < *at
+                        .is_some_and(|r| Arc::ptr_eq(&r.traj, traj) && self.ref_time(r) < *at)
             }
         };
         // A refusal stands whatever the flight does; a plan that no longer
@@ -375,20 +391,22 @@ impl Core {
         }
     }
 
-    /// The plan `p` (t = 0 at FC time `at`, started from the reference state
-    /// there) takes over the mission being flown: the reference becomes
-    /// the old one up to `at`, then `p`'s.
+    /// The plan `p` (t = 0 at reference time `at`, started from the
+    /// reference state there) takes over the mission being flown: the
+    /// reference becomes the old one up to `at`, then `p`'s.
     fn take_over(&mut self, p: Arc<Planned>, at: f64) {
         let Some(old) = self.reference.clone() else {
             return;
         };
-        let now = self.fc_time() - at;
-        let traj = replan::splice(&old.traj, at - old.offset, now, &p.plan.trajectory);
+        // Now in the new plan's time (< 0: before the take-over).
+        let now = self.ref_time(&old) - at;
+        let traj = replan::splice(&old.traj, at, now, &p.plan.trajectory);
         self.reference = Some(Reference {
             traj: Arc::new(traj),
-            offset: at,
+            offset: self.fc_time() - now,
             after: After::Hold,
         });
+        self.guard_corridors(&p);
         if let Some(first) = p.plan.legs.first() {
             if self.mp.set_current(first.item) {
                 let m = self.mission_current();

@@ -58,10 +58,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use mavlink::dialects::common::{MavCmd, MavMessage, MavSeverity};
-use morphlink_vehicle::{ActuatorScaling, ArmServo, Vehicle};
+use morphlink_vehicle::{ArmServo, Vehicle};
 use nalgebra::Vector3;
 
-use crate::control::{ControlError, Controller, OutputMode};
+use crate::control::pilot::{Pilot, PilotError};
+use crate::control::OutputMode;
 use crate::gcs::command::CommandDedup;
 use crate::gcs::mission_protocol::{MissionConfig, MissionProtocol};
 use crate::gcs::params::ParamProtocol;
@@ -172,7 +173,8 @@ enum After {
     Disarm,
 }
 
-/// The reference being flown: trajectory time = FC time − `offset`.
+/// The reference being flown: trajectory time = FC time − `offset` − the
+/// governor's delay (see [`Core::ref_time`]).
 #[derive(Debug, Clone)]
 struct Reference {
     traj: Arc<Trajectory>,
@@ -195,7 +197,6 @@ struct RefSample {
 /// clock since start (`now` of [`Core::handle`]).
 pub struct Core {
     vehicle: Vehicle,
-    scaling: ActuatorScaling,
     servo: ArmServo,
     home: home::Home,
     system_id: u8,
@@ -224,7 +225,13 @@ pub struct Core {
     start_id: u64,
     mode: FlightMode,
     reference: Option<Reference>,
-    controller: Option<Controller>,
+    /// Estimator, governor, controller and actuator scaling (rebuilt
+    /// from the parameters at each arming).
+    pilot: Pilot,
+    /// FC time (s) of the last control step, and since when the governor
+    /// has been holding the plan's clock.
+    last_step_t: Option<f64>,
+    gov_hold_since: Option<f64>,
     output_mode: OutputMode,
     fc: FcState,
     /// Last reference sample sent to the FC.
@@ -251,13 +258,13 @@ impl Core {
     /// A core with parameter table `params`; also the effects of start-up
     /// (the peer policy). Bad controller parameters are an error here, so
     /// they are reported at start, not at the first arming.
-    pub fn new(
-        cfg: CoreConfig,
-        params: ParamProtocol,
-    ) -> Result<(Self, Vec<Effect>), ControlError> {
+    pub fn new(cfg: CoreConfig, params: ParamProtocol) -> Result<(Self, Vec<Effect>), PilotError> {
         let now = Duration::ZERO;
+        let pilot = control_step::pilot_of(&cfg.vehicle, &params)?;
         let mut core = Core {
-            scaling: ActuatorScaling::new(&cfg.vehicle),
+            pilot,
+            last_step_t: None,
+            gov_hold_since: None,
             servo: ArmServo::new(&cfg.vehicle),
             vehicle: cfg.vehicle,
             home: home::Home::new(cfg.home),
@@ -281,7 +288,6 @@ impl Core {
             start_id: 0,
             mode: FlightMode::Standby,
             reference: None,
-            controller: None,
             output_mode: OutputMode::Direct,
             fc: FcState::default(),
             target: None,
@@ -300,8 +306,7 @@ impl Core {
         };
         core.init_streams(now);
         core.apply_access_params();
-        core.build_controller()?;
-        core.controller = None;
+        core.build_pilot()?;
         let effects = std::mem::take(&mut core.out);
         Ok((core, effects))
     }

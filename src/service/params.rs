@@ -65,6 +65,14 @@ pub fn table() -> Result<ParamTable, ParamError> {
             .describe(
                 "complementary filter time constant on FC position and attitude, s (0 = raw)",
             ),
+        ParamSpec::new("GOV_ENABLE", ParamKind::U8, 1.0)
+            .range(0.0, 1.0)
+            .describe(
+                "reference governor: hold the plan's clock before a corridor while far off it (1 on)",
+            ),
+        ParamSpec::new("GOV_HOLD_MAX", ParamKind::F32, 5.0)
+            .range(0.1, 600.0)
+            .describe("longest governor hold (s) before the mission gives up to HOLD"),
         ParamSpec::new("TKO_ALT", ParamKind::F32, 1.0)
             .range(0.2, 100.0)
             .describe("take-off altitude when NAV_TAKEOFF gives none, m"),

@@ -17,7 +17,7 @@ use super::missions::PlanDone;
 use super::{
     flight_log, params, Core, CoreConfig, Effect, Input, PlanRequest, COMPANION_COMPONENT,
 };
-use crate::control::ControlError;
+use crate::control::pilot::PilotError;
 use crate::gcs::command::raw_command_ack;
 use crate::gcs::params::{ParamError, ParamProtocol};
 use crate::link::signing::{load_key, SigningKeyError};
@@ -67,7 +67,7 @@ pub enum ServeError {
     #[error(transparent)]
     SigningState(#[from] crate::link::signing::SigningStoreError),
     #[error("controller settings: {0}")]
-    Control(#[from] ControlError),
+    Control(#[from] PilotError),
     #[error("system id must be 1..=255")]
     SystemId,
     #[error("flight log {path}: {source}")]

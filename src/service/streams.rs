@@ -121,10 +121,10 @@ impl Core {
                 .collect(),
             NAMED_VALUE_FLOAT_ID => {
                 let mut v = Vec::new();
-                if let Some((arm, _, t)) = self.fc.arm {
+                if let Some(arm) = self.fc.arm {
                     v.push(MavMessage::NAMED_VALUE_FLOAT(NAMED_VALUE_FLOAT_DATA {
-                        time_boot_ms: t,
-                        value: arm as f32,
+                        time_boot_ms: arm.t_ms,
+                        value: arm.len as f32,
                         name: name10("ARM_LEN"),
                     }));
                 }

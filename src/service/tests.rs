@@ -322,6 +322,18 @@ impl Rig {
         self.core.mode()
     }
 
+    /// The paper mission uploaded, flown from a 1 m hover to its plan.
+    fn in_paper_mission() -> (Rig, Vec<MissionItem>) {
+        let mut r = Rig::new();
+        let items = crate::mission::paper_corridor();
+        assert_eq!(r.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+        r.airborne(1.0);
+        let res = r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+        assert_eq!(res, ACCEPTED);
+        assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+        (r, items)
+    }
+
     /// Arm, take off to `alt` and settle in hold.
     fn airborne(&mut self, alt: f32) {
         self.run_for(0.5);
@@ -591,12 +603,7 @@ fn the_paper_mission_flies_to_its_start_then_its_legs_and_lands() {
 
 #[test]
 fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_again() {
-    let mut r = Rig::new();
-    let items = crate::mission::paper_corridor();
-    assert_eq!(r.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
-    r.airborne(1.0);
-    r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
-    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+    let (mut r, items) = Rig::in_paper_mission();
     r.run_for(1.0);
     // A plan result that comes after its take-over time is too late: the
     // core plans again for the flight as it is then.
@@ -629,7 +636,7 @@ fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_aga
     assert!(r.core.replan_pending);
     let done = req.run(&r.core.vehicle);
     // Let the take-over time pass, then deliver the result.
-    while r.core.fc_time() < at + 0.01 {
+    while r.core.ref_time(r.core.reference.as_ref().unwrap()) < at + 0.01 {
         r.step();
     }
     let out = r.input(Input::Planned(done));
@@ -647,4 +654,36 @@ fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_aga
     let after = r.core.target.unwrap();
     assert!((after.pos - before.pos).norm() < 0.05);
     assert_eq!(r.mode(), FlightMode::Mission);
+}
+
+#[test]
+fn the_governor_holds_the_plan_before_a_corridor_then_gives_up_to_hold() {
+    let (mut r, _) = Rig::in_paper_mission();
+    let plan = r.core.active.clone().unwrap();
+    let entrance = plan
+        .plan
+        .legs
+        .iter()
+        .find(|l| l.corridor.is_some())
+        .unwrap()
+        .t_start;
+    let tau = |r: &Rig| r.core.ref_time(r.core.reference.as_ref().unwrap());
+    assert!(r.run_until(20.0, |r| tau(r) >= entrance - 0.3));
+    // The vehicle stops where it is (a burst held it back): the plan's
+    // clock is held short of the entrance, the mission waits for it.
+    r.tracking = false;
+    r.vel = Vector3::zeros();
+    r.run_for(2.0);
+    assert_eq!(r.mode(), FlightMode::Mission);
+    let g = r.core.pilot.governor().unwrap();
+    assert!(g.holding() && g.delay() > 1.5, "{}", g.delay());
+    assert!(tau(&r) < entrance, "{} {entrance}", tau(&r));
+    // Not for ever: after GOV_HOLD_MAX it gives up to HOLD, braking from
+    // where the vehicle is.
+    let max = r.core.param("GOV_HOLD_MAX") as f64;
+    assert!(r.run_until(max, |r| r.mode() == FlightMode::Hold));
+    assert!(r.said("Governor: off the plan"), "{:?}", r.texts());
+    r.step();
+    let t = r.core.target.unwrap();
+    assert!((t.pos - r.pos).norm() < 0.05);
 }
