@@ -687,3 +687,58 @@ fn the_governor_holds_the_plan_before_a_corridor_then_gives_up_to_hold() {
     let t = r.core.target.unwrap();
     assert!((t.pos - r.pos).norm() < 0.05);
 }
+
+#[test]
+fn an_upload_during_a_governor_hold_takes_over_at_a_time_of_the_held_clock() {
+    let (mut r, items) = Rig::in_paper_mission();
+    let legs = &r.core.active.as_ref().unwrap().plan.legs;
+    let entrance = legs.iter().find(|l| l.corridor.is_some()).unwrap().t_start;
+    let tau = |r: &Rig| r.core.ref_time(r.core.reference.as_ref().unwrap());
+    assert!(r.run_until(20.0, |r| tau(r) >= entrance - 0.4));
+    r.tracking = false;
+    r.vel = Vector3::zeros();
+    r.run_for(1.0);
+    assert!(r.core.pilot.governor().unwrap().holding());
+    // The upload is planned from the reference a margin ahead of the held
+    // clock, not of FC time.
+    let mut pending = r.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: items.len() as u16,
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        ..Default::default()
+    }));
+    let mut job = None;
+    while job.is_none() {
+        let mut next = Vec::new();
+        for e in pending {
+            match e {
+                Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(q)) => {
+                    let item = item_int(&items[q.seq as usize]);
+                    next.extend(r.gcs(MavMessage::MISSION_ITEM_INT(item)));
+                }
+                Effect::Plan(req) => job = Some(req),
+                _ => {}
+            }
+        }
+        pending = next;
+    }
+    let req = job.unwrap();
+    let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
+        panic!("planned from the reference");
+    };
+    let (tau0, fc0) = (tau(&r), r.core.fc_time());
+    assert!(at > tau0 && at < tau0 + 10.0, "{at} {tau0}");
+    // Longer than the margin passes in FC time while the clock is held:
+    // the plan still fits (its take-over time has not come) and takes over.
+    let done = req.run(&r.core.vehicle);
+    while r.core.fc_time() < fc0 + (at - tau0) + 0.5 {
+        r.step();
+    }
+    assert!(tau(&r) < at, "the held clock has not reached the take-over");
+    let out = r.input(Input::Planned(done));
+    assert!(!out.iter().any(|e| matches!(e, Effect::Plan(_))));
+    r.perform(out);
+    assert!(r.said("New mission takes over in"), "{:?}", r.texts());
+    assert_eq!(r.mode(), FlightMode::Mission);
+}
