@@ -73,6 +73,7 @@ pub mod governor;
 pub mod median;
 pub mod mpc;
 pub mod observer;
+pub mod pilot;
 pub mod qp;
 
 use crate::planner::trajectory::Trajectory;
