@@ -340,7 +340,7 @@ fn the_global_paper_file_plans_as_the_local_one_did() {
     assert_eq!(local.legs.len(), global.legs.len());
     let v = morphlink::vehicle::Vehicle::paper();
     // The reference search: its optimum is flat, so the files' rounding
-    // moves it little. The default line search takes discrete steps and
+    // moves it little. The fast line search takes discrete steps and
     // can stop one step apart on a leg for a millimetre's move (0.16 s
     // on leg 3 here), which is not what this test is about.
     let cfg = PlannerConfig {

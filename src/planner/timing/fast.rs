@@ -1,4 +1,4 @@
-//! The fast time allocation (the default): a line search per leg, legs of
+//! The fast time allocation (`--timing fast`): a line search per leg, legs of
 //! one colour at a time, sharing each trial solve.
 //!
 //! The reference search shrinks one leg per trial, so its trials grow with

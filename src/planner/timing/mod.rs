@@ -3,9 +3,9 @@
 //!
 //! Two methods share the trapezoid estimate they start from and the final
 //! confirmation on the configured grid:
-//! - [`fast`] (the default): a line search per leg, alternate legs moving
+//! - [`fast`] (`--timing fast`): a line search per leg, alternate legs moving
 //!   in the same trials, each trial starting from the previous one's rows;
-//! - [`search`] (`--timing search`): the reference search over ~50 trial
+//! - [`search`] (the default): the reference search over ~50 trial
 //!   timings, kept to compare against.
 //!
 //! Either way the plan returned is the QP's for its durations, verified like
@@ -26,14 +26,16 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
-    /// A line search per leg, alternate legs sharing each trial solve
-    /// (the default): shorter flights than the search on every shipped
-    /// mission file and fewer QP solves, though still tens of trials
-    /// (docs/benchmarks.md, Planner).
-    #[default]
+    /// A line search per leg, alternate legs sharing each trial solve:
+    /// shorter flights than the search on every shipped mission file and
+    /// fewer QP solves, though still tens of trials (docs/benchmarks.md,
+    /// Planner). Not the default: the paper mission it times (14.21 s)
+    /// is flown into its corridor by the burst scenarios of
+    /// `tests/cli_sim.rs`, which the search's 14.81 s plan survives.
     Fast,
-    /// The reference search: ~50 trial timings, hundreds of QP solves,
-    /// kept to compare against (`--timing search`).
+    /// The reference search (the default): ~50 trial timings, hundreds of
+    /// QP solves.
+    #[default]
     Search,
 }
 
