@@ -92,7 +92,10 @@ fn benches(c: &mut Criterion) {
         b.iter(|| plan(&v, &start, black_box(&legs2), &paper_default).unwrap())
     });
 
-    let fast = PlannerConfig::default();
+    let fast = PlannerConfig {
+        timing: TimingMethod::Fast,
+        ..PlannerConfig::default()
+    };
     let search = PlannerConfig {
         timing: TimingMethod::Search,
         ..PlannerConfig::default()
