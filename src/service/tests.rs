@@ -742,3 +742,41 @@ fn an_upload_during_a_governor_hold_takes_over_at_a_time_of_the_held_clock() {
     assert!(r.said("New mission takes over in"), "{:?}", r.texts());
     assert_eq!(r.mode(), FlightMode::Mission);
 }
+
+#[test]
+fn a_stall_while_landing_resumes_the_landing_from_the_real_state() {
+    let mut r = Rig::new();
+    r.airborne(2.0);
+    assert_eq!(r.command(MavCmd::MAV_CMD_NAV_LAND, [0.0; 7]), ACCEPTED);
+    r.run_for(1.0);
+    r.fc_silent = true;
+    r.run_for(0.5);
+    r.fc_silent = false;
+    r.run_for(0.1);
+    assert!(r.said("FC state back after"), "{:?}", r.texts());
+    assert!(r.said(": landing"));
+    assert_eq!(r.mode(), FlightMode::Land);
+    assert!(r.run_until(15.0, |r| r.mode() == FlightMode::Standby));
+    assert!(r.said("Landed: disarmed"));
+}
+
+#[test]
+fn the_fc_disarming_itself_in_flight_ends_the_flight_and_is_said() {
+    let mut r = Rig::new();
+    r.airborne(1.0);
+    r.fc_armed = false;
+    r.offboard = false;
+    r.run_for(1.1);
+    assert_eq!(r.mode(), FlightMode::Standby);
+    assert!(r.core.reference.is_none());
+    assert!(r.said("Flight controller disarmed"), "{:?}", r.texts());
+}
+
+#[test]
+fn the_mission_cannot_jump_inside_the_trajectory_being_flown() {
+    let (mut r, _) = Rig::in_paper_mission();
+    let res = r.command(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT, arm(3.0));
+    assert_eq!(res, MavResult::MAV_RESULT_DENIED);
+    assert!(r.said("cannot jump inside the trajectory being flown"));
+    assert_eq!(r.mode(), FlightMode::Mission);
+}
