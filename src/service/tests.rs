@@ -284,42 +284,48 @@ impl Rig {
             .collect()
     }
 
-    /// Upload `items` by the mission protocol; the MISSION_ACK result.
+    /// Upload `items` by the mission protocol, planned at once; the
+    /// MISSION_ACK result.
     fn upload(&mut self, items: &[MissionItem]) -> MavMissionResult {
-        let mut out = self.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        let req = self.upload_to_plan(items);
+        let done = req.run(&self.core.vehicle);
+        let out = self.input(Input::Planned(done));
+        let ack = out.iter().find_map(|e| match e {
+            Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => Some(a.mavtype),
+            _ => None,
+        });
+        self.perform(out);
+        ack.expect("a MISSION_ACK")
+    }
+
+    fn mode(&self) -> FlightMode {
+        self.core.mode()
+    }
+
+    /// Upload `items` up to the planning request (not run).
+    fn upload_to_plan(&mut self, items: &[MissionItem]) -> PlanRequest {
+        let mut pending = self.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
             count: items.len() as u16,
             target_system: 1,
             target_component: 1,
             mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
             ..Default::default()
         }));
-        for _ in 0..=items.len() + 1 {
+        for _ in 0..=items.len() {
             let mut next = Vec::new();
-            let mut ack = None;
-            for e in out {
+            for e in pending {
                 match e {
-                    Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(r)) => {
-                        let item = item_int(&items[r.seq as usize]);
+                    Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(q)) => {
+                        let item = item_int(&items[q.seq as usize]);
                         next.extend(self.gcs(MavMessage::MISSION_ITEM_INT(item)));
                     }
-                    Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => ack = Some(a.mavtype),
-                    Effect::Plan(req) => {
-                        let done = req.run(&self.core.vehicle);
-                        next.extend(self.input(Input::Planned(done)));
-                    }
+                    Effect::Plan(req) => return req,
                     e => self.effects.push(e),
                 }
             }
-            if let Some(a) = ack {
-                return a;
-            }
-            out = next;
+            pending = next;
         }
-        panic!("no MISSION_ACK");
-    }
-
-    fn mode(&self) -> FlightMode {
-        self.core.mode()
+        panic!("no planning request");
     }
 
     /// The paper mission uploaded, flown from a 1 m hover to its plan.
@@ -607,29 +613,7 @@ fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_aga
     r.run_for(1.0);
     // A plan result that comes after its take-over time is too late: the
     // core plans again for the flight as it is then.
-    let out = r.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: items.len() as u16,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ..Default::default()
-    }));
-    let mut pending = out;
-    let mut job = None;
-    while job.is_none() {
-        let mut next = Vec::new();
-        for e in pending {
-            match e {
-                Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(q)) => next.extend(r.gcs(
-                    MavMessage::MISSION_ITEM_INT(item_int(&items[q.seq as usize])),
-                )),
-                Effect::Plan(req) => job = Some(req),
-                _ => {}
-            }
-        }
-        pending = next;
-    }
-    let req = job.unwrap();
+    let req = r.upload_to_plan(&items);
     let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
         panic!("in mission an upload is planned from the reference");
     };
@@ -701,29 +685,7 @@ fn an_upload_during_a_governor_hold_takes_over_at_a_time_of_the_held_clock() {
     assert!(r.core.pilot.governor().unwrap().holding());
     // The upload is planned from the reference a margin ahead of the held
     // clock, not of FC time.
-    let mut pending = r.gcs(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: items.len() as u16,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        ..Default::default()
-    }));
-    let mut job = None;
-    while job.is_none() {
-        let mut next = Vec::new();
-        for e in pending {
-            match e {
-                Effect::ToPeer(_, MavMessage::MISSION_REQUEST_INT(q)) => {
-                    let item = item_int(&items[q.seq as usize]);
-                    next.extend(r.gcs(MavMessage::MISSION_ITEM_INT(item)));
-                }
-                Effect::Plan(req) => job = Some(req),
-                _ => {}
-            }
-        }
-        pending = next;
-    }
-    let req = job.unwrap();
+    let req = r.upload_to_plan(&items);
     let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
         panic!("planned from the reference");
     };
