@@ -72,7 +72,7 @@ pub enum ServeCmdError {
     #[error("runtime: {0}")]
     Runtime(std::io::Error),
     #[error(transparent)]
-    Realtime(#[from] morphlink_sim::realtime::RealtimeError),
+    Realtime(#[from] morphlink_wire::realtime::RealtimeError),
 }
 
 fn parse_home(s: &str) -> Result<GeoPoint, ServeCmdError> {
@@ -116,7 +116,7 @@ pub fn run(args: &ServeArgs) -> Result<(), ServeCmdError> {
     let cfg = config(args)?;
     // Before the runtime: its threads inherit the scheduling class.
     if let Some(p) = args.rt_priority {
-        morphlink_sim::realtime::set_fifo(p)?;
+        morphlink_wire::realtime::set_fifo(p)?;
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

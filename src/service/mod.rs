@@ -376,13 +376,6 @@ impl Core {
     }
 }
 
-fn name10(s: &str) -> mavlink::types::CharArray<10> {
-    let mut b = [0u8; 10];
-    let n = s.len().min(10);
-    b[..n].copy_from_slice(&s.as_bytes()[..n]);
-    b.into()
-}
-
 fn fc_command(command: MavCmd, p1: f32, p2: f32) -> MavMessage {
     crate::gcs::command::command_long(command, [p1, p2, 0.0, 0.0, 0.0, 0.0, 0.0], (1, 1), 0)
 }

@@ -332,7 +332,7 @@ impl Shell {
         tokio::task::spawn_blocking(move || {
             // Planning takes up to a second of CPU: under --rt-priority it
             // must not hold a core ahead of the control cycle.
-            morphlink_sim::realtime::set_normal();
+            morphlink_wire::realtime::set_normal();
             let _ = tx.blocking_send(req.run(&vehicle));
         });
     }

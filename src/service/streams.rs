@@ -9,6 +9,7 @@ use mavlink::dialects::common::{
 };
 
 use super::*;
+use morphlink_wire::text::name10;
 
 /// A telemetry stream to the ground stations.
 #[derive(Debug, Clone, Copy)]

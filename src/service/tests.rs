@@ -15,6 +15,7 @@ use super::missions::PlanStart;
 use super::*;
 use crate::link::LinkId;
 use crate::mission::MissionItem;
+use morphlink_wire::text::name10;
 
 /// FC state period, ms (the SITL's 250 Hz).
 const STEP_MS: u32 = 4;
