@@ -117,8 +117,18 @@ pub struct LoopWeights {
 pub struct ControlConfig {
     pub position_rate_hz: f64,
     pub attitude_rate_hz: f64,
-    /// Prediction horizon (steps), both loops.
+    /// Prediction horizon (steps), both loops unless `position_ny` /
+    /// `attitude_ny` say otherwise.
     pub ny: usize,
+    /// Prediction horizon (steps) of the attitude loop alone. `None`
+    /// (default): `ny`. Measured (issue 10 item 6, examples/control_chatter,
+    /// docs/benchmarks.md): with 20 (80 ms, a third of its period) the loop
+    /// does not see its own 4–5 Hz yaw mode, which the sensor noise rings
+    /// (yaw torque peak 4.4 Hz, motor jitter 0.87–1.41 % of range); 40
+    /// removes the peak (jitter 0.69–0.89 %) but slows the recovery from
+    /// large sideways bursts (a 0.3 m one at 3 s back in 3.5 s or more), so
+    /// it is not the default yet.
+    pub attitude_ny: Option<usize>,
     /// Control horizon (moves), both loops.
     pub nu: usize,
     pub position_weights: LoopWeights,
@@ -203,6 +213,7 @@ impl Default for ControlConfig {
             position_rate_hz: 50.0,
             attitude_rate_hz: 250.0,
             ny: 20,
+            attitude_ny: None,
             nu: 3,
             // Tuned on the SITL plant with the seed's noise: lighter move
             // weights react faster but pass the measurement noise (it reaches
@@ -339,6 +350,11 @@ impl ControlConfig {
             }
         }
         if let Some(ny) = self.position_ny {
+            if self.nu == 0 || self.nu > ny {
+                return Err(MpcError::Horizon { ny, nu: self.nu }.into());
+            }
+        }
+        if let Some(ny) = self.attitude_ny {
             if self.nu == 0 || self.nu > ny {
                 return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
@@ -705,7 +721,7 @@ impl Controller {
             &attitude_input_matrix(vehicle, vehicle.arm.nominal),
             c,
             dt_att,
-            cfg.ny,
+            cfg.attitude_ny.unwrap_or(cfg.ny),
             cfg.nu,
             &cfg.attitude_weights.output,
             &cfg.attitude_weights.moves,

@@ -379,3 +379,31 @@ fn median_filter_option_keeps_inputs_inside_bounds() {
         assert!(a.max(b).max(c2).max(d) <= 1e-12);
     }
 }
+
+#[test]
+fn the_attitude_horizon_is_its_own_and_checked() {
+    let v = Vehicle::paper();
+    let cfg = ControlConfig {
+        attitude_ny: Some(2),
+        ..ControlConfig::default()
+    };
+    assert!(matches!(
+        Controller::new(&v, cfg),
+        Err(ControlError::Mpc(MpcError::Horizon { ny: 2, nu: 3 }))
+    ));
+    let short = Controller::new(&v, ControlConfig::default()).unwrap();
+    let long = Controller::new(
+        &v,
+        ControlConfig {
+            attitude_ny: Some(40),
+            ..ControlConfig::default()
+        },
+    )
+    .unwrap();
+    let rows = |c: &Controller, l: Loop| c.mpc(l).p().nrows();
+    assert_eq!(
+        rows(&long, Loop::Attitude),
+        2 * rows(&short, Loop::Attitude)
+    );
+    assert_eq!(rows(&long, Loop::Position), rows(&short, Loop::Position));
+}

@@ -1,0 +1,136 @@
+//! Issue 10 item 6: what sensor noise does to the actuators. Flies the
+//! paper mission as `morphlink sim` does (Direct, centred seed noise) and
+//! measures, in hover at full arm (0.2–2.0 s) and in the corridor (the
+//! first 1.8 s after its entrance):
+//! - motor command jitter: rms of each `w_cmd` minus its centred 0.1 s
+//!   moving average, as a % of the motors' speed range (target ≤ 1 %), and
+//!   the largest step between two control steps;
+//! - the roll and yaw torque rms, the yaw torque's spectral peak (DFT) and
+//!   how far it stands above the spectrum's median (a tone shows as a
+//!   large ratio), and its power above 5 Hz.
+//!
+//! `cargo run --release --example control_chatter -- [SEEDS]` (default 3;
+//! `CONTROL_JSON='{…}'` flies other controller settings).
+
+mod common;
+
+use morphlink::cmd::plan::{load_mission, plan_mission};
+use morphlink::cmd::sim::ModeArg;
+use morphlink::flight::{fly, CorridorLeg, FlightRow};
+use morphlink::planner::PlannerConfig;
+use morphlink::vehicle::Vehicle;
+use std::path::PathBuf;
+
+/// rms of `x` minus its centred moving average of `n` samples.
+fn jitter(x: &[f64], n: usize) -> f64 {
+    let h = n / 2;
+    let mut sum = 0.0;
+    let mut count = 0;
+    for i in h..x.len().saturating_sub(h) {
+        let avg = x[i - h..=i + h].iter().sum::<f64>() / (2 * h + 1) as f64;
+        sum += (x[i] - avg).powi(2);
+        count += 1;
+    }
+    (sum / count.max(1) as f64).sqrt()
+}
+
+fn rms(x: &[f64]) -> f64 {
+    let m = x.iter().sum::<f64>() / x.len() as f64;
+    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// (peak frequency, peak power / median power, share of power above 5 Hz)
+/// of `x` sampled every `dt`, by a plain DFT (mean removed).
+fn spectrum(x: &[f64], dt: f64) -> (f64, f64, f64) {
+    let n = x.len();
+    let m = x.iter().sum::<f64>() / n as f64;
+    let mut p = Vec::with_capacity(n / 2);
+    for k in 1..n / 2 {
+        let (mut re, mut im) = (0.0, 0.0);
+        for (i, v) in x.iter().enumerate() {
+            let a = -2.0 * std::f64::consts::PI * (k * i) as f64 / n as f64;
+            re += (v - m) * a.cos();
+            im += (v - m) * a.sin();
+        }
+        p.push((k as f64 / (n as f64 * dt), re * re + im * im));
+    }
+    let total: f64 = p.iter().map(|(_, v)| v).sum();
+    let above: f64 = p.iter().filter(|(f, _)| *f > 5.0).map(|(_, v)| v).sum();
+    let (fpk, ppk) = p
+        .iter()
+        .copied()
+        .fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    let mut sorted: Vec<f64> = p.iter().map(|(_, v)| *v).collect();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2].max(1e-300);
+    (fpk, ppk / median, above / total.max(1e-300))
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let seeds: u64 = std::env::args().nth(1).map_or(Ok(3), |a| a.parse())?;
+    let control = common::control_override()?;
+    let v = Vehicle::paper();
+    let path = PathBuf::from("mission/paper_corridor.plan");
+    let plan = plan_mission(&v, &load_mission(&path, &v)?, &PlannerConfig::default())?;
+    let t0 = plan.trajectory.start_time();
+    let entrance = CorridorLeg::of_plan(&plan)
+        .first()
+        .ok_or("no corridor leg")?
+        .t_start
+        - t0;
+    let (lo, hi) = v.speed_range();
+    let range = hi - lo;
+    println!("paper mission, Direct, centred seed noise; motor range {range:.1} rad/s");
+    println!("| seed | window | arm (m) | motor jitter rms | largest step / 4 ms | roll τ rms (N·m) | yaw τ rms (N·m) | yaw peak (Hz) | peak / median power | yaw power > 5 Hz | max xy (m) | attitude vs target (rad) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for seed in 1..=seeds {
+        let cfg = common::sim_config(
+            &path,
+            &plan,
+            seed,
+            ModeArg::Direct,
+            None,
+            None,
+            control.as_ref(),
+        )?;
+        let log = fly(&v, &plan.trajectory, &cfg)?;
+        let s = &log.summary;
+        for (name, a, b) in [
+            ("full arm 0.2–2.0 s", 0.2, 2.0),
+            ("corridor", entrance, entrance + 1.8),
+        ] {
+            let rows: Vec<&FlightRow> = log
+                .rows
+                .iter()
+                .filter(|r| r.t - t0 >= a && r.t - t0 < b)
+                .collect();
+            let dt = rows[1].t - rows[0].t;
+            let n = (0.1 / dt).round() as usize;
+            let mut j2 = 0.0;
+            let mut step: f64 = 0.0;
+            for m in 0..4 {
+                let w: Vec<f64> = rows.iter().map(|r| r.w_cmd[m]).collect();
+                j2 += jitter(&w, n).powi(2) / 4.0;
+                for p in w.windows(2) {
+                    step = step.max((p[1] - p[0]).abs());
+                }
+            }
+            let j = j2.sqrt();
+            let roll: Vec<f64> = rows.iter().map(|r| r.tau[0]).collect();
+            let yaw: Vec<f64> = rows.iter().map(|r| r.tau[2]).collect();
+            let arm = rows.iter().map(|r| r.state[9]).sum::<f64>() / rows.len() as f64;
+            let (fpk, ratio, above) = spectrum(&yaw, dt);
+            println!(
+                "| {seed} | {name} | {arm:.3} | {j:.2} rad/s = **{:.2} %** | {step:.1} rad/s ({:.1} %) | {:.4} | {:.4} | {fpk:.1} | {ratio:.0} | {:.0} % | {:.4} | {:.4} |",
+                100.0 * j / range,
+                100.0 * step / range,
+                rms(&roll),
+                rms(&yaw),
+                100.0 * above,
+                s.max_xy_error_m,
+                s.max_attitude_error_rad,
+            );
+        }
+    }
+    Ok(())
+}
