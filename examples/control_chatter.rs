@@ -14,12 +14,8 @@
 
 mod common;
 
-use morphlink::cmd::plan::{load_mission, plan_mission};
 use morphlink::cmd::sim::ModeArg;
-use morphlink::flight::{fly, CorridorLeg, FlightRow};
-use morphlink::planner::PlannerConfig;
-use morphlink::vehicle::Vehicle;
-use std::path::PathBuf;
+use morphlink::flight::{fly, FlightRow};
 
 /// rms of `x` minus its centred moving average of `n` samples.
 fn jitter(x: &[f64], n: usize) -> f64 {
@@ -69,15 +65,13 @@ fn spectrum(x: &[f64], dt: f64) -> (f64, f64, f64) {
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seeds: u64 = std::env::args().nth(1).map_or(Ok(3), |a| a.parse())?;
     let control = common::control_override()?;
-    let v = Vehicle::paper();
-    let path = PathBuf::from("mission/paper_corridor.plan");
-    let plan = plan_mission(&v, &load_mission(&path, &v)?, &PlannerConfig::default())?;
-    let t0 = plan.trajectory.start_time();
-    let entrance = CorridorLeg::of_plan(&plan)
-        .first()
-        .ok_or("no corridor leg")?
-        .t_start
-        - t0;
+    let common::PaperMission {
+        vehicle: v,
+        path,
+        plan,
+        t0,
+        entrance,
+    } = common::paper_mission()?;
     let (lo, hi) = v.speed_range();
     let range = hi - lo;
     println!("paper mission, Direct, centred seed noise; motor range {range:.1} rad/s");

@@ -8,13 +8,10 @@
 //! `cargo run --release --example control_model_error -- [SEEDS] [FILE…]`
 //! (default 3 seeds; `CONTROL_JSON='{…}'` flies other controller settings).
 
-use morphlink::cmd::plan::{load_mission, plan_mission};
 mod common;
 
 use morphlink::cmd::sim::ModeArg;
 use morphlink::flight::fly;
-use morphlink::planner::PlannerConfig;
-use morphlink::vehicle::Vehicle;
 use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -34,9 +31,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         files.sort();
     }
     let control = common::control_override()?;
-    let v = Vehicle::paper();
-    let path = PathBuf::from("mission/paper_corridor.plan");
-    let plan = plan_mission(&v, &load_mission(&path, &v)?, &PlannerConfig::default())?;
+    let common::PaperMission {
+        vehicle: v,
+        path,
+        plan,
+        ..
+    } = common::paper_mission()?;
     println!("paper mission, {seeds} seeds per cell; worst over the seeds");
     println!("| plant vehicle | mode | max xy (m) | max z (m) | min clearance (m) | u/Δu violations | failures |");
     println!("|---|---|---|---|---|---|---|");

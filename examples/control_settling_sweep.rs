@@ -14,14 +14,10 @@
 
 mod common;
 
-use morphlink::cmd::plan::{load_mission, plan_mission};
 use morphlink::cmd::sim::ModeArg;
+use morphlink::flight::fly;
 use morphlink::flight::outcome::Failure;
 use morphlink::flight::settling::settling;
-use morphlink::flight::{fly, CorridorLeg};
-use morphlink::planner::PlannerConfig;
-use morphlink::vehicle::Vehicle;
-use std::path::PathBuf;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -33,16 +29,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(str::parse)
         .collect::<Result<_, _>>()?;
     let control = common::control_override()?;
-    let v = Vehicle::paper();
-    let path = PathBuf::from("mission/paper_corridor.plan");
-    let mission = load_mission(&path, &v)?;
-    let plan = plan_mission(&v, &mission, &PlannerConfig::default())?;
-    let t0 = plan.trajectory.start_time();
-    let entrance = CorridorLeg::of_plan(&plan)
-        .first()
-        .ok_or("no corridor leg")?
-        .t_start
-        - t0;
+    let common::PaperMission {
+        vehicle: v,
+        path,
+        plan,
+        t0,
+        entrance,
+    } = common::paper_mission()?;
     let times = [
         ("3 s", 3.0),
         ("entrance − 0.2 s", entrance - 0.2),

@@ -1,6 +1,9 @@
 //! What the control sweeps share: a flight configured exactly as
 //! `morphlink sim` would configure it, and the `CONTROL_JSON` override.
 
+// Each example compiles its own copy and uses part of it.
+#![allow(dead_code)]
+
 use morphlink::cmd::sim::{flight_config, ModeArg, NoiseModelArg, SimArgs};
 use morphlink::control::ControlConfig;
 use morphlink::flight::FlightConfig;
@@ -50,4 +53,41 @@ pub fn sim_config(
         };
     }
     Ok(cfg)
+}
+
+/// The paper mission as the sweeps fly it.
+pub struct PaperMission {
+    pub vehicle: morphlink::vehicle::Vehicle,
+    pub path: PathBuf,
+    pub plan: Plan,
+    /// The plan's start time (flight time 0).
+    pub t0: f64,
+    /// Flight time of the corridor entrance, s.
+    pub entrance: f64,
+}
+
+/// Plan `mission/paper_corridor.plan` for the paper vehicle.
+pub fn paper_mission() -> Result<PaperMission, Box<dyn std::error::Error>> {
+    use morphlink::cmd::plan::{load_mission, plan_mission};
+    let vehicle = morphlink::vehicle::Vehicle::paper();
+    let path = PathBuf::from("mission/paper_corridor.plan");
+    let mission = load_mission(&path, &vehicle)?;
+    let plan = plan_mission(
+        &vehicle,
+        &mission,
+        &morphlink::planner::PlannerConfig::default(),
+    )?;
+    let t0 = plan.trajectory.start_time();
+    let entrance = morphlink::flight::CorridorLeg::of_plan(&plan)
+        .first()
+        .ok_or("no corridor leg")?
+        .t_start
+        - t0;
+    Ok(PaperMission {
+        vehicle,
+        path,
+        plan,
+        t0,
+        entrance,
+    })
 }
