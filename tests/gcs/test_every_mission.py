@@ -37,9 +37,9 @@ REFUSED = {"too_narrow.plan": "corridor 0.08 m <= min arm 0.11 m", "paper_corrid
 BENCH = "bench_500.waypoints"
 # Legs of the bench mission flown before RTL.
 BENCH_LEGS = 3
-SLOW_PLAN = pytest.mark.xfail(
-    strict=True, raises=MissionRawError,
-    reason="planning slower than MAVSDK's 2.5 s ACK timeout until #13")
+# Files whose automatic timing can outlast MAVSDK's ≈ 2.5 s final-ACK wait
+# (issue #13): planning takes seconds, more on a loaded machine.
+SLOW_PLAN = {"long_corridors.plan", "long_corridors.waypoints"}
 
 
 def test_every_shipped_file_is_covered():
@@ -96,11 +96,32 @@ def mavsdk_items(name):
     return items
 
 
-def mavsdk_case(name):
-    return pytest.param(name, marks=SLOW_PLAN) if name.startswith("long_corridors") else name
+def upload_slow_plan(mr, items):
+    """An upload whose planning may outlast MAVSDK's final-ACK wait: MAVSDK may
+    give up with TIMEOUT (and only that), but the vehicle finishes planning,
+    holds the new mission and flies it; until then a download gives the old
+    one or is refused as busy, never a half-taken mission."""
+    from mavsdk.plugins.mission_raw import MissionRawResult
+    key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
+    try:
+        mr.upload_mission(items)
+        print("\nMAVSDK upload_mission returned in time")
+    except MissionRawError as e:
+        assert e.result == MissionRawResult.TIMEOUT, e
+        print("\nMAVSDK upload_mission gave up: TIMEOUT (planning slower than its ACK wait, #13)")
+    got = []
+
+    def holds_new():
+        try:
+            got[:] = [key(i) for i in mr.download_mission()]
+        except MissionRawError:
+            return False  # busy while the plan runs
+        assert got in ([], [key(i) for i in items]), got  # the old (empty) one or the new one
+        return bool(got)
+    until("the planned mission held by the vehicle", holds_new, 60)
 
 
-@pytest.mark.parametrize("name", [mavsdk_case(n) for n in FLOWN] + list(REFUSED) + [BENCH])
+@pytest.mark.parametrize("name", FLOWN + list(REFUSED) + [BENCH])
 def test_mavsdk_uploads_and_flies(vehicle, name):
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.mission_raw import MissionRaw
@@ -129,7 +150,10 @@ def test_mavsdk_uploads_and_flies(vehicle, name):
             print(f"\n{name}: MAVSDK upload_mission raised {refused.value.result}; texts {texts}")
             assert mr.download_mission() == []  # nothing held before, nothing half-taken
             return
-        upload_and_download(mr, items)
+        if name in SLOW_PLAN:
+            upload_slow_plan(mr, items)
+        else:
+            upload_and_download(mr, items)
 
         act.arm()
         until("armed", tel.armed, 5)
@@ -144,6 +168,8 @@ def test_mavsdk_uploads_and_flies(vehicle, name):
         obs.wait("landing", lambda: obs.mode() == "LAND", 60)
         until("landed and disarmed", lambda: not tel.armed(), 120)
         obs.wait("hold on the ground", lambda: obs.mode() == "LOITER", 10)
+        # MAVSDK's own callback may come a heartbeat after the observer's.
+        until("MAVSDK shows HOLD", lambda: modes and modes[-1].name == "HOLD", 10)
 
         seen = [m.name for m in modes]
         print(f"\n{name}: MAVSDK flight modes:", " -> ".join(seen))
