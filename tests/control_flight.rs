@@ -232,7 +232,7 @@ fn attitude_mode_flies_the_paper_scenario_through_the_fc_attitude_controller() {
     let plan_err = |l: &FlightLog| {
         l.rows
             .iter()
-            .flat_map(|r| (6..9).map(move |i| (r.state[i] - r.reference[i]).abs()))
+            .flat_map(|r| (6..9).map(move |i| (r.truth.unwrap().state[i] - r.reference[i]).abs()))
             .fold(0.0, f64::max)
     };
     let (pd, pa) = (plan_err(&direct), plan_err(&att));
@@ -374,7 +374,7 @@ fn triple_paper_bursts_just_before_the_corridor_are_held_off_by_the_governor() {
             .filter(|r| r.plan_t >= c.t_start && r.plan_t <= c.t_end);
         for r in in_corridor {
             let e = (0..3)
-                .map(|i| (r.state[i] - r.reference[i]).powi(2))
+                .map(|i| (r.truth.unwrap().state[i] - r.reference[i]).powi(2))
                 .sum::<f64>()
                 .sqrt();
             assert!(e < 0.05, "error {e} in the corridor at {}", r.t);

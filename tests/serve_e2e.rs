@@ -814,7 +814,7 @@ fn mission_start_restarts_a_completed_mission_and_starts_at_param1() {
         .into_iter()
         .map(|v| ((v[0] * 1000.0).round() as i64, [v[1], v[2], v[3]]))
         .collect();
-    let steps = csv_columns(&log, &["t", "mode", "ref_x", "ref_y", "ref_z"]);
+    let steps = csv_columns(&log, &["t", "mode", "x_ref", "y_ref", "z_ref"]);
     let mut phases: Vec<f64> = Vec::new();
     let mut in_mission = false;
     for s in &steps {

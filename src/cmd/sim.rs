@@ -3,6 +3,7 @@
 //! leave `flight.csv`, `summary.json` and plots mirroring seed Figs. 6–9.
 
 use super::plan::{load_mission, plan_mission, PlanCmdError};
+use crate::control::pilot::StepRecord;
 use crate::control::{ControlConfig, OutputMode};
 use crate::flight::{self, CorridorLeg, FlightConfig, FlightLog, FlightSummary};
 use crate::planner::{Plan, PlannerConfig};
@@ -288,18 +289,23 @@ fn print_summary(s: &FlightSummary, plan: &Plan, out: &Path) {
     println!("results in {}/ (flight.csv, summary.json, position.png, inputs.png, input_rates.png, attitude.png, torques.png)", out.display());
 }
 
+/// The true state of a row (NaN, drawn as a gap, where it has none).
+fn state(r: &StepRecord) -> [f64; 10] {
+    r.truth.map_or([f64::NAN; 10], |t| t.state)
+}
+
 /// Plots mirroring seed Figs. 6–9.
 fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
     let rows = &log.rows;
     let t: Vec<f64> = rows.iter().map(|r| r.t).collect();
-    let series = |name: &str, f: &dyn Fn(&flight::FlightRow) -> f64, color| {
+    let series = |name: &str, f: &dyn Fn(&StepRecord) -> f64, color| {
         Series::line(
             name,
             rows.iter().zip(&t).map(|(r, t)| (*t, f(r))).collect(),
             color,
         )
     };
-    let dashed = |name: &str, f: &dyn Fn(&flight::FlightRow) -> f64, color| {
+    let dashed = |name: &str, f: &dyn Fn(&StepRecord) -> f64, color| {
         Series::dashed(
             name,
             rows.iter().zip(&t).map(|(r, t)| (*t, f(r))).collect(),
@@ -323,7 +329,7 @@ fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
                 "m",
                 vec![
                     series("plan", &|r| r.reference[k], palette::PLAN),
-                    dashed("flight", &|r| r.state[k], palette::FLIGHT),
+                    dashed("flight", &|r| state(r)[k], palette::FLIGHT),
                 ],
             )
         })
@@ -334,12 +340,12 @@ fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
         vec![
             series(
                 "xy",
-                &|r| (r.state[0] - r.reference[0]).hypot(r.state[1] - r.reference[1]),
+                &|r| (state(r)[0] - r.reference[0]).hypot(state(r)[1] - r.reference[1]),
                 palette::AXES[0],
             ),
             series(
                 "z",
-                &|r| (r.state[2] - r.reference[2]).abs(),
+                &|r| (state(r)[2] - r.reference[2]).abs(),
                 palette::AXES[2],
             ),
         ],
@@ -349,7 +355,7 @@ fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
         "m",
         vec![
             series("plan", &|r| r.reference[9], palette::PLAN),
-            dashed("flight", &|r| r.state[9], palette::FLIGHT),
+            dashed("flight", &|r| state(r)[9], palette::FLIGHT),
         ],
     ));
     plot::draw(&out.join("position.png"), (1200, 1500), 1, &panels)?;
@@ -410,7 +416,7 @@ fn draw_flight_plots(out: &Path, log: &FlightLog) -> Result<(), SimCmdError> {
                 "rad",
                 vec![
                     series("target", &|r| r.target_rpy[k], palette::PLAN),
-                    dashed("flight", &|r| r.state[6 + k], palette::FLIGHT),
+                    dashed("flight", &|r| state(r)[6 + k], palette::FLIGHT),
                 ],
             )
         })

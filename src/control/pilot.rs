@@ -8,12 +8,15 @@
 //! returns the controller's output, the plan clock the governor chose and
 //! the commands in the FC's normalised units.
 
+pub mod record;
+
 use morphlink_vehicle::{ActuatorScaling, Vehicle};
 
 use super::estimator::{Measurement, StateEstimator};
 use super::governor::{GovernorConfig, GovernorError, PlanClock, ReferenceGovernor};
 use super::{ControlConfig, ControlError, ControlOutput, Controller, Estimate};
 use crate::planner::trajectory::Trajectory;
+pub use record::StepRecord;
 
 /// How the pilot flies.
 #[derive(Debug, Clone, PartialEq)]
@@ -69,6 +72,8 @@ pub struct Pilot {
     governor: Option<ReferenceGovernor>,
     governor_cfg: Option<GovernorConfig>,
     scaling: ActuatorScaling,
+    /// The vehicle flown (its flatness map gives the record's reference attitude).
+    vehicle: Vehicle,
     /// The estimate after the last measurement.
     estimate: Option<Estimate>,
 }
@@ -94,6 +99,7 @@ impl Pilot {
             governor,
             governor_cfg: cfg.governor,
             scaling: ActuatorScaling::new(vehicle),
+            vehicle: vehicle.clone(),
             estimate: None,
         })
     }
@@ -168,6 +174,11 @@ impl Pilot {
             output,
             actuators,
         }
+    }
+
+    /// The log record of `step`, flown at time `t` on `reference`.
+    pub fn record(&self, t: f64, step: &PilotStep, reference: &Trajectory) -> StepRecord {
+        StepRecord::of_step(&self.vehicle, reference, t, step)
     }
 
     /// Move the governor's clock on by `dt` (s), after a step.

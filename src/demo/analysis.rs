@@ -188,7 +188,7 @@ pub fn analyse(
         let (x, y, z) = (log.col(a)?, log.col(b)?, log.col(c)?);
         Ok((0..x.len()).map(|i| [x[i], y[i], z[i]]).collect())
     };
-    let reference = three("ref_x", "ref_y", "ref_z", &f)?;
+    let reference = three("x_ref", "y_ref", "z_ref", &f)?;
     let target_rpy = three("target_roll", "target_pitch", "target_yaw", &f)?;
     let u_pos = three("roll_cmd", "pitch_cmd", "thrust_cmd", &f)?;
     let u_pos_min = three("roll_min", "pitch_min", "thrust_min", &f)?;
@@ -199,7 +199,7 @@ pub fn analyse(
     let dtau = three("dtau1", "dtau2", "dtau3", &f)?;
     let tau_max = three("tau1_max", "tau2_max", "tau3_max", &f)?;
     let dtau_max = three("dtau1_max", "dtau2_max", "dtau3_max", &f)?;
-    let ref_arm = fc("ref_arm")?;
+    let ref_arm = fc("arm_ref")?;
     let pos_updated = fc("position_updated")?;
     let (qp_pos_t, qp_att_t, qp_att_status) = (
         fc("qp_pos_time_s")?,
@@ -389,7 +389,7 @@ mod tests {
     fn joins_the_logs_on_fc_time_and_measures_on_the_truth() {
         let dir = std::env::temp_dir().join(format!("morphlink-analysis-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let cols = crate::service::flight_log::COLUMNS;
+        let cols = crate::service::flight_log::LAYOUT.columns();
         let mut flight = cols.join(",") + "\n";
         for (i, t) in [0.004, 0.008].iter().enumerate() {
             let row: Vec<String> = cols
@@ -398,8 +398,8 @@ mod tests {
                     "t" => t.to_string(),
                     "mode" => "3".into(),
                     "leg" => "0".into(),
-                    "ref_x" => (i as f64).to_string(),
-                    "ref_z" => "-1".into(),
+                    "x_ref" => (i as f64).to_string(),
+                    "z_ref" => "-1".into(),
                     "roll_max" | "pitch_max" => "0.6".into(),
                     "roll_min" | "pitch_min" => "-0.6".into(),
                     "thrust_min" => "9".into(),

@@ -14,15 +14,14 @@
 
 pub mod burst;
 pub mod outcome;
-mod row;
 pub mod settling;
 mod summary;
 
-pub use row::{FlightRow, CSV_HEADER};
 pub use summary::{FlightSummary, Timing, Violations};
 
 use crate::control::estimator::Measurement;
-use crate::control::pilot::{Pilot, PilotConfig, PilotError, PilotStep};
+use crate::control::pilot::record::{CsvLayout, Truth};
+use crate::control::pilot::{Pilot, PilotConfig, PilotError, StepRecord};
 use crate::control::{
     ControlConfig, ControlError, ControlOutput, Estimate, GovernorConfig, GovernorError, OutputMode,
 };
@@ -35,7 +34,6 @@ use morphlink_sim::{
 use morphlink_vehicle::Vehicle;
 use nalgebra::Vector3;
 use outcome::OutcomeMonitor;
-use row::{plan_row, state_row, status_code};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use summary::summarize;
@@ -224,7 +222,8 @@ pub fn parse_disturbance_along(
 /// A flight's log and summary.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FlightLog {
-    pub rows: Vec<FlightRow>,
+    /// The pilot's record of every control step, with the plant's truth.
+    pub rows: Vec<StepRecord>,
     pub summary: FlightSummary,
     /// The first position and attitude QPs after the disturbance time (or
     /// the last ones), for `--export-mpc-qp`.
@@ -290,14 +289,9 @@ pub fn fly_with_progress(
         let t = t0 + plant.time();
         let step = pilot.step(&est, trajectory, t);
         let (tau, out) = (step.clock.tau, step.output);
-        rows.push(row(
-            vehicle,
-            trajectory,
-            t,
-            &step,
-            plant.state(),
-            &plant.measured(),
-        ));
+        let mut row = pilot.record(t, &step, trajectory);
+        row.truth = Some(plant_truth(plant.state(), &plant.measured()));
+        rows.push(row);
         // Keep the first QPs at or after the disturbance (the interesting
         // ones), otherwise the latest.
         let keep = match disturbance_t {
@@ -457,50 +451,31 @@ fn hold_commands(
     est.unwrap_or_else(|| pilot.observe(&measurement(plant)))
 }
 
-/// The log row of one control step.
-fn row(
-    vehicle: &Vehicle,
-    trajectory: &Trajectory,
-    t: f64,
-    step: &PilotStep,
-    truth: &PlantState,
-    measured: &PlantState,
-) -> FlightRow {
-    let (clock, out) = (step.clock, &step.output);
-    let d = out.diagnostics;
-    let att = d.attitude;
+/// The plant's truth at a control step.
+fn plant_truth(s: &PlantState, measured: &PlantState) -> Truth {
+    let (r, p, y) = s.euler();
     let (mr, mp, my) = measured.euler();
-    let mut reference = plan_row(vehicle, trajectory, clock.tau);
-    for v in &mut reference[3..6] {
-        *v *= clock.rate;
-    }
-    FlightRow {
-        t,
-        plan_t: clock.tau,
-        plan_rate: clock.rate,
-        state: state_row(truth),
-        reference,
-        target_rpy: d.target_rpy,
+    Truth {
+        state: [
+            s.pos.x, s.pos.y, s.pos.z, s.vel.x, s.vel.y, s.vel.z, r, p, y, s.arm,
+        ],
         reported_rpy: [mr, mp, my],
-        u_pos: d.position.u,
-        du_pos: d.position.du,
-        u_pos_min: d.position.u_min,
-        u_pos_max: d.position.u_max,
-        du_pos_max: d.position.du_max,
-        tau: att.map_or([0.0; 3], |a| a.u),
-        dtau: att.map_or([0.0; 3], |a| a.du),
-        tau_max: att.map_or([0.0; 3], |a| a.u_max),
-        dtau_max: att.map_or([0.0; 3], |a| a.du_max),
-        w: truth.motor_speed,
-        w_cmd: out.motor_speed,
-        servo_angle: out.servo_angle,
-        position_updated: d.position_updated,
-        qp_pos_status: status_code(d.position.status),
-        qp_pos_iterations: d.position.iterations,
-        qp_pos_time_s: d.position.solve_time_s,
-        qp_att_status: att.map_or(0, |a| status_code(a.status)),
-        qp_att_iterations: att.map_or(0, |a| a.iterations),
-        qp_att_time_s: att.map_or(0.0, |a| a.solve_time_s),
-        fallback: d.bad_estimate || d.position.fallback || att.is_some_and(|a| a.fallback),
+        w: s.motor_speed,
+    }
+}
+
+impl FlightLog {
+    /// Write the log as CSV (one row per control step; the pilot's record
+    /// with the truth, `CsvLayout::SIM`).
+    pub fn write_csv(&self, w: &mut impl std::io::Write) -> std::io::Result<()> {
+        let layout = CsvLayout::SIM;
+        writeln!(w, "{}", layout.header())?;
+        let mut line = String::with_capacity(1024);
+        for r in &self.rows {
+            line.clear();
+            layout.write_row(&mut line, r);
+            w.write_all(line.as_bytes())?;
+        }
+        Ok(())
     }
 }

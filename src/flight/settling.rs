@@ -3,7 +3,7 @@
 //! following 3 s. Clearance alone would call a vehicle that swings through
 //! the corridor for ten seconds "recovered".
 
-use super::FlightRow;
+use super::StepRecord;
 
 /// xy error bound, m.
 pub const SETTLED_XY_M: f64 = 0.02;
@@ -36,16 +36,13 @@ impl Settling {
 
 /// Measure `rows` (the flight's log, every control step) after a burst at
 /// flight time `burst_t` (plant seconds; rows carry `t0` + that).
-pub fn settling(rows: &[FlightRow], t0: f64, burst_t: f64) -> Settling {
+pub fn settling(rows: &[StepRecord], t0: f64, burst_t: f64) -> Settling {
     let after: Vec<(f64, f64, f64)> = rows
         .iter()
         .filter(|r| r.t - t0 >= burst_t)
-        .map(|r| {
-            (
-                r.t - t0,
-                r.state[0] - r.reference[0],
-                r.state[1] - r.reference[1],
-            )
+        .filter_map(|r| {
+            let s = r.truth?.state;
+            Some((r.t - t0, s[0] - r.reference[0], s[1] - r.reference[1]))
         })
         .collect();
     let n = after.len();

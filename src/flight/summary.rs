@@ -7,7 +7,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::outcome::{self, Failure, OutcomeMonitor};
-use super::{CorridorLeg, FlightConfig, FlightRow};
+use super::{CorridorLeg, FlightConfig, StepRecord};
 use crate::control::OutputMode;
 
 /// Count and worst size of bound violations.
@@ -119,7 +119,7 @@ fn lateral_offset(leg: &CorridorLeg, p: &Vector3<f64>) -> f64 {
 
 #[allow(clippy::too_many_arguments)]
 pub(super) fn summarize(
-    rows: &[FlightRow],
+    rows: &[StepRecord],
     cfg: &FlightConfig,
     mode: OutputMode,
     fallbacks: (u64, u64),
@@ -158,20 +158,21 @@ pub(super) fn summarize(
     let mut pos_times = Vec::new();
     let mut att_times = Vec::new();
     let mut last_bad: Option<f64> = None;
-    for r in rows {
-        let exy =
-            ((r.state[0] - r.reference[0]).powi(2) + (r.state[1] - r.reference[1]).powi(2)).sqrt();
-        let ez = (r.state[2] - r.reference[2]).abs();
+    // Measured on the truth: every row of a simulated flight has it.
+    for (r, truth) in rows.iter().filter_map(|r| Some((r, r.truth?))) {
+        let st = &truth.state;
+        let exy = ((st[0] - r.reference[0]).powi(2) + (st[1] - r.reference[1]).powi(2)).sqrt();
+        let ez = (st[2] - r.reference[2]).abs();
         s.max_xy_error_m = s.max_xy_error_m.max(exy);
         s.max_z_error_m = s.max_z_error_m.max(ez);
         sxy += exy * exy;
         sz += ez * ez;
         let eatt = (0..3)
-            .map(|i| frames::wrap_pi(r.state[6 + i] - r.target_rpy[i]).abs())
+            .map(|i| frames::wrap_pi(st[6 + i] - r.target_rpy[i]).abs())
             .fold(0.0, f64::max);
         s.max_attitude_error_rad = s.max_attitude_error_rad.max(eatt);
         let erep = (0..3)
-            .map(|i| frames::wrap_pi(r.reported_rpy[i] - r.target_rpy[i]).abs())
+            .map(|i| frames::wrap_pi(truth.reported_rpy[i] - r.target_rpy[i]).abs())
             .fold(0.0, f64::max);
         s.max_attitude_error_reported_rad = s.max_attitude_error_reported_rad.max(erep);
         if !in_window(r.t) {
@@ -206,20 +207,20 @@ pub(super) fn summarize(
             // paper mission's hairpin at P2 flies its approach beside the
             // corridor, so a geometric slab test would not do).
             if r.plan_t >= leg.t_start && r.plan_t <= leg.t_end {
-                let p = Vector3::new(r.state[0], r.state[1], r.state[2]);
+                let p = Vector3::new(st[0], st[1], st[2]);
                 let big_d = if leg.corridor.physical_half_width > 0.0 {
                     leg.corridor.physical_half_width
                 } else {
                     leg.corridor.half_width
                 };
-                let c = big_d - lateral_offset(leg, &p) - r.state[9];
+                let c = big_d - lateral_offset(leg, &p) - st[9];
                 clearance = Some(clearance.map_or(c, |m: f64| m.min(c)));
             }
         }
         if let Some(c) = clearance {
             s.min_clearance_m = Some(s.min_clearance_m.map_or(c, |m: f64| m.min(c)));
         }
-        let tilt = outcome::tilt_of(r.state[6], r.state[7]);
+        let tilt = outcome::tilt_of(st[6], st[7]);
         s.max_tilt_rad = s.max_tilt_rad.max(tilt);
         monitor.sample(r.t - t0, tilt, clearance);
     }

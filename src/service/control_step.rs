@@ -9,6 +9,7 @@ use mavlink::dialects::common::{
 };
 
 use super::*;
+use crate::control::pilot::record::Phase;
 use crate::control::pilot::PilotConfig;
 use crate::control::{ControlConfig, GovernorConfig};
 use crate::gcs::params::ParamProtocol;
@@ -99,20 +100,15 @@ impl Core {
                 arm: r.traj.arm(tr),
             });
             if self.flight_log {
-                let (p, v) = (d(0), d(1));
-                let row = flight_log::StepRecord {
-                    t,
-                    t_plan: tr,
+                let mut row = self.pilot.record(t, &step, &r.traj);
+                row.phase = Some(Phase {
                     mode: self.mode as u32,
                     leg: self
                         .active
                         .as_ref()
                         .filter(|_| self.mode == FlightMode::Mission)
                         .map(|p| p.first_leg + self.next_leg),
-                    reference: ([p.x, p.y, p.z], [v.x, v.y, v.z], r.traj.arm(tr)),
-                    estimate: est,
-                    output: out,
-                };
+                });
                 self.out.push(Effect::Log(Box::new(row)));
             }
             self.send_servo(a.time_boot_ms, out.servo_angle);

@@ -61,7 +61,7 @@ use mavlink::dialects::common::{MavCmd, MavMessage, MavSeverity};
 use morphlink_vehicle::{ArmServo, Vehicle};
 use nalgebra::Vector3;
 
-use crate::control::pilot::{Pilot, PilotError};
+use crate::control::pilot::{Pilot, PilotError, StepRecord};
 use crate::control::OutputMode;
 use crate::gcs::command::CommandDedup;
 use crate::gcs::mission_protocol::{MissionConfig, MissionProtocol};
@@ -126,7 +126,7 @@ pub enum Effect {
     /// [`Input::Planned`].
     Plan(PlanRequest),
     /// One flight-log row (only with a flight log).
-    Log(Box<flight_log::StepRecord>),
+    Log(Box<StepRecord>),
     /// The ground-station links' peer policy changed.
     PeerPolicy(PeerPolicy),
 }

@@ -40,7 +40,7 @@ pub struct ServeConfig {
     /// Origin of local NED for missions in global frames (`--home`);
     /// `None`: learnt from the FC (see [`super::home`]).
     pub home: Option<GeoPoint>,
-    /// CSV of every control step while flying (`flight_log::COLUMNS`).
+    /// CSV of every control step while flying (`flight_log::LAYOUT`).
     pub flight_log: Option<PathBuf>,
     /// Where signing timestamps persist (`--signing-state`; default beside
     /// `params_file`, see [`crate::link::SigningStore::beside`]).

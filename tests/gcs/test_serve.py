@@ -272,7 +272,7 @@ def test_paper_mission_flown_end_to_end(vehicle):
     with open(vehicle.tmp / "flight.csv") as f:
         steps = [r for r in csv.DictReader(f) if r["mode"] == "3"]
     assert len(steps) > 250 * 14, len(steps)
-    xy = max(math.hypot(float(truth[round(float(st["t"]) * 1000)]["x"]) - float(st["ref_x"]),
-                        float(truth[round(float(st["t"]) * 1000)]["y"]) - float(st["ref_y"]))
+    xy = max(math.hypot(float(truth[round(float(st["t"]) * 1000)]["x"]) - float(st["x_ref"]),
+                        float(truth[round(float(st["t"]) * 1000)]["y"]) - float(st["y_ref"]))
              for st in steps)
     assert xy <= 0.02, xy
