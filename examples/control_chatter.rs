@@ -15,7 +15,8 @@
 mod common;
 
 use morphlink::cmd::sim::ModeArg;
-use morphlink::flight::{fly, FlightRow};
+use morphlink::control::pilot::StepRecord;
+use morphlink::flight::fly;
 
 /// rms of `x` minus its centred moving average of `n` samples.
 fn jitter(x: &[f64], n: usize) -> f64 {
@@ -93,7 +94,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ("full arm 0.2–2.0 s", 0.2, 2.0),
             ("corridor", entrance, entrance + 1.8),
         ] {
-            let rows: Vec<&FlightRow> = log
+            let rows: Vec<&StepRecord> = log
                 .rows
                 .iter()
                 .filter(|r| r.t - t0 >= a && r.t - t0 < b)
@@ -112,7 +113,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let j = j2.sqrt();
             let roll: Vec<f64> = rows.iter().map(|r| r.tau[0]).collect();
             let yaw: Vec<f64> = rows.iter().map(|r| r.tau[2]).collect();
-            let arm = rows.iter().map(|r| r.state[9]).sum::<f64>() / rows.len() as f64;
+            let arm = rows
+                .iter()
+                .map(|r| r.truth.as_ref().expect("sim fills the truth").state[9])
+                .sum::<f64>()
+                / rows.len() as f64;
             let (fpk, ratio, above) = spectrum(&yaw, dt);
             println!(
                 "| {seed} | {name} | {arm:.3} | {j:.2} rad/s = **{:.2} %** | {step:.1} rad/s ({:.1} %) | {:.4} | {:.4} | {fpk:.1} | {ratio:.0} | {:.0} % | {:.4} | {:.4} |",
