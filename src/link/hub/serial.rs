@@ -15,7 +15,9 @@ use std::sync::Arc;
 use tokio::sync::mpsc;
 use tokio_serial::{SerialPortBuilderExt, SerialStream};
 
-use super::{pump, LinkError, LinkShared, Outgoing};
+use super::shared::LinkShared;
+use super::stream::pump;
+use super::{LinkError, Outgoing};
 
 /// The address the serial line's one peer is known by (peer tables key
 /// peers by address; a UART has none).

@@ -6,32 +6,41 @@
 //! frame gets a [`PeerId`] and is answered on the link it came from;
 //! broadcasts go only to peers that sent a valid HEARTBEAT, and silent
 //! peers expire ([`super::peers`]).
+//!
+//! Here: the link ids, events, errors and counters snapshot, and the hub
+//! that opens links, routes and sends. The tasks are in their own files:
+//! `udp`, `tcp`, `serial`, with `stream` (reading and pumping a byte
+//! stream) and `shared` (what a task shares with the hub).
 
-use std::collections::HashMap;
 use std::io::Write;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion};
 use thiserror::Error;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{TcpListener, TcpStream, UdpSocket};
+use tokio::net::{TcpListener, UdpSocket};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
 use super::endpoint::Endpoint;
-use super::frame::{encode_v2, parse_datagram, Frame, FrameParser, Parsed, RawFrame, Unparsed};
+use super::frame::{encode_v2, parse_datagram, Parsed, RawFrame};
 use super::peers::{Dest, PeerPolicy, PeerTable};
 use super::signing::{SignState, Signing, SigningStore, SigningStoreError, StreamState};
-use super::tlog::{now_us, TlogWriter};
+use super::tlog::TlogWriter;
+use shared::{log_frame, set_shared, Counters, LinkShared, SharedPolicy, SharedTlog};
+use tcp::{run_tcp_in, run_tcp_out};
+use udp::run_udp;
 
-// Serial links live in their own file; as a child of the hub they use its
-// link internals (peer table, stream reader) like the UDP and TCP tasks.
-#[path = "serial.rs"]
+// Serial links are a child of the hub like the UDP and TCP tasks: they use
+// its link internals (shared state, stream pump).
 mod serial;
+mod shared;
+mod stream;
+mod tcp;
+mod udp;
 
 /// Index of a link in its hub, in the order the links were opened.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -96,22 +105,6 @@ pub enum LinkError {
     UnknownPeer(PeerId),
 }
 
-/// Per-link counters, readable while the link runs.
-#[derive(Debug, Default)]
-struct Counters {
-    frames_in: AtomicU64,
-    frames_out: AtomicU64,
-    bytes_in: AtomicU64,
-    bytes_out: AtomicU64,
-    parse_errors: AtomicU64,
-    crc_errors: AtomicU64,
-    unknown_ids: AtomicU64,
-    invalid_enums: AtomicU64,
-    dropped_out: AtomicU64,
-    io_errors: AtomicU64,
-    signature_rejects: AtomicU64,
-}
-
 /// A snapshot of a link's counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LinkStats {
@@ -144,158 +137,6 @@ pub struct LinkStats {
     /// Peers dropped to make room for a new one, and for silence.
     pub peers_evicted: u64,
     pub peers_expired: u64,
-}
-
-type SharedTlog = Arc<Mutex<Option<TlogWriter<Box<dyn Write + Send>>>>>;
-type SharedSigning = Arc<RwLock<Option<Arc<SignState>>>>;
-type SharedPolicy = Arc<RwLock<PeerPolicy>>;
-
-/// What a link task shares with the hub.
-struct LinkShared {
-    id: LinkId,
-    counters: Counters,
-    peers: Mutex<PeerTable>,
-    policy: SharedPolicy,
-    events: mpsc::Sender<LinkEvent>,
-    tlog: SharedTlog,
-    signing: SharedSigning,
-}
-
-impl LinkShared {
-    fn peers(&self) -> std::sync::MutexGuard<'_, PeerTable> {
-        self.peers.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    fn policy(&self) -> PeerPolicy {
-        *self.policy.read().unwrap_or_else(|e| e.into_inner())
-    }
-
-    fn signer(&self) -> Option<Arc<SignState>> {
-        self.signing
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
-    }
-
-    /// Signatures are required: nobody unauthenticated gets telemetry.
-    fn strict(&self) -> bool {
-        self.signer().is_some_and(|s| !s.cfg.allow_unsigned)
-    }
-
-    fn add_fixed(&self, addr: SocketAddr, telemetry: bool) -> u32 {
-        let idx = self.peers().add_fixed(addr, Instant::now(), telemetry);
-        tracing::debug!(link = self.id.0, peer = idx, %addr, "new peer");
-        idx
-    }
-
-    fn remove_peer(&self, idx: u32) {
-        self.peers().remove(idx);
-    }
-
-    /// Count one parser result; a frame comes back if it passed signing
-    /// (it is then counted and logged).
-    fn accept(&self, parsed: Parsed) -> Option<Frame> {
-        let c = &self.counters;
-        match parsed {
-            Parsed::Garbage { crc_failure, .. } => {
-                c.parse_errors.fetch_add(1, Ordering::Relaxed);
-                if crc_failure {
-                    c.crc_errors.fetch_add(1, Ordering::Relaxed);
-                }
-                None
-            }
-            Parsed::Frame(f) => {
-                if let Some(s) = self.signer() {
-                    if let Err(why) = s.verify(&f.raw) {
-                        tracing::trace!(link = self.id.0, ?why, "signature reject");
-                        c.signature_rejects.fetch_add(1, Ordering::Relaxed);
-                        return None;
-                    }
-                }
-                c.frames_in.fetch_add(1, Ordering::Relaxed);
-                c.bytes_in.fetch_add(f.raw.len() as u64, Ordering::Relaxed);
-                if let Err(raw) = &f.msg {
-                    match raw.reason {
-                        Unparsed::UnknownId => c.unknown_ids.fetch_add(1, Ordering::Relaxed),
-                        _ => c.invalid_enums.fetch_add(1, Ordering::Relaxed),
-                    };
-                }
-                log_frame(&self.tlog, &f.raw);
-                Some(f)
-            }
-        }
-    }
-
-    /// Pass an accepted frame on. Returns false when nobody listens any more.
-    async fn forward(&self, peer: u32, f: Frame) -> bool {
-        let ev = LinkEvent {
-            link: self.id,
-            peer: PeerId {
-                link: self.id,
-                index: peer,
-            },
-            header: f.header,
-            version: f.version,
-            msg: f.msg,
-            raw: f.raw,
-        };
-        self.events.send(ev).await.is_ok()
-    }
-
-    fn sent(&self, bytes: usize) {
-        self.counters.frames_out.fetch_add(1, Ordering::Relaxed);
-        self.counters
-            .bytes_out
-            .fetch_add(bytes as u64, Ordering::Relaxed);
-    }
-
-    fn dropped(&self) {
-        self.counters.dropped_out.fetch_add(1, Ordering::Relaxed);
-    }
-
-    fn io_error(&self, what: &str, e: &std::io::Error) {
-        self.counters.io_errors.fetch_add(1, Ordering::Relaxed);
-        tracing::warn!(link = self.id.0, "{what}: {e}");
-    }
-}
-
-fn set_shared(slot: &SharedSigning, signing: Option<Signing>) {
-    *slot.write().unwrap_or_else(|e| e.into_inner()) = signing.map(|s| Arc::new(SignState::new(s)));
-}
-
-fn is_heartbeat(f: &Frame) -> bool {
-    matches!(f.msg, Ok(MavMessage::HEARTBEAT(_)))
-}
-
-/// MAVLink id of a frame's bytes (v1 or v2 header).
-fn frame_msg_id(frame: &[u8]) -> Option<u32> {
-    match frame.first()? {
-        0xFE => frame.get(5).map(|b| *b as u32),
-        0xFD => Some(u32::from_le_bytes([
-            *frame.get(7)?,
-            *frame.get(8)?,
-            *frame.get(9)?,
-            0,
-        ])),
-        _ => None,
-    }
-}
-
-/// SETUP_SIGNING carries the secret key: never written to a log.
-const SETUP_SIGNING: u32 = 256;
-
-fn log_frame(tlog: &SharedTlog, frame: &[u8]) {
-    if frame_msg_id(frame) == Some(SETUP_SIGNING) {
-        return;
-    }
-    let mut guard = tlog.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(w) = guard.as_mut() {
-        if let Err(e) = w.write_frame(now_us(), frame) {
-            // A full disk must not stop the vehicle talking; stop logging.
-            tracing::error!("tlog disabled: {e}");
-            *guard = None;
-        }
-    }
 }
 
 struct Outgoing {
@@ -751,219 +592,4 @@ async fn resolve(endpoint: &Endpoint) -> Result<SocketAddr, LinkError> {
             source,
         })?;
     addrs.next().ok_or(LinkError::NoAddress { endpoint: name })
-}
-
-async fn run_udp(sock: UdpSocket, shared: Arc<LinkShared>, mut cmds: mpsc::Receiver<Outgoing>) {
-    let mut buf = vec![0u8; 65536];
-    let mut sweep = tokio::time::interval(Duration::from_secs(1));
-    loop {
-        tokio::select! {
-            r = sock.recv_from(&mut buf) => match r {
-                Ok((n, from)) => {
-                    for parsed in parse_datagram(&buf[..n]) {
-                        // Only a frame that passed CRC and signing makes
-                        // (or keeps) a peer; junk makes none.
-                        let Some(f) = shared.accept(parsed) else { continue };
-                        let policy = shared.policy();
-                        let peer = shared.peers().heard(from, Instant::now(), is_heartbeat(&f), policy);
-                        if !shared.forward(peer, f).await {
-                            return;
-                        }
-                    }
-                }
-                // ICMP errors surface here on some systems; keep serving.
-                Err(e) => shared.io_error("udp receive", &e),
-            },
-            _ = sweep.tick() => {
-                let policy = shared.policy();
-                shared.peers().expire(Instant::now(), policy);
-            }
-            c = cmds.recv() => {
-                let Some(out) = c else { return };
-                let to = shared.peers().destinations(out.dest);
-                for (_, addr) in to {
-                    match sock.send_to(&out.bytes, addr).await {
-                        Ok(_) => shared.sent(out.bytes.len()),
-                        Err(e) => shared.io_error("udp send", &e),
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// Read frames from a stream until it closes.
-async fn read_stream<R: AsyncReadExt + Unpin>(
-    mut rd: R,
-    shared: &LinkShared,
-    peer: u32,
-) -> Result<(), std::io::Error> {
-    let mut parser = FrameParser::new();
-    let mut buf = vec![0u8; 4096];
-    loop {
-        let n = rd.read(&mut buf).await?;
-        if n == 0 {
-            return Ok(());
-        }
-        parser.push(&buf[..n]);
-        while let Some(p) = parser.next_frame() {
-            let Some(f) = shared.accept(p) else { continue };
-            shared.peers().touch(peer, Instant::now(), is_heartbeat(&f));
-            if !shared.forward(peer, f).await {
-                return Ok(());
-            }
-        }
-    }
-}
-
-/// A TCP client's outgoing queue and its reader task.
-type TcpClient = (mpsc::Sender<Arc<Vec<u8>>>, JoinHandle<()>);
-
-async fn run_tcp_in(
-    listener: TcpListener,
-    shared: Arc<LinkShared>,
-    mut cmds: mpsc::Receiver<Outgoing>,
-) {
-    let mut clients: HashMap<u32, TcpClient> = HashMap::new();
-    let (gone_tx, mut gone_rx) = mpsc::unbounded_channel::<u32>();
-    loop {
-        tokio::select! {
-            a = listener.accept() => match a {
-                Ok((stream, addr)) => {
-                    if shared.peers().len() >= shared.policy().max {
-                        // Full: the connection is closed (dropped) at once.
-                        shared.dropped();
-                        continue;
-                    }
-                    let _ = stream.set_nodelay(true);
-                    // Telemetry from the start unless signatures are
-                    // required: then after a signed HEARTBEAT.
-                    let idx = shared.add_fixed(addr, !shared.strict());
-                    let (rd, mut wr) = stream.into_split();
-                    let (tx, mut rx) = mpsc::channel::<Arc<Vec<u8>>>(QUEUE);
-                    let sh = shared.clone();
-                    let gone = gone_tx.clone();
-                    let reader = tokio::spawn(async move {
-                        if let Err(e) = read_stream(rd, &sh, idx).await {
-                            sh.io_error("tcp read", &e);
-                        }
-                        let _ = gone.send(idx);
-                    });
-                    let sh = shared.clone();
-                    tokio::spawn(async move {
-                        while let Some(bytes) = rx.recv().await {
-                            if let Err(e) = wr.write_all(&bytes).await {
-                                sh.io_error("tcp write", &e);
-                                break;
-                            }
-                            sh.sent(bytes.len());
-                        }
-                    });
-                    clients.insert(idx, (tx, reader));
-                }
-                Err(e) => {
-                    shared.io_error("tcp accept", &e);
-                    tokio::time::sleep(Duration::from_millis(100)).await;
-                }
-            },
-            g = gone_rx.recv() => {
-                if let Some(idx) = g {
-                    clients.remove(&idx);
-                    shared.remove_peer(idx);
-                }
-            }
-            c = cmds.recv() => {
-                let Some(out) = c else { break };
-                for (idx, _) in shared.peers().destinations(out.dest) {
-                    if let Some((tx, _)) = clients.get(&idx) {
-                        if tx.try_send(out.bytes.clone()).is_err() {
-                            shared.dropped();
-                        }
-                    }
-                }
-            }
-        }
-    }
-    for (_, (_, reader)) in clients {
-        reader.abort();
-    }
-}
-
-async fn run_tcp_out(
-    addr: SocketAddr,
-    shared: Arc<LinkShared>,
-    mut cmds: mpsc::Receiver<Outgoing>,
-) {
-    loop {
-        let stream = loop {
-            tokio::select! {
-                s = TcpStream::connect(addr) => match s {
-                    Ok(s) => break s,
-                    Err(e) => {
-                        shared.io_error("tcp connect", &e);
-                        tokio::time::sleep(Duration::from_secs(1)).await;
-                    }
-                },
-                c = cmds.recv() => match c {
-                    // Not connected: nobody to send to.
-                    Some(_) => shared.dropped(),
-                    None => return,
-                },
-            }
-        };
-        let _ = stream.set_nodelay(true);
-        let idx = shared.add_fixed(addr, !shared.strict());
-        let (rd, wr) = stream.into_split();
-        let hub_closed = pump(rd, wr, &shared, &mut cmds, idx, "tcp").await;
-        shared.remove_peer(idx);
-        if hub_closed {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(500)).await;
-    }
-}
-
-/// Carry frames both ways on one byte stream with peer `idx` until it fails
-/// (`false`: the caller may reconnect) or the hub closes the link (`true`).
-async fn pump<R, W>(
-    rd: R,
-    mut wr: W,
-    shared: &Arc<LinkShared>,
-    cmds: &mut mpsc::Receiver<Outgoing>,
-    idx: u32,
-    what: &str,
-) -> bool
-where
-    R: AsyncReadExt + Unpin + Send + 'static,
-    W: AsyncWriteExt + Unpin,
-{
-    let sh = shared.clone();
-    let mut reader = tokio::spawn(async move { read_stream(rd, &sh, idx).await });
-    loop {
-        tokio::select! {
-            r = &mut reader => {
-                if let Ok(Err(e)) = r {
-                    shared.io_error(&format!("{what} read"), &e);
-                }
-                return false;
-            }
-            c = cmds.recv() => {
-                let Some(out) = c else {
-                    reader.abort();
-                    return true;
-                };
-                let to_us = shared.peers().destinations(out.dest).iter().any(|(i, _)| *i == idx);
-                if to_us {
-                    match wr.write_all(&out.bytes).await {
-                        Ok(()) => shared.sent(out.bytes.len()),
-                        Err(e) => {
-                            shared.io_error(&format!("{what} write"), &e);
-                            reader.abort();
-                            return false;
-                        }
-                    }
-                }
-            }
-        }
-    }
 }
