@@ -1,5 +1,10 @@
+use super::attitude::attitude_model;
+use super::mpc::{AugmentedMpc, MpcError};
+use super::qp::QpStatus;
 use super::*;
-use crate::planner::trajectory::Segment;
+use crate::planner::trajectory::{Segment, Trajectory};
+use morphlink_vehicle::{ArmServo, FlatState, Vehicle};
+use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 /// A straight, rest-to-rest move of `d` (NED) over `dur` seconds from `p0`,
 /// arm from `l0` to `l1` (degree-7 Bernstein: zero velocity, acceleration

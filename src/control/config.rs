@@ -1,0 +1,171 @@
+//! What the controller is told: its output mode, the MPC weights of each
+//! loop, and every setting with its tuned default.
+
+use super::ObserverConfig;
+use serde::{Deserialize, Serialize};
+
+/// What leaves the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputMode {
+    /// Both loops run here: motor speeds and the servo go out every
+    /// attitude step.
+    #[default]
+    Direct,
+    /// Only the position loop runs here: attitude target and thrust go out,
+    /// the flight controller's own attitude controller flies.
+    Attitude,
+}
+
+/// MPC weights of one loop (per axis).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LoopWeights {
+    /// Weights of the outputs in `(Rs − Y)ᵀQ̄(Rs − Y)`, per predicted step.
+    /// Position loop: forward, right, down error (1/m²). Attitude loop:
+    /// roll, pitch, yaw error (1/rad²).
+    pub output: [f64; 3],
+    /// Weights of the moves in `ΔUᵀW̄ΔU`, per move. Position loop: Δφ, Δθ
+    /// (1/rad²), ΔT (1/N²). Attitude loop: Δτ1..3 (1/(N·m)²).
+    pub moves: [f64; 3],
+}
+
+/// Controller settings. `Default` is the tuned configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControlConfig {
+    pub position_rate_hz: f64,
+    pub attitude_rate_hz: f64,
+    /// Prediction horizon (steps), both loops unless `position_ny` /
+    /// `attitude_ny` say otherwise.
+    pub ny: usize,
+    /// Prediction horizon (steps) of the attitude loop alone. `None`
+    /// (default): `ny`. Measured (issue 10 item 6, examples/control_chatter,
+    /// docs/benchmarks.md): with 20 (80 ms, a third of its period) the loop
+    /// does not see its own 4–5 Hz yaw mode, which the sensor noise rings
+    /// (yaw torque peak 4.4 Hz, motor jitter 0.87–1.41 % of range); 40
+    /// removes the peak (jitter 0.69–0.89 %) but slows the recovery from
+    /// large sideways bursts (a 0.3 m one at 3 s back in 3.5 s or more), so
+    /// it is not the default yet.
+    pub attitude_ny: Option<usize>,
+    /// Control horizon (moves), both loops.
+    pub nu: usize,
+    pub position_weights: LoopWeights,
+    pub attitude_weights: LoopWeights,
+    /// Odd median window applied to each loop's inputs (seed Fig. 6); `None`
+    /// = off. Costs `(w − 1)/2` samples of delay per loop.
+    pub median_filter: Option<usize>,
+    pub mode: OutputMode,
+    /// |Δτᵢ| per attitude step as a fraction of that step's torque bound.
+    pub torque_step_fraction: f64,
+    /// Fraction of the motors' thrust range kept free at each end for the
+    /// torques: at either end of the range `torque_limits(T)` is zero and the
+    /// attitude loop has no authority, so the position loop's thrust bound is
+    /// `[T_min + h·(T_max − T_min), T_max − h·(T_max − T_min)]`.
+    pub thrust_headroom: f64,
+    /// The headroom while the vehicle tracks its plan (position error below
+    /// 0.05 m), growing linearly to `thrust_headroom` at 0.2 m. Model error
+    /// (a vehicle 15 % heavier, 10 % less thrust) needs the thrust range's
+    /// ends to fly the plan; a burst needs the torque authority that the
+    /// headroom keeps. `None`: `thrust_headroom` always.
+    pub thrust_headroom_tracking: Option<f64>,
+    /// Time constants (s) of the first-order lag with which the attitude and
+    /// thrust follow the position loop's commands (roll/pitch, thrust); part
+    /// of the position model (see the module doc). `None`: 0.04 s / 0.02 s
+    /// in `Direct` mode (this crate's attitude loop), 0.17 s / 0.02 s in
+    /// `Attitude` mode (the FC's default attitude controller).
+    pub attitude_lag_s: Option<[f64; 2]>,
+    /// How far ahead (s) of the plan the feed-forward roll/pitch/thrust
+    /// handed out is sampled. The position model lags only the correction:
+    /// it assumes the feed-forward itself is flown on time. That holds for
+    /// this crate's attitude loop (it feeds the plan's torques forward) but
+    /// not for an FC attitude controller that only sees an attitude target,
+    /// which follows it with about its closed-loop lag. Sampling the plan
+    /// that much ahead puts the achieved attitude back on the plan. `None`:
+    /// 0 in `Direct` mode, 0.17 s / 0.02 s (the lags) in `Attitude` mode.
+    pub feedforward_lead_s: Option<[f64; 2]>,
+    /// Prediction horizon (steps) of the position loop alone. `None`: `ny`
+    /// in `Direct` mode, 40 (0.8 s at 50 Hz) in `Attitude` mode: with the
+    /// FC's 0.17 s lag, 0.4 s is too short to see the response of a tilt and
+    /// the loop oscillates and diverges (a 5 cm offset in hover grows).
+    pub position_ny: Option<usize>,
+    /// Take the position model's achieved roll/pitch (the lag state) from
+    /// the estimate (measured attitude − plan attitude) instead of
+    /// propagating it from the commanded corrections. `None`: off in
+    /// `Direct` mode (its attitude loop follows the model closely), on in
+    /// `Attitude` mode (the FC follows a first-order lag only roughly, and
+    /// an open-loop lag state drifts from what it actually flies).
+    pub measured_lag_state: Option<bool>,
+    /// Tilt rate (rad/s) the position loop's roll/pitch target may move at,
+    /// on top of the vehicle's per-step bound (0.6·tilt_max per step is
+    /// 19 rad/s at 50 Hz). A large burst otherwise swings the target faster
+    /// than the torque-limited attitude loop can follow and brake: it
+    /// overshoots past tilt_max and the vehicle tumbles (a 0.24 m sideways
+    /// burst did; 3 rad/s lifts that to 0.45 m, see docs/benchmarks.md).
+    /// `None`: no extra bound.
+    pub tilt_rate_max: Option<f64>,
+    /// Attitude priority in `Direct` mode: while the attitude is far off
+    /// its target the collective thrust is held in the band about
+    /// mid-range where the torque bounds are at least this fraction of
+    /// their largest (mid-range) value, so the attitude loop can brake
+    /// (`Controller::attitude_priority_thrust`). `None`: off (the thrust
+    /// headroom only).
+    pub attitude_priority: Option<f64>,
+    /// Disturbance observer of the position loop ([`observer`](super::observer)): a constant
+    /// force error (mass, thrust coefficient, wind, drag) estimated from the
+    /// velocity and cancelled through the feed-forward. `None`: off (the
+    /// MPC's embedded integrator alone).
+    pub disturbance_observer: Option<ObserverConfig>,
+    /// The position error the position loop acts on is clamped to this
+    /// (m; horizontal norm and vertical apart), as PX4 bounds the velocity
+    /// setpoint its position P-gain asks: beyond it the loop closes the gap
+    /// at a bounded speed it can still brake from inside its 0.4 s horizon.
+    /// Unclamped, a 0.6 m sideways burst drives the tilt between its
+    /// bounds for 20 s (3.7 m swings). Also the embedded integrator's
+    /// anti-windup: it sums the clamped error. `None` (default): unclamped.
+    pub position_error_max: Option<f64>,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            position_rate_hz: 50.0,
+            attitude_rate_hz: 250.0,
+            ny: 20,
+            attitude_ny: None,
+            nu: 3,
+            // Tuned on the SITL plant with the seed's noise: lighter move
+            // weights react faster but pass the measurement noise (it reaches
+            // the inputs through the proportional path) and saturate the
+            // torques; heavier ones leave the 0.4 s horizon too short to see
+            // the response and the loop turns integral-only and oscillates.
+            position_weights: LoopWeights {
+                output: [1.0, 1.0, 1.0],
+                moves: [10.0, 10.0, 0.003],
+            },
+            attitude_weights: LoopWeights {
+                output: [400.0, 400.0, 100.0],
+                moves: [100.0, 100.0, 100.0],
+            },
+            median_filter: None,
+            mode: OutputMode::Direct,
+            torque_step_fraction: 0.6,
+            thrust_headroom: 0.15,
+            // mission/perturbed: mass +15 % sags 0.41 m into the corridor
+            // wall with 0.15 throughout, 0.012 m with 0.05 while tracking.
+            thrust_headroom_tracking: Some(0.05),
+            attitude_lag_s: None,
+            feedforward_lead_s: None,
+            position_ny: None,
+            measured_lag_state: None,
+            tilt_rate_max: Some(3.0),
+            // Issue 10 sweep (docs/benchmarks.md): 0 tumbles where the
+            // headroom alone tumbled 48 of 120 Direct flights.
+            attitude_priority: Some(0.7),
+            disturbance_observer: Some(ObserverConfig::default()),
+            // Measured (docs/benchmarks.md): 0.3–0.6 m end the 20 s swing of
+            // a 0.6–1.0 m sideways burst but the slower return then runs
+            // out the governor's hold (flight incomplete): not the default.
+            position_error_max: None,
+        }
+    }
+}

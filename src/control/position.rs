@@ -1,0 +1,241 @@
+//! The position loop (seed eq. 19): its model, its bounds on the totals,
+//! the disturbance observer's compensation, and the attitude target it
+//! hands the attitude loop.
+
+use super::controller::augmented_state;
+use super::feedforward::Feedforward;
+use super::mpc::MoveBounds;
+use super::{Controller, DisturbanceObserver, Estimate, LoopDiagnostics};
+use crate::planner::trajectory::Trajectory;
+use morphlink_vehicle::{frames, Vehicle};
+use nalgebra::{DMatrix, Rotation3, Vector3};
+use std::time::Instant;
+
+/// The position loop's model: per axis a double integrator driven through a
+/// first-order lag of the commanded correction. State: error (fwd, right,
+/// down), its rate, and the achieved corrections s = (δφ, δθ, δT); inputs:
+/// the commanded corrections. `ë_fwd = −g·s_θ`, `ë_right = g·s_φ`,
+/// `ë_down = −s_T/m`, `ṡ = (δu − s)/τ`.
+pub(super) fn position_model(
+    v: &Vehicle,
+    lag: [f64; 2],
+) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let g = v.body.gravity;
+    let mut a = DMatrix::zeros(9, 9);
+    let mut b = DMatrix::zeros(9, 3);
+    let mut c = DMatrix::zeros(3, 9);
+    for i in 0..3 {
+        a[(i, 3 + i)] = 1.0;
+        c[(i, i)] = 1.0;
+    }
+    a[(4, 6)] = g; // roll right → accelerate right
+    a[(3, 7)] = -g; // pitch nose up → accelerate backward
+    a[(5, 8)] = -1.0 / v.body.mass; // more thrust → accelerate up (−down)
+    let tau = [lag[0], lag[0], lag[1]];
+    for j in 0..3 {
+        a[(6 + j, 6 + j)] = -1.0 / tau[j];
+        b[(6 + j, j)] = 1.0 / tau[j];
+    }
+    (a, b, c)
+}
+
+/// `e` with its horizontal part (x, y) scaled to norm ≤ `max` and its z
+/// clamped to ±`max`.
+pub(super) fn clamp_error(e: &Vector3<f64>, max: f64) -> Vector3<f64> {
+    let h = e.x.hypot(e.y);
+    let k = if h > max { max / h } else { 1.0 };
+    Vector3::new(e.x * k, e.y * k, e.z.clamp(-max, max))
+}
+
+impl Controller {
+    /// The tilt at which the thrust the vehicle may use now (the bound, or
+    /// the band attitude priority leaves) still carries its weight (as the
+    /// observer sees it): tilting further while the thrust is held for the
+    /// attitude trades height for speed, and a large sideways burst then
+    /// sank the vehicle into the ground. Never below a fifth of `tilt_max`.
+    pub(super) fn tilt_limit(&self) -> f64 {
+        let tilt_max = self.vehicle.limits.tilt_max;
+        let top = self.thrust_bounds().1.min(self.priority_top);
+        let weight = self.vehicle.weight() + self.pos_comp[2].max(0.0);
+        let c = (weight / top).clamp(0.0, 1.0);
+        c.acos().clamp(0.2 * tilt_max, tilt_max)
+    }
+
+    pub(super) fn position_limits(&self) -> ([f64; 3], [f64; 3], [f64; 3]) {
+        let l = &self.vehicle.limits;
+        let tilt = self.tilt_limit();
+        let (tmin, tmax) = self.thrust_bounds();
+        let mut dtilt = l.tilt_step_fraction * l.tilt_max;
+        if let Some(r) = self.cfg.tilt_rate_max {
+            dtilt = dtilt.min(r * self.dt_pos);
+        }
+        let dthrust = l.thrust_step_fraction_mg * self.vehicle.weight();
+        // A tilt bound that shrank below what is flown closes in at the
+        // move bound, so the QP stays feasible.
+        let t: [f64; 2] = std::array::from_fn(|r| tilt.max(self.pos_applied[r].abs() - dtilt));
+        (
+            [-t[0], -t[1], tmin],
+            [t[0], t[1], tmax],
+            [dtilt, dtilt, dthrust],
+        )
+    }
+
+    /// Run the position loop at time `t`.
+    pub(super) fn position_step(
+        &mut self,
+        est: &Estimate,
+        reference: &Trajectory,
+        t: f64,
+        ff0: &Feedforward,
+    ) {
+        let nu = self.cfg.nu;
+        let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), ff0.yaw);
+        let e_true = rz.inverse() * (est.pos - ff0.pos);
+        let e = match self.cfg.position_error_max {
+            Some(m) => clamp_error(&e_true, m),
+            None => e_true,
+        };
+        let ed = rz.inverse() * (est.vel - ff0.vel);
+        let first = self.pos_x_prev.is_none();
+        self.headroom = match self.cfg.thrust_headroom_tracking {
+            Some(h) => {
+                let w = ((e_true.norm() - 0.05) / 0.15).clamp(0.0, 1.0);
+                h + (self.cfg.thrust_headroom - h) * w
+            }
+            None => self.cfg.thrust_headroom,
+        };
+        self.pos_comp = self.observe(est, reference, t, ff0);
+        let comp = self.pos_comp;
+        let ffu = |f: &Feedforward| [f.roll + comp[0], f.pitch + comp[1], f.thrust + comp[2]];
+        if first {
+            // Start as if the feed-forward had been flying: no correction yet.
+            self.pos_applied = ffu(ff0);
+            self.pos_correction = [0.0; 3];
+            self.pos_lag_state = [0.0; 3];
+        } else {
+            // s(k) from s(k−1) and the correction held since (exact ZOH).
+            for j in 0..3 {
+                let a = self.pos_lag_decay[j];
+                self.pos_lag_state[j] =
+                    a * self.pos_lag_state[j] + (1.0 - a) * self.pos_correction[j];
+            }
+        }
+        let mut sl = self.pos_lag_state;
+        if self.measured_lag {
+            // The model's achieved tilt is relative to the plan's attitude
+            // now (not the lead sampled one).
+            let now = self.feedforward_at(reference, t);
+            let r = est.attitude.to_rotation_matrix().into_inner();
+            let (roll, pitch, _) = frames::euler_from_rotation(&r);
+            sl[0] = frames::wrap_pi(roll - now.roll - comp[0]);
+            sl[1] = frames::wrap_pi(pitch - now.pitch - comp[1]);
+        }
+        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
+        let prev = self.pos_x_prev.unwrap_or(x);
+        let xa: [f64; 12] = augmented_state(&x, &prev);
+        let (lo, hi, dmax) = self.position_limits();
+        let mut bounds = MoveBounds {
+            u_min: DMatrix::zeros(nu, 3),
+            u_max: DMatrix::zeros(nu, 3),
+            du_min: DMatrix::zeros(nu, 3),
+            du_max: DMatrix::zeros(nu, 3),
+        };
+        // The feed-forward the correction is added to, one per move; its own
+        // change eats into the move bounds.
+        let mut prev_ff: [f64; 3] =
+            std::array::from_fn(|r| self.pos_applied[r] - self.pos_correction[r]);
+        for i in 0..nu {
+            let f = if i == 0 {
+                *ff0
+            } else {
+                self.feedforward(reference, t + i as f64 * self.dt_pos)
+            };
+            let u = ffu(&f);
+            for r in 0..3 {
+                bounds.u_min[(i, r)] = lo[r] - u[r];
+                bounds.u_max[(i, r)] = hi[r] - u[r];
+                let dff = u[r] - prev_ff[r];
+                bounds.du_min[(i, r)] = -dmax[r] - dff;
+                bounds.du_max[(i, r)] = dmax[r] - dff;
+            }
+            prev_ff = u;
+        }
+        let start = Instant::now();
+        let step = self.pos_mpc.solve(&xa, None, &self.pos_correction, &bounds);
+        let solve_time = start.elapsed().as_secs_f64();
+        if step.fallback {
+            self.fallbacks[0] += 1;
+        }
+        let u_ff = ffu(ff0);
+        let mut u: [f64; 3] =
+            std::array::from_fn(|r| u_ff[r] + self.pos_correction[r] + step.du[r]);
+        if let Some(f) = self.pos_filter.as_mut() {
+            u = f.apply(u);
+        }
+        // What is applied respects the bounds on the totals, whatever the
+        // filter or a fallback produced (the physical bound wins).
+        self.pos_diag = LoopDiagnostics::bound_move(
+            &mut u,
+            &self.pos_applied,
+            (lo, hi, dmax),
+            first,
+            &step,
+            solve_time,
+        );
+        self.pos_solve_time = solve_time;
+        self.pos_applied = u;
+        self.pos_correction = std::array::from_fn(|r| u[r] - u_ff[r]);
+        self.pos_x_prev = Some(x);
+    }
+
+    /// Attitude target at this instant: feed-forward plus the held correction,
+    /// tilt clamped to the bound.
+    pub(super) fn target(&self, ff: &Feedforward) -> (f64, f64, f64, f64) {
+        let tilt = self.vehicle.limits.tilt_max;
+        let (tmin, tmax) = self.thrust_bounds();
+        let c: [f64; 3] = std::array::from_fn(|k| self.pos_correction[k] + self.pos_comp[k]);
+        (
+            (ff.roll + c[0]).clamp(-tilt, tilt),
+            (ff.pitch + c[1]).clamp(-tilt, tilt),
+            ff.yaw,
+            (ff.thrust + c[2]).clamp(tmin, tmax),
+        )
+    }
+
+    /// Advance the disturbance observer over the last position period with
+    /// the thrust really commanded then; its compensation at heading `yaw`
+    /// (zero without an observer).
+    pub(super) fn observe(
+        &mut self,
+        est: &Estimate,
+        reference: &Trajectory,
+        t: f64,
+        ff0: &Feedforward,
+    ) -> [f64; 3] {
+        if self.observer.is_none() {
+            return [0.0; 3];
+        }
+        let thrust = self
+            .last_output
+            .map_or_else(|| self.vehicle.hover_thrust(), |o| o.thrust);
+        // Flown relative to the plan now (not the lead-sampled one).
+        let now = self.feedforward_at(reference, t);
+        let r = est.attitude.to_rotation_matrix().into_inner();
+        let (roll, pitch, _) = frames::euler_from_rotation(&r);
+        let flown = [
+            frames::wrap_pi(roll - now.roll),
+            frames::wrap_pi(pitch - now.pitch),
+            thrust - now.thrust,
+        ];
+        let dt = self.dt_pos;
+        let o = self.observer.as_mut().expect("checked above");
+        o.update(dt, &(est.vel - ff0.vel), flown, ff0.yaw);
+        o.compensation(ff0.yaw)
+    }
+
+    /// The position disturbance observer's estimate, NED m/s² (`None`
+    /// without one).
+    pub fn disturbance_estimate(&self) -> Option<Vector3<f64>> {
+        self.observer.as_ref().map(DisturbanceObserver::estimate)
+    }
+}
