@@ -61,6 +61,20 @@ fn event(link: u16, (sys, comp): (u8, u8), msg: MavMessage) -> LinkEvent {
     }
 }
 
+/// Run a planning request as the shell would, with its wall time fixed:
+/// the measured planning time is the one machine-dependent input of the
+/// core (it sets the take-over margin of an in-flight re-plan), so the rig
+/// gives every machine the same one.
+fn plan(req: PlanRequest, vehicle: &Vehicle) -> PlanDone {
+    const PLAN_WALL_MS: f64 = 400.0;
+    let mut done = req.run(vehicle);
+    if let Ok(p) = &mut done.res {
+        let p = std::sync::Arc::get_mut(p).expect("a fresh plan result is not shared");
+        p.plan.stats.plan_time_ms = PLAN_WALL_MS;
+    }
+    done
+}
+
 impl Rig {
     fn new() -> Rig {
         let params = ParamProtocol::new(params::table().unwrap(), 1, 1);
@@ -176,7 +190,7 @@ impl Rig {
     fn perform(&mut self, out: Vec<Effect>) {
         for e in out {
             if let Effect::Plan(req) = e {
-                let done = req.run(&self.core.vehicle);
+                let done = plan(req, &self.core.vehicle);
                 let more = self.input(Input::Planned(done));
                 self.perform(more);
             } else {
@@ -289,7 +303,7 @@ impl Rig {
     /// MISSION_ACK result.
     fn upload(&mut self, items: &[MissionItem]) -> MavMissionResult {
         let req = self.upload_to_plan(items);
-        let done = req.run(&self.core.vehicle);
+        let done = plan(req, &self.core.vehicle);
         let out = self.input(Input::Planned(done));
         let ack = out.iter().find_map(|e| match e {
             Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => Some(a.mavtype),
@@ -619,7 +633,7 @@ fn an_upload_in_flight_takes_over_from_the_reference_and_a_late_plan_is_made_aga
         panic!("in mission an upload is planned from the reference");
     };
     assert!(r.core.replan_pending);
-    let done = req.run(&r.core.vehicle);
+    let done = plan(req, &r.core.vehicle);
     // Let the take-over time pass, then deliver the result.
     while r.core.ref_time(r.core.reference.as_ref().unwrap()) < at + 0.01 {
         r.step();
@@ -694,7 +708,7 @@ fn an_upload_during_a_governor_hold_takes_over_at_a_time_of_the_held_clock() {
     assert!(at > tau0 && at < tau0 + 10.0, "{at} {tau0}");
     // Longer than the margin passes in FC time while the clock is held:
     // the plan still fits (its take-over time has not come) and takes over.
-    let done = req.run(&r.core.vehicle);
+    let done = plan(req, &r.core.vehicle);
     while r.core.fc_time() < fc0 + (at - tau0) + 0.5 {
         r.step();
     }
