@@ -94,30 +94,18 @@ impl Controller {
         let lo = [-lim.x, -lim.y, -lim.z];
         let hi = [lim.x, lim.y, lim.z];
         let dmax = [frac * lim.x, frac * lim.y, frac * lim.z];
-        let mut bounds = MoveBounds {
-            u_min: DMatrix::zeros(nu, 3),
-            u_max: DMatrix::zeros(nu, 3),
-            du_min: DMatrix::zeros(nu, 3),
-            du_max: DMatrix::zeros(nu, 3),
-        };
-        let mut prev_ff: [f64; 3] =
+        let prev_ff: [f64; 3] =
             std::array::from_fn(|k| self.att_applied[k] - self.att_correction[k]);
-        for i in 0..nu {
-            let tau = if i == 0 {
-                ff0.torque
+        let torques = (0..nu).map(|i| {
+            if i == 0 {
+                ff0.torque.into()
             } else {
                 self.feedforward(reference, t + i as f64 * self.dt_att)
                     .torque
-            };
-            for k in 0..3 {
-                bounds.u_min[(i, k)] = lo[k] - tau[k];
-                bounds.u_max[(i, k)] = hi[k] - tau[k];
-                let dff = tau[k] - prev_ff[k];
-                bounds.du_min[(i, k)] = -dmax[k] - dff;
-                bounds.du_max[(i, k)] = dmax[k] - dff;
+                    .into()
             }
-            prev_ff = tau.into();
-        }
+        });
+        let bounds = MoveBounds::around_feedforward(lo, hi, dmax, prev_ff, torques);
         let start = Instant::now();
         let mut step = self.att_mpc.solve(&xa, None, &self.att_correction, &bounds);
         if !rebuild_ok {

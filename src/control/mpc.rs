@@ -77,6 +77,37 @@ impl MoveBounds {
             du_max: rep(du_max),
         }
     }
+
+    /// Bounds on the correction added to a feed-forward that moves: at step
+    /// i the total `ff[i] + u` stays in `[lo, hi]` and its move within
+    /// `±dmax`, the feed-forward's own change (from `prev_ff`, what the last
+    /// applied total had) eating into the move bound.
+    pub fn around_feedforward(
+        lo: [f64; 3],
+        hi: [f64; 3],
+        dmax: [f64; 3],
+        mut prev_ff: [f64; 3],
+        ff: impl ExactSizeIterator<Item = [f64; 3]>,
+    ) -> Self {
+        let nu = ff.len();
+        let mut b = Self {
+            u_min: DMatrix::zeros(nu, 3),
+            u_max: DMatrix::zeros(nu, 3),
+            du_min: DMatrix::zeros(nu, 3),
+            du_max: DMatrix::zeros(nu, 3),
+        };
+        for (i, u) in ff.enumerate() {
+            for k in 0..3 {
+                b.u_min[(i, k)] = lo[k] - u[k];
+                b.u_max[(i, k)] = hi[k] - u[k];
+                let dff = u[k] - prev_ff[k];
+                b.du_min[(i, k)] = -dmax[k] - dff;
+                b.du_max[(i, k)] = dmax[k] - dff;
+            }
+            prev_ff = u;
+        }
+        b
+    }
 }
 
 /// One MPC solve.

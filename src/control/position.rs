@@ -134,32 +134,18 @@ impl Controller {
         let prev = self.pos_x_prev.unwrap_or(x);
         let xa: [f64; 12] = augmented_state(&x, &prev);
         let (lo, hi, dmax) = self.position_limits();
-        let mut bounds = MoveBounds {
-            u_min: DMatrix::zeros(nu, 3),
-            u_max: DMatrix::zeros(nu, 3),
-            du_min: DMatrix::zeros(nu, 3),
-            du_max: DMatrix::zeros(nu, 3),
-        };
         // The feed-forward the correction is added to, one per move; its own
         // change eats into the move bounds.
-        let mut prev_ff: [f64; 3] =
+        let prev_ff: [f64; 3] =
             std::array::from_fn(|r| self.pos_applied[r] - self.pos_correction[r]);
-        for i in 0..nu {
-            let f = if i == 0 {
-                *ff0
+        let inputs = (0..nu).map(|i| {
+            if i == 0 {
+                ffu(ff0)
             } else {
-                self.feedforward(reference, t + i as f64 * self.dt_pos)
-            };
-            let u = ffu(&f);
-            for r in 0..3 {
-                bounds.u_min[(i, r)] = lo[r] - u[r];
-                bounds.u_max[(i, r)] = hi[r] - u[r];
-                let dff = u[r] - prev_ff[r];
-                bounds.du_min[(i, r)] = -dmax[r] - dff;
-                bounds.du_max[(i, r)] = dmax[r] - dff;
+                ffu(&self.feedforward(reference, t + i as f64 * self.dt_pos))
             }
-            prev_ff = u;
-        }
+        });
+        let bounds = MoveBounds::around_feedforward(lo, hi, dmax, prev_ff, inputs);
         let start = Instant::now();
         let step = self.pos_mpc.solve(&xa, None, &self.pos_correction, &bounds);
         let solve_time = start.elapsed().as_secs_f64();
