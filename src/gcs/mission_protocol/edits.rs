@@ -6,11 +6,22 @@ use mavlink::dialects::common::{MavMissionResult, MavMissionType, MavSeverity};
 use super::{ack, is_mission, unsupported, MissionEvent, MissionProtocol, Out, Remote};
 
 impl MissionProtocol {
-    pub(super) fn clear(&mut self, from: Remote, out: &mut Out) {
+    /// Drop the held mission and answer the clear (or the empty upload)
+    /// with ACCEPTED: every way of clearing ends the same.
+    pub(super) fn clear(&mut self, from: Remote, mission_type: MavMissionType, out: &mut Out) {
         self.items.clear();
         self.current = 0;
         self.bump_id();
         out.events.push(MissionEvent::MissionCleared { from });
+        out.push(
+            from,
+            ack(
+                from,
+                MavMissionResult::MAV_MISSION_ACCEPTED,
+                mission_type,
+                self.mission_id,
+            ),
+        );
     }
 
     pub(super) fn on_clear(&mut self, from: Remote, mission_type: MavMissionType, out: &mut Out) {
@@ -30,16 +41,7 @@ impl MissionProtocol {
             self.upload = None;
         }
         self.last_ack = None;
-        self.clear(from, out);
-        out.push(
-            from,
-            ack(
-                from,
-                MavMissionResult::MAV_MISSION_ACCEPTED,
-                mission_type,
-                self.mission_id,
-            ),
-        );
+        self.clear(from, mission_type, out);
     }
 
     pub(super) fn on_set_current(&mut self, from: Remote, seq: u16, out: &mut Out) {

@@ -217,16 +217,7 @@ impl MissionProtocol {
         self.last_ack = None;
         if count == 0 {
             self.upload = None;
-            self.clear(from, out);
-            out.push(
-                from,
-                ack(
-                    from,
-                    MavMissionResult::MAV_MISSION_ACCEPTED,
-                    mission_type,
-                    self.mission_id,
-                ),
-            );
+            self.clear(from, mission_type, out);
             return;
         }
         if count > self.cfg.max_items {
