@@ -21,6 +21,13 @@ HOME = (47.397742, 8.545594, 488.0)  # the SITL's default home
 EARTH_RADIUS = 6_371_000.0
 
 
+def lat_lon(lat0, lon0, north, east):
+    """Degrees of the point `north`, `east` metres from lat0, lon0 (flat
+    earth: missions span metres)."""
+    return (lat0 + math.degrees(north / EARTH_RADIUS),
+            lon0 + math.degrees(east / (EARTH_RADIUS * math.cos(math.radians(lat0)))))
+
+
 def global_plan(tmp):
     """mission/paper_corridor.plan with its local-NED items (frame 1) in
     MAV_FRAME_GLOBAL_RELATIVE_ALT about the SITL's home, written to tmp:
@@ -32,10 +39,8 @@ def global_plan(tmp):
     for it in plan["mission"]["items"]:
         if it["frame"] == L.MAV_FRAME_LOCAL_NED:
             p = it["params"]
-            n, e, d = p[4], p[5], p[6]
-            p[4] = lat0 + math.degrees(n / EARTH_RADIUS)
-            p[5] = lon0 + math.degrees(e / (EARTH_RADIUS * math.cos(math.radians(lat0))))
-            p[6] = -d
+            p[4], p[5] = lat_lon(lat0, lon0, p[4], p[5])
+            p[6] = -p[6]
             it["frame"] = L.MAV_FRAME_GLOBAL_RELATIVE_ALT
     path = tmp / "paper_corridor_global.plan"
     path.write_text(json.dumps(plan))
