@@ -5,11 +5,10 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use mavlink::dialects::common::{
-    MavCmd, MavFrame, MavMessage, MavMissionType, ATTITUDE_DATA, MISSION_COUNT_DATA,
-    MISSION_ITEM_INT_DATA,
+    MavCmd, MavFrame, MavMessage, MavMissionType, ATTITUDE_DATA, MISSION_ITEM_INT_DATA,
 };
 use mavlink::MavHeader;
-use morphlink::gcs::mission_protocol::{MissionConfig, MissionProtocol};
+use morphlink::gcs::mission_protocol::{mission_count, MissionConfig, MissionProtocol};
 use morphlink::gcs::Remote;
 use morphlink::link::frame::{encode_v2, parse_datagram, FrameParser};
 use morphlink::link::{LinkId, PeerId};
@@ -85,13 +84,7 @@ fn bench_upload(c: &mut Criterion) {
             })
         })
         .collect();
-    let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: n,
-        target_system: 1,
-        target_component: 1,
-        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-        opaque_id: 0,
-    });
+    let count = mission_count(n, (1, 1), MavMissionType::MAV_MISSION_TYPE_MISSION, 0);
     c.bench_function("mission upload 100 items (state machine only)", |b| {
         b.iter(|| {
             let mut p = MissionProtocol::new(MissionConfig::default());

@@ -2,12 +2,30 @@
 //! and [`MissionItem`], through the mission module's scalings.
 
 use mavlink::dialects::common::{
-    MavCmd, MavFrame, MavMissionType, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
+    MavCmd, MavFrame, MavMessage, MavMissionType, MISSION_COUNT_DATA, MISSION_ITEM_DATA,
+    MISSION_ITEM_INT_DATA,
 };
 use num_traits::FromPrimitive;
 
 use super::MissionProtocolError;
 use crate::mission::{MissionItem, MissionItemFloat, MissionItemInt};
+
+/// MISSION_COUNT: `count` items of `mission_type` to `target` (system,
+/// component); `opaque_id` names the plan (0: unknown).
+pub fn mission_count(
+    count: u16,
+    target: (u8, u8),
+    mission_type: MavMissionType,
+    opaque_id: u32,
+) -> MavMessage {
+    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count,
+        target_system: target.0,
+        target_component: target.1,
+        mission_type,
+        opaque_id,
+    })
+}
 
 /// A MISSION_ITEM_INT as a [`MissionItem`], through the mission module's
 /// one copy of the wire scalings (degrees·1e7 in every global frame — QGC's

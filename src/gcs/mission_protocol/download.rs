@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use mavlink::dialects::common::{MavMessage, MavMissionResult, MavMissionType, MISSION_COUNT_DATA};
+use mavlink::dialects::common::{MavMessage, MavMissionResult, MavMissionType};
 
 use super::{ack, is_mission, item_to_int, unsupported, Download, MissionProtocol, Out, Remote};
 
@@ -35,13 +35,12 @@ impl MissionProtocol {
         }
         out.push(
             from,
-            MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-                count: self.items.len() as u16,
-                target_system: from.system_id,
-                target_component: from.component_id,
+            super::mission_count(
+                self.items.len() as u16,
+                (from.system_id, from.component_id),
                 mission_type,
-                opaque_id: self.mission_id,
-            }),
+                self.mission_id,
+            ),
         );
     }
 

@@ -42,7 +42,7 @@ use thiserror::Error;
 use super::{status_text, Output, Remote};
 use crate::mission::MissionItem;
 
-pub use convert::{item_from_int, item_from_legacy, item_to_int};
+pub use convert::{item_from_int, item_from_legacy, item_to_int, mission_count};
 
 /// Timeouts and limits (the spec's defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -4,9 +4,9 @@ use super::*;
 use crate::gcs::Outgoing;
 use crate::link::{LinkId, PeerId};
 use mavlink::dialects::common::{
-    MavCmd, MavFrame, MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_ITEM_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
-    MISSION_REQUEST_LIST_DATA, MISSION_SET_CURRENT_DATA,
+    MavCmd, MavFrame, MISSION_CLEAR_ALL_DATA, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
+    MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
+    MISSION_SET_CURRENT_DATA,
 };
 use mavlink::{MavHeader, MavlinkVersion};
 use morphlink_wire::{RawFrame, Unparsed};
@@ -29,13 +29,7 @@ fn proto() -> MissionProtocol {
 }
 
 fn count(n: u16, mission_type: MavMissionType) -> MavMessage {
-    MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-        count: n,
-        target_system: 1,
-        target_component: 1,
-        mission_type,
-        opaque_id: 0,
-    })
+    super::mission_count(n, (1, 1), mission_type, 0)
 }
 
 fn mission_count(n: u16) -> MavMessage {

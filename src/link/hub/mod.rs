@@ -81,6 +81,29 @@ pub struct LinkEvent {
     pub raw: Vec<u8>,
 }
 
+impl LinkEvent {
+    /// `msg` as if received in MAVLink 2 from system/component `from` on
+    /// the first peer of `link` (no bytes): how a sans-IO core is fed by
+    /// hand (benches, tests).
+    pub fn message(link: LinkId, from: (u8, u8), msg: MavMessage) -> Self {
+        let header = MavHeader {
+            system_id: from.0.into(),
+            component_id: from.1,
+            sequence: 0,
+        };
+        let peer = PeerId { link, index: 0 };
+        let (version, raw) = (MavlinkVersion::V2, Vec::new());
+        LinkEvent {
+            link,
+            peer,
+            header,
+            version,
+            msg: Ok(msg),
+            raw,
+        }
+    }
+}
+
 #[derive(Debug, Error)]
 pub enum LinkError {
     #[error("{endpoint}: cannot resolve address: {source}")]

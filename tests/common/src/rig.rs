@@ -20,12 +20,12 @@ use std::time::{Duration, Instant};
 use crate::Station;
 use mavlink::dialects::common::{
     GpsFixType, MavAutopilot, MavCmd, MavMessage, MavMissionResult, MavMissionType, MavResult,
-    MavType, COMMAND_LONG_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, MISSION_COUNT_DATA,
-    PARAM_REQUEST_READ_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA,
+    MavType, COMMAND_LONG_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, PARAM_REQUEST_READ_DATA,
+    SYSTEM_TIME_DATA, VFR_HUD_DATA,
 };
 use mavlink::MavHeader;
 use morphlink::gcs::command::command_long;
-use morphlink::gcs::mission_protocol::item_to_int;
+use morphlink::gcs::mission_protocol::{item_to_int, mission_count};
 use morphlink::link::frame::{encode_v2, parse_datagram};
 use morphlink::link::Parsed;
 use morphlink::mission::{cmd, frame, GeoPoint, MissionItem};
@@ -312,13 +312,8 @@ impl Gcs {
 
     /// Upload `items` with the MISSION_ITEM_INT protocol and time it.
     pub fn upload(&mut self, items: &[MissionItem], secs: f64) -> Result<Upload, String> {
-        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: items.len() as u16,
-            target_system: 1,
-            target_component: 1,
-            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
-            opaque_id: 0,
-        });
+        let mission = MavMissionType::MAV_MISSION_TYPE_MISSION;
+        let count = mission_count(items.len() as u16, (1, 1), mission, 0);
         let wire: Vec<_> = items
             .iter()
             .map(|it| item_to_int(it, 1, 1).map_err(|e| e.to_string()))
