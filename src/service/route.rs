@@ -246,12 +246,16 @@ impl Refused {
     }
 }
 
-/// Tells each sender about a refusal of a given message at most once per
-/// `every`, so a flood of refused frames is not answered by a flood of
-/// STATUSTEXT (nor of log lines). Bounded: forgets everything when full.
+/// Tells each sender about the refusal of a given message once, however
+/// often it retries: told again only after `quiet` without that message
+/// from it (a new session). A flood of refused frames is not answered by a
+/// flood of STATUSTEXT (nor of log lines), and neither is a client's slow
+/// retry loop: MAVProxy re-sends its FILE_TRANSFER_PROTOCOL requests every
+/// 2 s for 13 s after connecting. Bounded: forgets everything when full.
 #[derive(Debug)]
 pub struct RefusalNotices {
-    every: Duration,
+    quiet: Duration,
+    /// When each (sender, component, message id) was last refused.
     last: HashMap<(u8, u8, u32), Duration>,
     /// Refusals in total, told or not.
     pub refused: u64,
@@ -262,7 +266,7 @@ const NOTICES_MAX: usize = 1024;
 impl Default for RefusalNotices {
     fn default() -> Self {
         Self {
-            every: Duration::from_secs(1),
+            quiet: Duration::from_secs(30),
             last: HashMap::new(),
             refused: 0,
         }
@@ -274,18 +278,12 @@ impl RefusalNotices {
     pub fn tell(&mut self, now: Duration, sender: (u8, u8), msg_id: u32) -> bool {
         self.refused += 1;
         let key = (sender.0, sender.1, msg_id);
-        if self
-            .last
-            .get(&key)
-            .is_some_and(|at| now.saturating_sub(*at) < self.every)
-        {
-            return false;
-        }
-        if self.last.len() >= NOTICES_MAX {
+        if self.last.len() >= NOTICES_MAX && !self.last.contains_key(&key) {
             self.last.clear();
         }
-        self.last.insert(key, now);
-        true
+        // Every refusal renews the stamp: a retry loop stays one session.
+        let before = self.last.insert(key, now);
+        before.is_none_or(|at| now.saturating_sub(at) >= self.quiet)
     }
 }
 
@@ -447,19 +445,27 @@ mod tests {
     }
 
     #[test]
-    fn refusal_notices_are_rate_limited_per_sender_and_message() {
+    fn a_refusal_is_told_once_per_sender_and_message_however_often_it_is_retried() {
         let mut n = RefusalNotices::default();
         let t = Duration::from_millis;
-        assert!(n.tell(t(0), (255, 190), 84));
-        assert!(!n.tell(t(500), (255, 190), 84));
-        assert!(n.tell(t(500), (255, 190), 86));
-        assert!(n.tell(t(500), (254, 190), 84));
-        assert!(n.tell(t(1000), (255, 190), 84));
-        assert_eq!(n.refused, 5);
+        assert!(n.tell(t(0), (255, 190), 110));
+        // MAVProxy's FTP retries, every 2 s, and a flood: told once.
+        for k in 1..=20 {
+            assert!(!n.tell(t(k * 2000), (255, 190), 110), "retry {k}");
+        }
+        assert!(!n.tell(t(40_001), (255, 190), 110));
+        // Another message, another sender: each told once too.
+        assert!(n.tell(t(500), (255, 190), 84));
+        assert!(!n.tell(t(600), (255, 190), 84));
+        assert!(n.tell(t(500), (254, 190), 110));
+        // Quiet for 30 s: a new session, told again.
+        assert!(n.tell(t(70_001), (255, 190), 110));
+        assert!(!n.tell(t(70_002), (255, 190), 110));
+        assert_eq!(n.refused, 27);
         // Bounded however many senders there are.
         for s in 0..=255u8 {
             for id in 0..10 {
-                n.tell(t(2000), (s, 1), id);
+                n.tell(t(80_000), (s, 1), id);
             }
         }
         assert!(n.last.len() <= NOTICES_MAX);
