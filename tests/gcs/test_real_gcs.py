@@ -437,3 +437,45 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
     finally:
         mp.close()
         obs.close()
+
+
+def test_mavproxy_flies_by_the_commands_that_stand_in_for_mode_names(vehicle, tmp_path):
+    """MAVProxy 1.8.75's `mode NAME` cannot command a PX4 vehicle, whatever
+    the vehicle advertises (docs/serve.md): the error a user sees, then the
+    `long` commands docs/serve.md gives instead, each ACCEPTED and performed."""
+    obs = Observer(vehicle.m)
+    wp, _ = global_waypoints(tmp_path)
+    mp = MavProxy(vehicle.addrs["gcs"], tmp_path)
+
+    def command(cmd, *then):
+        """`long cmd`: ACCEPTED, then the modes `then` in order (from the
+        HEARTBEATs since it was sent)."""
+        k = len(obs.modes)
+        mp.send(f"long MAV_CMD_{cmd}")
+        mp.expect(f"{cmd.split()[0]}: ACCEPTED", 20)
+        obs.wait(f"{then} after {cmd}", lambda: is_subsequence(then, obs.modes[k:]), 60)
+
+    try:
+        mp.expect("online system 1", 20)
+        mp.expect("Mode LOITER", 10)
+        mp.send("mode RTL")
+        mp.expect("required argument is not a float", 10)
+        mp.send(f"wp load {wp}")
+        mp.expect("MISSION_ACK: TYPE_MISSION: ACCEPTED", 120)
+        mp.send("arm throttle")
+        mp.expect_all(["COMPONENT_ARM_DISARM: ACCEPTED", "ARMED"])
+        # MISSION from the ground, then LAND where it is.
+        command("MISSION_START", "MISSION")
+        obs.wait("the first waypoint", lambda: len(obs.reached) >= 1, 60)
+        command("NAV_LAND", "LAND", "LOITER")
+        mp.expect("DISARMED", 60)
+        # Take off, hold, then RTL home and its landing.
+        mp.send("arm throttle")
+        mp.expect_all(["COMPONENT_ARM_DISARM: ACCEPTED", "ARMED"])
+        command("NAV_TAKEOFF 0 0 0 0 0 0 2", "TAKEOFF", "LOITER")
+        command("NAV_RETURN_TO_LAUNCH", "RTL", "LAND", "LOITER")
+        mp.expect("DISARMED", 60)
+        assert not [t for t in obs.texts if "Failsafe" in t], obs.texts
+    finally:
+        mp.close()
+        obs.close()
