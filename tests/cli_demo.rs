@@ -91,6 +91,9 @@ fn paper_mission_flown_through_the_service_with_a_report() {
     // Judged on the SITL's truth, with the seed's sensor noise.
     let f = &s["figures"];
     assert!(f["max_xy_error_m"].as_f64().unwrap() <= 0.02, "{f}");
+    // The service flies the plan as `sim` does (0.6 mm): positions at the
+    // control rate from the FC's estimator (7–13 mm on 50 Hz raw readings).
+    assert!(f["max_xy_error_m"].as_f64().unwrap() <= 0.002, "{f}");
     assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
     assert!(f["min_arm_m"].as_f64().unwrap() < 0.12, "{f}");
     assert_eq!(f["u_violations"]["count"].as_u64(), Some(0), "{f}");

@@ -16,6 +16,7 @@
 pub mod attitude;
 pub mod codec;
 pub mod config;
+pub mod estimator;
 pub mod fc;
 pub mod link;
 pub mod plant;

@@ -47,6 +47,8 @@ struct Run {
     statustexts: Vec<String>,
     bad_msgs_reported: Option<i32>,
     arm_len_seen: Vec<(u32, f32)>,
+    /// FC times of the LOCAL_POSITION_NED received.
+    position_ms: Vec<u32>,
 }
 
 fn header() -> MavHeader {
@@ -135,6 +137,7 @@ fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> R
     let mut statustexts = Vec::new();
     let mut bad_msgs_reported = None;
     let mut arm_len_seen = Vec::new();
+    let mut position_ms = Vec::new();
     let mut junk_sent = false;
     let started = Instant::now();
     while !shutdown_ack {
@@ -151,6 +154,7 @@ fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> R
         while let Ok((_, msg)) = reader.read_any_message::<MavMessage>() {
             match msg {
                 MavMessage::LOCAL_POSITION_NED(p) => {
+                    position_ms.push(p.time_boot_ms);
                     z = p.z as f64;
                     vz = p.vz as f64;
                 }
@@ -187,6 +191,11 @@ fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> R
                             1.0,
                             confirmation,
                         )));
+                        // Positions at the control rate, as the service
+                        // asks; the lockstep step's own rate is not ours.
+                        for (id, us) in [(32.0, 4000.0), (30.0, 1000.0)] {
+                            out.extend(frame(&message_interval(id, us)));
+                        }
                     }
                     if t >= end_at {
                         out.extend(frame(&command(
@@ -280,7 +289,19 @@ fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> R
         statustexts,
         bad_msgs_reported,
         arm_len_seen,
+        position_ms,
     }
+}
+
+fn message_interval(id: f32, us: f32) -> MavMessage {
+    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: id,
+        param2: us,
+        command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    })
 }
 
 /// Random bytes, a frame with a wrong CRC, an unknown message id, a NaN
@@ -413,6 +434,17 @@ fn lockstep_hover_roll_step_and_arm_command_fly_as_stated_and_repeat_exactly() {
     check_flight(&a);
     assert_eq!(a.summary["bad_msgs"], 0);
     assert!(a.statustexts.iter().any(|s| s.contains("Armed")));
+    // SET_MESSAGE_INTERVAL: LOCAL_POSITION_NED at 250 Hz from then on
+    // (50 Hz before), the lockstep step's ATTITUDE refused.
+    let interval = MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL;
+    assert!(a.acks.contains(&(interval, MavResult::MAV_RESULT_ACCEPTED)));
+    assert!(a.acks.contains(&(interval, MavResult::MAV_RESULT_DENIED)));
+    let mut times = a.position_ms.clone();
+    times.dedup(); // a state sent again for want of an answer
+    let gaps: Vec<u32> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    assert_eq!(gaps.first(), Some(&20), "{:?}", &gaps[..5]);
+    let after = &gaps[gaps.len() / 2..];
+    assert!(after.iter().all(|g| *g == 4), "{after:?}");
     // Lockstep with one seed: the same truth, byte for byte.
     let b = fly("b", &[], Junk::default(), Policy::Mission, END_AT);
     assert_eq!(a.truth, b.truth, "two lockstep runs differ");

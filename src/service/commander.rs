@@ -162,6 +162,7 @@ impl Core {
         }
         self.build_pilot()
             .map_err(|e| Refusal::Other(format!("controller: {e}")))?;
+        self.request_position_stream();
         self.send_fc(&fc_command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0));
         self.fs_armed();
         self.mode = FlightMode::Armed;

@@ -4,9 +4,10 @@
 //! target in Attitude mode). Always answers, so a lockstep SITL moves on.
 
 use mavlink::dialects::common::{
-    AttitudeTargetTypemask, MavSeverity, ATTITUDE_DATA, SET_ACTUATOR_CONTROL_TARGET_DATA,
-    SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, MavSeverity, ATTITUDE_DATA, LOCAL_POSITION_NED_DATA,
+    SET_ACTUATOR_CONTROL_TARGET_DATA, SET_ATTITUDE_TARGET_DATA,
 };
+use mavlink::MessageData;
 
 use super::*;
 use crate::control::pilot::record::Phase;
@@ -23,6 +24,21 @@ impl Core {
         self.pilot = pilot;
         self.output_mode = output_mode(&self.params);
         Ok(())
+    }
+
+    /// Ask the FC for LOCAL_POSITION_NED at the control rate (MPC_ATT_HZ),
+    /// at each arming. The estimate between two of them runs on the last
+    /// one's velocity: at an FC's usual 50 Hz that is up to 20 ms old, which
+    /// under the plan's 4 m/s² put the paper mission 7–12 mm off its path
+    /// through `serve` where `sim` (a fix every step) flies 0.6 mm.
+    /// A refusal comes back as a warning to the ground stations.
+    pub(super) fn request_position_stream(&mut self) {
+        let interval_us = 1e6 / self.param("MPC_ATT_HZ").max(1.0);
+        self.send_fc(&fc_command(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            LOCAL_POSITION_NED_DATA::ID as f32,
+            interval_us.round(),
+        ));
     }
 
     /// The reference's time now (FC time less its offset and the

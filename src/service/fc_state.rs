@@ -20,6 +20,8 @@ pub(super) struct FcState {
     pub arm: Option<ArmSample>,
     pub armed: bool,
     pub stale_reported: bool,
+    /// The setpoints answered to the ATTITUDE of this FC time (ms).
+    pub setpoints: (u32, Vec<MavMessage>),
 }
 
 impl Core {
@@ -94,12 +96,29 @@ impl Core {
                 self.fc.arm = Some(arm);
             }
             MavMessage::ATTITUDE(a) => {
+                if self.repeat_setpoints(a) {
+                    return;
+                }
                 self.fc.attitude = Some((a.clone(), self.clock));
                 self.fs_on_attitude(a);
                 self.filter_step(a);
                 self.track_fc_clock(a.time_boot_ms);
                 self.fs_land_check(a);
+                let from = self.out.len();
                 self.control_step(a);
+                self.fc.setpoints = (
+                    a.time_boot_ms,
+                    self.out[from..]
+                        .iter()
+                        .filter_map(|e| match e {
+                            Effect::ToFc(m @ MavMessage::SET_ATTITUDE_TARGET(_))
+                            | Effect::ToFc(m @ MavMessage::SET_ACTUATOR_CONTROL_TARGET(_)) => {
+                                Some(m.clone())
+                            }
+                            _ => None,
+                        })
+                        .collect(),
+                );
             }
             // ACKs of the service's own commands stop here; others answer
             // a ground station's command that was passed to the FC.
@@ -119,6 +138,28 @@ impl Core {
             }
             _ => {}
         }
+    }
+
+    /// An ATTITUDE with the time of the last control step (a lockstep
+    /// SITL that did not hear the answer in time sends its state again):
+    /// the same setpoints again, not a second control step on one state,
+    /// which would move the controller's and the governor's state on by a
+    /// period the vehicle never flew and restart nothing the FC holds.
+    fn repeat_setpoints(&mut self, a: &ATTITUDE_DATA) -> bool {
+        let (t_ms, sent) = &self.fc.setpoints;
+        let repeat = !sent.is_empty()
+            && *t_ms == a.time_boot_ms
+            && self
+                .fc
+                .attitude
+                .as_ref()
+                .is_some_and(|(last, _)| last.time_boot_ms == a.time_boot_ms);
+        if repeat {
+            for m in sent.clone() {
+                self.send_fc(&m);
+            }
+        }
+        repeat
     }
 
     /// FC streams are passed on at most at the telemetry rate (a lockstep

@@ -757,3 +757,54 @@ fn the_mission_cannot_jump_inside_the_trajectory_being_flown() {
     assert!(r.said("cannot jump inside the trajectory being flown"));
     assert_eq!(r.mode(), FlightMode::Mission);
 }
+
+#[test]
+fn arming_asks_the_fc_for_positions_at_the_control_rate() {
+    let mut r = Rig::new();
+    let before = r.effects.len();
+    r.airborne(1.0);
+    // MPC_ATT_HZ 250: LOCAL_POSITION_NED (id 32) every 4000 µs.
+    let asked: Vec<_> = r
+        .to_fc_since(before)
+        .into_iter()
+        .filter_map(|m| match m {
+            MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                Some((c.param1, c.param2))
+            }
+            _ => None,
+        })
+        .collect();
+    assert_eq!(asked, vec![(32.0, 4000.0)]);
+}
+
+#[test]
+fn a_repeated_fc_state_gets_the_same_setpoints_and_moves_no_state_on() {
+    // Two like flights mid-mission (estimator, governor and both loops
+    // running); in one the FC sends the state of the last step again, as
+    // a lockstep SITL does when the answer is late.
+    let (mut a, _) = Rig::in_paper_mission();
+    let (mut b, _) = Rig::in_paper_mission();
+    a.run_for(2.0);
+    b.run_for(2.0);
+    let last = a.core.fc.setpoints.clone();
+    assert_eq!(last.0, a.t_ms);
+    assert_eq!(last.1.len(), 2, "motors and servo: {:?}", last.1);
+    let again: Vec<MavMessage> = a
+        .fc(MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: a.t_ms,
+            ..Default::default()
+        }))
+        .into_iter()
+        .filter_map(|e| match e {
+            Effect::ToFc(m) => Some(m),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(again, last.1);
+    // The next step is the one the other flight takes: nothing moved on.
+    let (fa, fb) = (a.effects.len(), b.effects.len());
+    a.step();
+    b.step();
+    assert_eq!(a.to_fc_since(fa), b.to_fc_since(fb));
+    assert_eq!(a.core.pilot.estimate(), b.core.pilot.estimate());
+}

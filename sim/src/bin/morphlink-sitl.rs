@@ -74,6 +74,12 @@ struct Cli {
     /// sensor bias no controller can see. Overrides the plant file.
     #[arg(long)]
     noise_bias: bool,
+    /// Time constant (s) of the FC's state estimator on the noisy sensors
+    /// (a complementary filter at the physics rate, as a real autopilot's
+    /// EKF): ATTITUDE and LOCAL_POSITION_NED report its estimate. 0: the
+    /// raw sensor readings.
+    #[arg(long, default_value_t = 0.2)]
+    estimator_tau: f64,
     /// Stop after this many simulated seconds (default: run until told).
     #[arg(long)]
     duration: Option<f64>,
@@ -183,6 +189,7 @@ fn options(cli: Cli) -> Result<SitlOptions, String> {
         imu: cli.imu_rate,
         actuator: cli.actuator_rate,
     };
+    o.estimator_time_constant = (cli.estimator_tau != 0.0).then_some(cli.estimator_tau);
     o.lockstep_resend = Duration::from_millis(cli.lockstep_resend_ms.max(1));
     o.stall = cli.stall;
     Ok(o)

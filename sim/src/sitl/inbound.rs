@@ -111,6 +111,13 @@ impl Sitl {
                 break;
             }
             let p = self.pending.pop_front().expect("front exists");
+            if let MavMessage::COMMAND_LONG(c) = &p.msg {
+                if c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL {
+                    let ack = self.set_interval(&p.header, c);
+                    self.link.send(&ack);
+                    continue;
+                }
+            }
             let h = self
                 .fc
                 .handle(t, p.header.system_id as u8, p.header.component_id, &p.msg);
@@ -122,6 +129,47 @@ impl Sitl {
                 self.shutdown = true;
             }
         }
+    }
+}
+
+impl Sitl {
+    /// MAV_CMD_SET_MESSAGE_INTERVAL (param1 the message id, param2 the
+    /// interval in µs, 0 = the rate the SITL was started with) for the
+    /// streams that are not the lockstep step: LOCAL_POSITION_NED (with
+    /// ARM_LEN and GLOBAL_POSITION_INT), HIGHRES_IMU, ACTUATOR_OUTPUT_STATUS.
+    /// Anything else, or a rate above the physics rate, is DENIED.
+    fn set_interval(&mut self, from: &MavHeader, c: &COMMAND_LONG_DATA) -> MavMessage {
+        let (id, us) = (c.param1 as u32, c.param2 as f64);
+        let started = self.opts.rates;
+        let slot = match id {
+            LOCAL_POSITION_NED_DATA::ID => Some((&mut self.div.position, started.position)),
+            HIGHRES_IMU_DATA::ID => Some((&mut self.div.imu, started.imu)),
+            ACTUATOR_OUTPUT_STATUS_DATA::ID => Some((&mut self.div.actuator, started.actuator)),
+            _ => None,
+        };
+        let dt = self.opts.plant.dt;
+        let result = match slot {
+            Some((div, default)) => {
+                let rate = if us == 0.0 { default } else { 1e6 / us };
+                match super::period_steps(rate, dt, "message interval") {
+                    Ok(steps) if us >= 0.0 => {
+                        *div = steps;
+                        tracing::info!("message {id} at {:.0} Hz", 1.0 / (steps as f64 * dt));
+                        MavResult::MAV_RESULT_ACCEPTED
+                    }
+                    _ => MavResult::MAV_RESULT_DENIED,
+                }
+            }
+            None => MavResult::MAV_RESULT_DENIED,
+        };
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: c.command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: from.system_id as u8,
+            target_component: from.component_id,
+        })
     }
 }
 

@@ -14,9 +14,10 @@ mod truth_log;
 pub use options::{Home, Rates, SitlOptions, Stall};
 pub use truth_log::TRUTH_HEADER;
 
+use crate::estimator::{Filter, Measurement};
 use crate::fc::{FlightController, FlightMode};
 use crate::link::{Link, LinkCounters};
-use crate::plant::{ActuatorCommand, Plant, PlantError};
+use crate::plant::{ActuatorCommand, Plant, PlantError, PlantState};
 use mavlink::dialects::common::MavMessage;
 use nalgebra::Vector3;
 use std::collections::VecDeque;
@@ -117,6 +118,9 @@ pub struct Sitl {
     failed_reported: [bool; 4],
     prev_vel: Vector3<f64>,
     cmd: ActuatorCommand,
+    /// The FC's state estimator and the state it reports.
+    estimator: Option<Filter>,
+    reported: PlantState,
     div: Divisors,
     started: Instant,
     /// Wall time the current stall began; simulated time of the first arming.
@@ -209,9 +213,19 @@ impl Sitl {
                 Some(TruthLog { out, path })
             }
         };
+        if let Some(tau) = opts.estimator_time_constant {
+            check(
+                "estimator time constant",
+                tau,
+                tau.is_finite() && tau > 0.0,
+                "must be > 0",
+            )?;
+        }
         let fc = FlightController::new(&opts.vehicle, opts.fc_config);
         let cmd = ActuatorCommand::stopped(&opts.vehicle, opts.vehicle.arm.nominal);
         Ok(Self {
+            reported: plant.measured(),
+            estimator: None,
             plant,
             fc,
             link,
@@ -254,6 +268,7 @@ impl Sitl {
                 break;
             }
             let t = self.plant.time();
+            self.estimate();
             let stall_deadline = self.stall_pacing(t);
             let stalled = stall_deadline.is_some();
             let bundle = match stalled {
@@ -309,6 +324,33 @@ impl Sitl {
             })?;
         }
         Ok(self.summary())
+    }
+
+    /// The FC's estimator steps on this physics step's sensor readings
+    /// (through a stall too: the FC keeps flying); `reported` is what the
+    /// telemetry says.
+    fn estimate(&mut self) {
+        let m = self.plant.measured();
+        self.reported = m;
+        let Some(tau) = self.opts.estimator_time_constant else {
+            return;
+        };
+        let sample = Measurement {
+            t: m.t,
+            attitude: m.attitude,
+            body_rate: m.body_rate,
+            pos: m.pos,
+            vel: m.vel,
+            pos_t: m.t,
+            arm: m.arm,
+            arm_rate: m.arm_rate,
+        };
+        let stepped = self.estimator.as_mut().is_some_and(|f| f.step(&sample));
+        if !stepped {
+            self.estimator = Some(Filter::start(&sample, tau));
+        }
+        let f = self.estimator.as_ref().expect("just set");
+        (self.reported.pos, self.reported.attitude) = (f.position(), f.attitude());
     }
 
     /// During a stall, the wall-clock deadline of the step at `t` (real-time

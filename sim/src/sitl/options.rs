@@ -69,6 +69,11 @@ pub struct SitlOptions {
     pub rates: Rates,
     /// FC control rate, Hz.
     pub control_rate: f64,
+    /// Time constant (s) of the FC's state estimator, which runs at every
+    /// physics step on the noisy sensors; ATTITUDE and LOCAL_POSITION_NED
+    /// report its estimate, as a real autopilot reports its EKF's.
+    /// `None`: the raw sensor readings are reported.
+    pub estimator_time_constant: Option<f64>,
     /// Stop after this much simulated time, s.
     pub duration: Option<f64>,
     /// Lockstep: re-send the state after this long without the step's setpoint.
@@ -130,6 +135,7 @@ impl SitlOptions {
             truth_log: None,
             rates: Rates::default(),
             control_rate: 250.0,
+            estimator_time_constant: Some(0.2),
             duration: None,
             lockstep_resend: Duration::from_millis(10),
             system_id: 1,

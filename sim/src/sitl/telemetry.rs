@@ -42,7 +42,7 @@ impl Sitl {
     /// last.
     pub(super) fn telemetry(&mut self, i: u64) -> Vec<MavMessage> {
         let dt = self.opts.plant.dt;
-        let s = self.plant.measured();
+        let s = self.reported;
         let truth = *self.plant.state();
         let t_ms = (s.t * 1000.0).round() as u32;
         let t_us = (s.t * 1e6).round() as u64;
