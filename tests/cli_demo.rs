@@ -125,6 +125,28 @@ fn paper_mission_flown_through_the_service_with_a_report() {
 }
 
 #[test]
+fn a_sideways_burst_before_the_corridor_settles_and_the_mission_completes() {
+    // One run of `examples/serve_burst_sweep.rs`: 0.3 m across the
+    // corridor as the vehicle comes within 0.5 m of its entrance.
+    let out = out_dir("burst");
+    let o = demo(&out, &["--seed", "2", "--side-burst", "0.3"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let f = &s["figures"];
+    assert_eq!(s["reached"].as_array().unwrap().len(), 5, "{s}");
+    assert_eq!(f["failures"].as_array().unwrap().len(), 0, "{f}");
+    let b = &f["burst"];
+    assert!(b["max_late_pp_m"].as_f64().unwrap() > 0.0, "{b}");
+    assert_eq!(b["limit_cycle"], false, "{b}");
+    // Back within 0.02 m and quiet for 3 s, within 3 s of the burst.
+    assert!(b["settled_after_s"].as_f64().unwrap() <= 3.0, "{b}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+    assert!(stdout.contains("burst at "), "{stdout}");
+}
+
+#[test]
 fn a_mission_that_cannot_be_flown_is_refused_before_anything_starts() {
     let out = out_dir("narrow");
     let o = demo(&out, &["--mission", &repo("mission/too_narrow.plan")]);
@@ -136,4 +158,7 @@ fn a_mission_that_cannot_be_flown_is_refused_before_anything_starts() {
     let o = demo(&out, &["--noise", "NaN"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--noise"));
+    let o = demo(&out, &["--side-burst", "0"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--side-burst"));
 }

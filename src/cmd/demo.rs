@@ -33,6 +33,11 @@ pub struct DemoArgs {
     /// (0.005 rad) no controller can see.
     #[arg(long)]
     pub noise_bias: bool,
+    /// A sideways burst of AMP m as the vehicle comes within 0.5 m of the
+    /// first corridor's entrance (across the corridor, to its right); the
+    /// summary then says how the flight settled after it.
+    #[arg(long, value_name = "AMP")]
+    pub side_burst: Option<f64>,
     /// Wall-clock limit for the flight, s (it runs in lockstep, far faster).
     #[arg(long, default_value_t = 300.0)]
     pub timeout: f64,
@@ -46,6 +51,8 @@ pub enum DemoCmdError {
     Timeout,
     #[error("--noise must be a finite number ≥ 0 (got {0})")]
     Noise(f64),
+    #[error("--side-burst must be a finite number of metres > 0 (got {0})")]
+    SideBurst(f64),
     #[error(transparent)]
     Demo(#[from] DemoError),
     #[error("the flight FAILED: {0} (report: {1})")]
@@ -74,6 +81,9 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
     if !(args.noise.is_finite() && args.noise >= 0.0) {
         return Err(DemoCmdError::Noise(args.noise));
     }
+    if let Some(b) = args.side_burst.filter(|b| !(b.is_finite() && *b > 0.0)) {
+        return Err(DemoCmdError::SideBurst(b));
+    }
     let cfg = DemoConfig {
         mission: args.mission.clone(),
         out: args.out.clone(),
@@ -82,6 +92,8 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
         noise: args.noise,
         noise_bias: args.noise_bias,
         flight_timeout: Duration::from_secs_f64(args.timeout),
+        side_burst: args.side_burst,
+        page: true,
     };
     let mut bar = Bar(std::io::stderr().is_terminal().then(|| {
         let b = indicatif::ProgressBar::new(1);
@@ -117,6 +129,16 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
         f.du_violations.count,
         f.fallbacks
     );
+    if let Some(b) = &f.burst {
+        println!(
+            "burst at {:.2} s: settled after {}, late peak-to-peak {:.1} mm{}",
+            b.at_s,
+            b.settled_after_s
+                .map_or("never".to_string(), |s| format!("{s:.2} s")),
+            b.max_late_pp_m * 1e3,
+            if b.limit_cycle { ", LIMIT CYCLE" } else { "" }
+        );
+    }
     for x in &f.failures {
         println!("FAILED: {x}");
     }

@@ -9,7 +9,10 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use std::path::Path;
 
+use crate::control::pilot::record::Truth;
+use crate::control::pilot::StepRecord;
 use crate::flight::outcome::{self, Failure, OutcomeMonitor};
+use crate::flight::settling;
 use crate::flight::{Timing, Violations};
 use crate::mission::Mission;
 use crate::report::CsvTable;
@@ -143,6 +146,29 @@ pub struct FlightFigures {
     /// Tumble (whole flight), ground contact in mission mode, wall strike
     /// (truth); empty when the flight went well.
     pub failures: Vec<Failure>,
+    /// How the flight came back from the SITL's burst, if one fired.
+    pub burst: Option<BurstFigures>,
+}
+
+impl FlightFigures {
+    /// The failures in words, `; `-separated (empty: none).
+    pub fn failures_text(&self) -> String {
+        let words: Vec<String> = self.failures.iter().map(|x| x.to_string()).collect();
+        words.join("; ")
+    }
+}
+
+/// Settling after the SITL's burst (`flight::settling`, on the truth).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct BurstFigures {
+    /// FC time the burst fired, s.
+    pub at_s: f64,
+    /// From the burst until xy error stays < 0.02 m with < 0.02 m
+    /// peak-to-peak for 3 s; `None`: not within the log.
+    pub settled_after_s: Option<f64>,
+    /// Largest 3 s peak-to-peak of the xy error from 1 s after the burst, m.
+    pub max_late_pp_m: f64,
+    pub limit_cycle: bool,
 }
 
 /// Joined series for the plots: one entry per control step.
@@ -247,6 +273,7 @@ pub fn analyse(
         fallbacks: 0,
         max_tilt_rad: 0.0,
         failures: Vec::new(),
+        burst: None,
     };
     let mut monitor = OutcomeMonitor::default();
     let truth_vel = three("vx", "vy", "vz", &tr)?;
@@ -338,11 +365,39 @@ pub fn analyse(
         let period = (fig.flight_end_s - fig.flight_start_s) / (t.len().max(2) - 1) as f64;
         fig.mission_s = n_mission as f64 * period;
     }
+    fig.burst = burst_figures(&tc("t")?, &tc("disturbance")?, &s);
     fig.qp_position = Timing::of(pos_times);
     fig.qp_attitude = Timing::of(att_times);
     // Completion is the ground station's to judge (waypoints reached).
     fig.failures = monitor.failures(true, 0.0);
     Ok((fig, s))
+}
+
+/// Settling after the first truth row with a burst applied (its
+/// `disturbance`, the offset's size, above 0), on the joined series.
+fn burst_figures(truth_t: &[f64], offset: &[f64], s: &Series) -> Option<BurstFigures> {
+    let at = truth_t[offset.iter().position(|d| *d > 0.0)?];
+    let rows: Vec<StepRecord> = (0..s.t.len())
+        .map(|i| {
+            let (r, p) = (s.reference[i], s.truth[i]);
+            let mut truth = Truth::default();
+            truth.state[..3].copy_from_slice(&p);
+            let mut row = StepRecord {
+                t: s.t[i],
+                truth: Some(truth),
+                ..StepRecord::default()
+            };
+            row.reference[..3].copy_from_slice(&r);
+            row
+        })
+        .collect();
+    let st = settling::settling(&rows, 0.0, at);
+    Some(BurstFigures {
+        at_s: at,
+        settled_after_s: st.settled_after_s,
+        max_late_pp_m: st.max_late_pp_m,
+        limit_cycle: st.limit_cycle(),
+    })
 }
 
 /// a − b wrapped to (−π, π].

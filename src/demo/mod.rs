@@ -53,6 +53,34 @@ pub struct DemoConfig {
     /// Wall-clock limit for the whole flight, from MISSION_START to the
     /// landing (the flight itself runs in lockstep, much faster).
     pub flight_timeout: Duration,
+    /// A sideways burst of this many metres as the vehicle comes within
+    /// [`SIDE_BURST_RADIUS_M`] of the first corridor's entrance (the SITL's
+    /// `near` trigger), across the corridor to its right.
+    pub side_burst: Option<f64>,
+    /// Write report.html and its plots (the logs and summary.json always).
+    pub page: bool,
+}
+
+/// How close to the first corridor's entrance a `side_burst` fires, m:
+/// about 0.2 s before it at the paper mission's approach speed.
+pub const SIDE_BURST_RADIUS_M: f64 = 0.5;
+
+/// The burst `amp` m sideways (horizontal, to the right of the corridor's
+/// direction) just before the first of `corridors`; `None` without one.
+pub fn side_burst_before(
+    corridors: &[CorridorGeometry],
+    amp: f64,
+) -> Option<morphlink_sim::DisturbanceConfig> {
+    let c = corridors.first()?;
+    let d = nalgebra::Vector3::from(c.to) - nalgebra::Vector3::from(c.from);
+    // Right of the direction of travel, level: d × down.
+    let side = nalgebra::Vector3::new(-d.y, d.x, 0.0).try_normalize(1e-9)?;
+    let mut burst = morphlink_sim::DisturbanceConfig::at(0.0, (side * amp).into());
+    burst.near = Some(morphlink_sim::NearTrigger {
+        point: c.from,
+        radius: SIDE_BURST_RADIUS_M,
+    });
+    Some(burst)
 }
 
 impl DemoConfig {
@@ -86,6 +114,8 @@ pub enum DemoError {
     Station(#[from] StationError),
     #[error("the flight failed: {0}")]
     Flight(String),
+    #[error("a sideways burst before the corridor needs a mission with a corridor")]
+    NoCorridor,
     #[error("report: {0}")]
     Analysis(#[from] AnalysisError),
     #[error("report: {0}")]
@@ -157,7 +187,11 @@ pub fn run(cfg: &DemoConfig, progress: &mut dyn Progress) -> Result<DemoOutcome,
         .build()
         .map_err(DemoError::Runtime)?;
     let out = &cfg.out;
-    let flown = rt.block_on(fly(cfg, &items, home, legs, progress));
+    let burst = match cfg.side_burst {
+        Some(amp) => Some(side_burst_before(&corridors, amp).ok_or(DemoError::NoCorridor)?),
+        None => None,
+    };
+    let flown = rt.block_on(fly(cfg, burst, &items, home, legs, progress));
     let (reached, texts) = flown?;
     let (figures, series) = analysis::analyse(
         &out.join(files::FLIGHT_LOG),
@@ -173,7 +207,11 @@ pub fn run(cfg: &DemoConfig, progress: &mut dyn Progress) -> Result<DemoOutcome,
         texts,
         wall_time_s,
     };
-    page::write(cfg, &interpreted, &corridors, &series, &outcome)?;
+    if cfg.page {
+        page::write(cfg, &interpreted, &corridors, &series, &outcome)?;
+    } else {
+        page::write_summary(cfg, legs, &outcome)?;
+    }
     Ok(outcome)
 }
 
@@ -181,6 +219,7 @@ pub fn run(cfg: &DemoConfig, progress: &mut dyn Progress) -> Result<DemoOutcome,
 /// station's script, stop both. Returns the items reached and the texts.
 async fn fly(
     cfg: &DemoConfig,
+    burst: Option<morphlink_sim::DisturbanceConfig>,
     items: &[mission::MissionItem],
     home: GeoPoint,
     legs: usize,
@@ -241,6 +280,7 @@ async fn fly(
     opts.seed = cfg.seed;
     opts.plant.measurement_noise.amplitude = cfg.noise;
     opts.plant.set_noise_centered(!cfg.noise_bias);
+    opts.plant.disturbance = burst;
     opts.truth_log = Some(out.join(files::TRUTH_LOG));
     let sitl = morphlink_sim::sitl::Sitl::new(opts)?;
     let stop_sitl = Arc::new(AtomicBool::new(false));

@@ -243,6 +243,28 @@ fn qp_row(loop_name: &str, t: &crate::flight::Timing) -> (String, String, String
     )
 }
 
+/// Write `summary.json` into the output directory (`legs`: the mission's).
+pub fn write_summary(
+    cfg: &DemoConfig,
+    legs: usize,
+    outcome: &DemoOutcome,
+) -> Result<(), PageError> {
+    let summary = Summary {
+        mission: cfg.mission_name(),
+        legs,
+        reached: &outcome.reached,
+        figures: &outcome.figures,
+        wall_time_s: outcome.wall_time_s,
+        texts: &outcome.texts,
+    };
+    let path = cfg.out.join(files::SUMMARY);
+    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    std::fs::write(&path, json + "\n").map_err(|source| PageError::Write {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
 /// Write the plots, `summary.json` and `report.html` into the output
 /// directory.
 pub fn write(
@@ -256,20 +278,7 @@ pub fn write(
     plots(out, series, corridors)?;
     let f = &outcome.figures;
     let mission_name = cfg.mission_name();
-    let summary = Summary {
-        mission: mission_name.clone(),
-        legs: mission.legs.len(),
-        reached: &outcome.reached,
-        figures: f,
-        wall_time_s: outcome.wall_time_s,
-        texts: &outcome.texts,
-    };
-    let path = out.join(files::SUMMARY);
-    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
-    std::fs::write(&path, json + "\n").map_err(|source| PageError::Write {
-        path: path.display().to_string(),
-        source,
-    })?;
+    write_summary(cfg, mission.legs.len(), outcome)?;
 
     let mut page = Page::new(&format!("morphlink demo: {mission_name}"));
     page.push(Block::Paragraph(format!(
@@ -287,11 +296,7 @@ pub fn write(
             if f.failures.is_empty() {
                 "ok".into()
             } else {
-                f.failures
-                    .iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join("; ")
+                f.failures_text()
             },
             "none".into(),
             !f.failures.is_empty(),

@@ -14,7 +14,7 @@ use crate::control::Estimate;
 use crate::planner::trajectory::Trajectory;
 
 /// One control step of the log.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct StepRecord {
     /// Time of the step: plan time base in `sim` (plant time + plan
     /// start), FC time (s since FC boot, the SITL truth log's `t`) in the
@@ -124,7 +124,7 @@ fn estimate_row(e: &Estimate) -> [f64; 10] {
 }
 
 /// What only a simulated flight knows.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Truth {
     /// True x, y, z, vx, vy, vz, roll, pitch, yaw, arm.
     pub state: [f64; 10],
