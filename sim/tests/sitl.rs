@@ -147,7 +147,7 @@ fn fly(name: &str, extra: &[&str], junk: Junk, policy: Policy, end_at: f64) -> R
         );
         let (n, from) = match sock.recv_from(&mut buf) {
             Ok(x) => x,
-            Err(e) => panic!("no datagram from the SITL within the guard: {e}"),
+            Err(e) => panic!("{name}: no datagram from the SITL within the guard: {e}"),
         };
         sitl = Some(from);
         let mut reader = MavlinkReader::new(&buf[..n]);
