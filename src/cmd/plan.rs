@@ -47,10 +47,10 @@ pub struct PlanArgs {
     /// Weight of the arm-acceleration term μl.
     #[arg(long)]
     pub mu_l: Option<f64>,
-    /// How durations the mission leaves open are chosen: `search` (the
-    /// default, the reference search) or `fast` (a line search per leg:
-    /// shorter flights, fewer solves).
-    #[arg(long, default_value_t = TimingMethod::Search)]
+    /// How durations the mission leaves open are chosen: `fast` (the
+    /// default: sequential convex programming, a few QP solves) or `search`
+    /// (the reference search, hundreds of solves).
+    #[arg(long, default_value_t = TimingMethod::Fast)]
     pub timing: TimingMethod,
 }
 

@@ -93,7 +93,7 @@ impl Default for PlannerConfig {
             ignore_dynamics: false,
             verify_step: 1e-3,
             export_qp: false,
-            timing: TimingMethod::Search,
+            timing: TimingMethod::Fast,
         }
     }
 }

@@ -9,6 +9,16 @@ use crate::planner::problem::Setup;
 /// at the end. Derivative rows are written on differenced control points
 /// (divided by n!/(n−k)!/T^k) to keep their coefficients near 1.
 pub(crate) fn equalities(setup: &Setup, durations: &[f64]) -> Vec<Row> {
+    equalities_with_orders(setup, durations)
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect()
+}
+
+/// [`equalities`], each with the order k of the derivative it equates: a
+/// row is m·Σ_seg T_seg^(−k)·(Δᵏc)_seg = m·(the physical value), with m
+/// fixed, which is how the time allocation differentiates it in T.
+pub(crate) fn equalities_with_orders(setup: &Setup, durations: &[f64]) -> Vec<(Row, usize)> {
     let n = setup.degree;
     let legs = &setup.legs;
     let nl = legs.len();
@@ -46,25 +56,34 @@ pub(crate) fn equalities(setup: &Setup, durations: &[f64]) -> Vec<Row> {
         }
         for (k, &v) in starts.iter().enumerate() {
             let mul = durations[0].powi(k as i32) / falling(n, k);
-            rows.push(Row {
-                entries: deriv(0, dim, k, false, mul),
-                rhs: v * mul,
-            });
+            rows.push((
+                Row {
+                    entries: deriv(0, dim, k, false, mul),
+                    rhs: v * mul,
+                },
+                k,
+            ));
         }
         for i in 0..nl {
             let last = i + 1 == nl;
             if is_arm {
                 if let Some(l) = legs[i].arm_at_end {
-                    rows.push(Row {
-                        entries: vec![(setup.var(i, 3, n), 1.0)],
-                        rhs: l,
-                    });
+                    rows.push((
+                        Row {
+                            entries: vec![(setup.var(i, 3, n), 1.0)],
+                            rhs: l,
+                        },
+                        0,
+                    ));
                 }
             } else {
-                rows.push(Row {
-                    entries: vec![(setup.var(i, dim, n), 1.0)],
-                    rhs: legs[i].to[dim],
-                });
+                rows.push((
+                    Row {
+                        entries: vec![(setup.var(i, dim, n), 1.0)],
+                        rhs: legs[i].to[dim],
+                    },
+                    0,
+                ));
             }
             if last {
                 // End in hover: position derivatives 1..4 (arm rate and
@@ -72,34 +91,46 @@ pub(crate) fn equalities(setup: &Setup, durations: &[f64]) -> Vec<Row> {
                 let orders = if is_arm { 2 } else { rest };
                 for k in 1..=orders {
                     let mul = durations[i].powi(k as i32) / falling(n, k);
-                    rows.push(Row {
-                        entries: deriv(i, dim, k, true, mul),
-                        rhs: 0.0,
-                    });
+                    rows.push((
+                        Row {
+                            entries: deriv(i, dim, k, true, mul),
+                            rhs: 0.0,
+                        },
+                        k,
+                    ));
                 }
                 continue;
             }
             // Junction i | i+1.
             if is_arm {
-                rows.push(Row {
-                    entries: vec![(setup.var(i, 3, n), 1.0), (setup.var(i + 1, 3, 0), -1.0)],
-                    rhs: 0.0,
-                });
+                rows.push((
+                    Row {
+                        entries: vec![(setup.var(i, 3, n), 1.0), (setup.var(i + 1, 3, 0), -1.0)],
+                        rhs: 0.0,
+                    },
+                    0,
+                ));
             } else {
-                rows.push(Row {
-                    entries: vec![(setup.var(i + 1, dim, 0), 1.0)],
-                    rhs: legs[i].to[dim],
-                });
+                rows.push((
+                    Row {
+                        entries: vec![(setup.var(i + 1, dim, 0), 1.0)],
+                        rhs: legs[i].to[dim],
+                    },
+                    0,
+                ));
             }
             if legs[i].hold > 0.0 {
                 // At rest through the hold: derivatives vanish on both sides.
                 for k in 1..=rest {
                     for (seg, at_end) in [(i, true), (i + 1, false)] {
                         let mul = durations[seg].powi(k as i32) / falling(n, k);
-                        rows.push(Row {
-                            entries: deriv(seg, dim, k, at_end, mul),
-                            rhs: 0.0,
-                        });
+                        rows.push((
+                            Row {
+                                entries: deriv(seg, dim, k, at_end, mul),
+                                rhs: 0.0,
+                            },
+                            k,
+                        ));
                     }
                 }
             } else {
@@ -108,10 +139,13 @@ pub(crate) fn equalities(setup: &Setup, durations: &[f64]) -> Vec<Row> {
                     let mul = tr.powi(k as i32) / falling(n, k);
                     let mut e = deriv(i, dim, k, true, mul);
                     e.extend(deriv(i + 1, dim, k, false, -mul));
-                    rows.push(Row {
-                        entries: e,
-                        rhs: 0.0,
-                    });
+                    rows.push((
+                        Row {
+                            entries: e,
+                            rhs: 0.0,
+                        },
+                        k,
+                    ));
                 }
             }
         }

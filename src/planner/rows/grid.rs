@@ -1,7 +1,7 @@
 //! Rows checked on the verification grid rather than on control points.
 
 use super::corridor::corridor_row;
-use super::{Ineq, Row, RATE_MARGIN};
+use super::{Ineq, Row, GRID_ROW_MARGIN};
 use crate::planner::bernstein::{basis, falling};
 use crate::planner::error::Limit;
 use crate::planner::poly::PolySeg;
@@ -225,7 +225,7 @@ fn kinematic_row(
     Ineq {
         row: Row {
             entries: e,
-            rhs: bound * (1.0 - RATE_MARGIN),
+            rhs: bound * (1.0 - GRID_ROW_MARGIN),
         },
         bound,
         leg,

@@ -16,7 +16,7 @@ pub(crate) mod grid;
 use super::error::Limit;
 use super::problem::Setup;
 
-pub(crate) use equality::equalities;
+pub(crate) use equality::{equalities, equalities_with_orders};
 pub(crate) use grid::{grid_refinement, grid_row, grid_steps, GridRow};
 
 /// Rows are tightened by this much (m, on arm and corridor rows) so that the
@@ -24,6 +24,12 @@ pub(crate) use grid::{grid_refinement, grid_row, grid_steps, GridRow};
 pub(crate) const LENGTH_MARGIN: f64 = 1e-7;
 /// Relative tightening of rate bounds, for the same reason.
 pub(crate) const RATE_MARGIN: f64 = 1e-6;
+/// Relative tightening of the velocity and acceleration rows, which hold
+/// at grid instants only: between two rows on a plateau at the bound the
+/// curve bulges by about h²/8 of its second derivative (≈ 1e-4 of the
+/// bound at the 5 ms trial grid), which the verification, on its own grid,
+/// would otherwise find as a breach of every plateau.
+pub(crate) const GRID_ROW_MARGIN: f64 = 1e-3;
 
 /// A sparse linear row aᵀx (≤ or =) rhs.
 #[derive(Debug, Clone)]

@@ -1,24 +1,21 @@
-//! The fast time allocation (`--timing fast`): a line search per leg, legs of
-//! one colour at a time, sharing each trial solve.
+//! The fast time allocation (the default): sequential convex programming on
+//! the durations, a handful of QP solves instead of hundreds.
 //!
-//! The reference search shrinks one leg per trial, so its trials grow with
-//! the number of legs. Here the legs are coloured alternately (even, odd)
-//! and the colours take turns, one trial shrinking every leg of one colour at once, each by its own
-//! step. The binding limits are the QP's own velocity and acceleration
-//! rows, and a leg's breach comes from itself or from a neighbour shrinking
-//! next to it; with every other leg held, a breach names its culprit: the
-//! leg itself if it moved, else its two moving neighbours. Only those go
-//! back and halve their step (in log); the others keep theirs. A leg is
-//! done when its step is above `FINEST_STEP`. Two sweeps (the second with
-//! small steps, for legs whose neighbours moved after them).
+//! 1. A first timing that keeps every limit: the kinematic estimate,
+//!    stretched as a whole until its plan does (usually at once).
+//! 2. Steps ([`step::propose`]): the QP linearised in the durations about
+//!    the last plan that kept every limit, with the durations as variables
+//!    and their total minimised within a trust region. Every bound the QP
+//!    has (velocity, acceleration, arm rate, corridor, arm range) stays a
+//!    hard row in the step; only the continuity equalities are linearised.
+//! 3. Each proposal is checked by the QP itself at those durations and the
+//!    verification grid (tilt, thrust, motors): kept when it breaks
+//!    nothing (the region then grows), else the region halves.
 //!
-//! The start is the kinematic estimate, with only the legs a trial blames
-//! stretched until one timing keeps every limit (stretching all of them
-//! left the others far from their bound). Each trial starts from the
-//! previous trial's grid rows, so its "solve, check, add" rounds do not
-//! rediscover them one round at a time. The result is confirmed on the
-//! configured grid like the search's.
+//! It stops when a step gains less than `STOP_GAIN` of the total. The
+//! result is confirmed on the configured grid like the search's.
 
+use super::step::{self, Base};
 use super::{coarse_config, confirm, give_up, initial, with_config};
 use crate::planner::error::PlanError;
 use crate::planner::problem::Setup;
@@ -26,19 +23,18 @@ use crate::planner::qp::SolveError;
 use crate::planner::rows::GridRow;
 use crate::planner::{evaluate_warm, to_plan_error, Counts, Plan, PlanProgress};
 
-/// Most trial timings before the best one found is taken.
-const MAX_TRIALS: usize = 40;
-/// Trials that stretch the blamed legs before giving up on finding one
-/// timing that keeps every limit.
-const MAX_GROWTH: usize = 16;
-/// Stretch of a blamed leg while no timing has kept every limit.
-const GROW: f64 = 1.15;
-/// First shrink tried on each leg, per sweep.
-const SWEEP_STEPS: [f64; 2] = [0.9, 0.96];
-/// A leg is done when its shrink step is this close to 1.
-const FINEST_STEP: f64 = 0.985;
-/// Colours: legs i and i + COLOURS move in the same trials.
-const COLOURS: usize = 2;
+/// Whole-timing stretches tried before giving up on a first clean plan.
+const MAX_GROWTH: usize = 12;
+/// Stretch of the whole timing while no plan keeps every limit.
+const GROW: f64 = 1.2;
+/// Trust region of the first step, and its bounds (relative to each leg).
+const FIRST_RADIUS: f64 = 0.2;
+const MAX_RADIUS: f64 = 0.3;
+const MIN_RADIUS: f64 = 0.01;
+/// A step that gains less than this fraction of the total ends the search.
+const STOP_GAIN: f64 = 2e-3;
+/// Most proposals checked.
+const MAX_STEPS: usize = 12;
 
 pub(crate) fn allocate(
     fine: &Setup,
@@ -47,7 +43,6 @@ pub(crate) fn allocate(
     let coarse_cfg = coarse_config(fine.cfg);
     let mut setup = with_config(fine, &coarse_cfg);
     setup.quick = true;
-    let nl = setup.legs.len();
     let free: Vec<bool> = setup.legs.iter().map(|g| g.duration.is_none()).collect();
     let mut trial = Trial {
         setup: &setup,
@@ -57,106 +52,108 @@ pub(crate) fn allocate(
         last: None,
         reason: String::from("no solution tried"),
         best: None,
+        numerical: false,
         progress,
     };
 
-    // A timing that keeps every limit: the estimate, its blamed legs
-    // stretched (and their neighbours, which the breach may come from).
     let mut t = initial(&setup);
-    let everyone: Vec<usize> = (0..nl).filter(|&i| free[i]).collect();
-    let mut best_t = loop {
-        match trial.run(&t) {
-            Outcome::Clean => break Some(t.clone()),
-            _ if trial.trials >= MAX_GROWTH => break None,
-            Outcome::Broke(blamed) => {
-                let mut grow = culprits(&blamed, &everyone);
-                if grow.is_empty() {
-                    grow.clone_from(&everyone);
-                }
-                for i in grow {
-                    t[i] *= GROW;
-                }
+    let (mut base_t, mut base_plan) = loop {
+        if let Some(p) = trial.run(&t) {
+            break (t, p);
+        }
+        if trial.trials >= MAX_GROWTH || !free.iter().any(|f| *f) {
+            let Trial {
+                mut counts,
+                last,
+                trials,
+                reason,
+                ..
+            } = trial;
+            return give_up(fine, last, &mut counts, trials, reason);
+        }
+        for (ti, f) in t.iter_mut().zip(&free) {
+            if *f {
+                *ti *= GROW;
             }
         }
     };
-    let Some(mut best_t) = best_t.take() else {
-        let Trial {
-            mut counts,
-            last,
-            trials,
-            reason,
-            ..
-        } = trial;
-        return give_up(fine, last, &mut counts, trials, reason);
-    };
+    let mut base_warm = trial.warm.clone();
 
-    'sweeps: for first in SWEEP_STEPS {
-        let mut step: Vec<f64> = vec![first; nl];
-        // The colours take turns, one trial each, so that neither runs
-        // ahead and leaves the other pinned by its short legs.
-        for colour in (0..COLOURS).cycle() {
-            let searching = |i: usize| free[i] && step[i] < FINEST_STEP;
-            if !(0..nl).any(searching) {
+    let mut radius = FIRST_RADIUS;
+    for _ in 0..MAX_STEPS {
+        let x = control_vector(&setup, &base_plan);
+        let base = Base {
+            durations: &base_t,
+            x: &x,
+            warm: &base_warm,
+        };
+        let Some(step::Proposal {
+            durations: cand,
+            binding,
+        }) = step::propose(&setup, &base, &free, radius, &mut trial.counts)
+        else {
+            radius *= 0.5;
+            if radius < MIN_RADIUS {
                 break;
             }
-            let movers: Vec<usize> = (colour..nl)
-                .step_by(COLOURS)
-                .filter(|&i| searching(i))
-                .collect();
-            if movers.is_empty() {
-                continue;
+            continue;
+        };
+        let (before, after) = (base_t.iter().sum::<f64>(), cand.iter().sum::<f64>());
+        if before - after < STOP_GAIN * before {
+            break;
+        }
+        // The QP at the proposal starts from the rows that bind the step's
+        // curve, and the base's.
+        trial.warm.clone_from(&base_warm);
+        trial.warm.extend(binding);
+        let mut outcome = trial.run(&cand);
+        if outcome.is_none() && trial.numerical {
+            // The step's rows made the QP hard to settle in a trial's
+            // iterations: once more from the base's rows alone.
+            trial.warm.clone_from(&base_warm);
+            outcome = trial.run(&cand);
+        }
+        match outcome {
+            Some(p) => {
+                base_t = cand;
+                base_plan = p;
+                base_warm.clone_from(&trial.warm);
+                radius = (radius * 1.5).min(MAX_RADIUS);
             }
-            if trial.trials >= MAX_TRIALS {
-                break 'sweeps;
-            }
-            let mut t = best_t.clone();
-            for &i in &movers {
-                t[i] *= step[i];
-            }
-            match trial.run(&t) {
-                Outcome::Clean => best_t = t,
-                Outcome::Broke(blamed) => {
-                    let mut back = culprits(&blamed, &movers);
-                    if back.is_empty() {
-                        back = movers;
-                    }
-                    for i in back {
-                        step[i] = step[i].sqrt();
-                    }
+            None => {
+                // The linearisation was too optimistic: half that step.
+                let moved = cand
+                    .iter()
+                    .zip(&base_t)
+                    .map(|(c, b)| (c / b - 1.0).abs())
+                    .fold(0.0f64, f64::max);
+                radius = 0.5 * moved.min(radius);
+                if radius < MIN_RADIUS {
+                    break;
                 }
             }
         }
     }
     let Trial { mut counts, .. } = trial;
-    confirm(fine, &free, best_t, &mut counts)
+    confirm(fine, &free, base_t, &mut counts, &mut base_warm)
 }
 
-/// The moving legs a breach on `blamed` legs comes from: a blamed leg that
-/// moved, else the moving neighbours of one that did not.
-fn culprits(blamed: &[usize], movers: &[usize]) -> Vec<usize> {
-    let mut out: Vec<usize> = Vec::new();
-    for &j in blamed {
-        if movers.contains(&j) {
-            out.push(j);
-        } else {
-            out.extend(
-                [j.wrapping_sub(1), j + 1]
-                    .into_iter()
-                    .filter(|k| movers.contains(k)),
-            );
+/// The plan's control points in the QP's variable order (hold segments,
+/// which follow their leg's, are not variables).
+fn control_vector(setup: &Setup, plan: &Plan) -> Vec<f64> {
+    let np1 = setup.np1();
+    let mut x = vec![0.0; setup.n_vars()];
+    let mut seg = plan.trajectory.segments.iter();
+    for (i, g) in setup.legs.iter().enumerate() {
+        let s = seg.next().expect("a segment per leg");
+        for (d, c) in s.control.iter().enumerate() {
+            x[setup.var(i, d, 0)..][..np1].copy_from_slice(c);
+        }
+        if g.hold > 0.0 {
+            seg.next();
         }
     }
-    out.sort_unstable();
-    out.dedup();
-    out
-}
-
-/// What one trial timing gave.
-enum Outcome {
-    Clean,
-    /// The legs that broke a limit, or that the QP's infeasibility
-    /// certificate implicates.
-    Broke(Vec<usize>),
+    x
 }
 
 /// Solves and verifies trial timings, keeping the grid rows of the last one
@@ -171,44 +168,38 @@ struct Trial<'a, 'b, 'p> {
     reason: String,
     /// Total of the shortest clean timing so far, s.
     best: Option<f64>,
+    /// The last trial failed numerically (not for a limit).
+    numerical: bool,
     progress: &'p mut dyn FnMut(PlanProgress),
 }
 
 impl Trial<'_, '_, '_> {
-    fn run(&mut self, t: &[f64]) -> Outcome {
+    /// The plan for `t` if it keeps every limit.
+    fn run(&mut self, t: &[f64]) -> Option<Plan> {
         self.trials += 1;
-        let nl = self.setup.legs.len();
+        self.numerical = false;
         let out = match evaluate_warm(self.setup, t, true, false, &mut self.counts, &mut self.warm)
         {
             Ok((plan, _)) if plan.report.violations.is_empty() => {
                 let total: f64 = t.iter().sum();
                 self.best = Some(self.best.map_or(total, |b| b.min(total)));
-                Outcome::Clean
+                Some(plan)
             }
             Ok((plan, _)) => {
-                let mut bad: Vec<usize> = plan.report.violations.iter().map(|v| v.leg).collect();
-                bad.dedup();
                 self.reason = plan.report.violations[0].to_string();
                 self.last = Some(plan);
-                Outcome::Broke(bad)
+                None
             }
             Err(e) => {
-                let bad = match &e {
-                    // The certificate's heaviest row names the leg to slow.
-                    SolveError::Infeasible { leg: Some(l), .. } => vec![*l],
-                    SolveError::Infeasible { implicated, .. } if !implicated.is_empty() => {
-                        implicated.clone()
-                    }
-                    _ => (0..nl).collect(),
-                };
+                self.numerical = matches!(e, SolveError::Numerical(_));
                 self.reason = to_plan_error(self.setup, e).to_string();
-                Outcome::Broke(bad)
+                None
             }
         };
         tracing::debug!(
             trial = self.trials,
             ?t,
-            clean = matches!(out, Outcome::Clean),
+            clean = out.is_some(),
             solves = self.counts.solves,
             solve_ms = self.counts.solve_ms,
             why = %self.reason,
@@ -216,7 +207,7 @@ impl Trial<'_, '_, '_> {
         );
         (self.progress)(PlanProgress {
             trials: self.trials,
-            max_trials: MAX_TRIALS,
+            max_trials: MAX_GROWTH + MAX_STEPS,
             best_total_s: self.best,
         });
         out

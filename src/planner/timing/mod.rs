@@ -3,10 +3,11 @@
 //!
 //! Two methods share the trapezoid estimate they start from and the final
 //! confirmation on the configured grid:
-//! - [`fast`] (`--timing fast`): a line search per leg, alternate legs moving
-//!   in the same trials, each trial starting from the previous one's rows;
-//! - [`search`] (the default): the reference search over ~50 trial
-//!   timings, kept to compare against.
+//! - [`fast`] (the default): sequential convex programming, the QP
+//!   linearised in the durations ([`step`]), each step checked by the QP
+//!   itself: about ten trial timings, a few QP solves each;
+//! - [`search`] (`--timing search`): the reference search over ~50 trial
+//!   timings, hundreds of QP solves, kept to compare against.
 //!
 //! Either way the plan returned is the QP's for its durations, verified like
 //! any fixed-timing plan: corridor, arm range and arm rate for every t by
@@ -14,10 +15,14 @@
 
 mod fast;
 mod search;
+mod step;
 
 use super::error::PlanError;
 use super::problem::Setup;
-use super::{evaluate, refusals, to_plan_error, Counts, Plan, PlanProgress, PlannerConfig};
+use super::rows::GridRow;
+use super::{
+    evaluate, evaluate_warm, refusals, to_plan_error, Counts, Plan, PlanProgress, PlannerConfig,
+};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
@@ -26,16 +31,11 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
-    /// A line search per leg, alternate legs sharing each trial solve:
-    /// shorter flights than the search on every shipped mission file and
-    /// fewer QP solves, though still tens of trials (docs/benchmarks.md,
-    /// Planner). Not the default: the paper mission it times (14.21 s)
-    /// is flown into its corridor by the burst scenarios of
-    /// `tests/cli_sim.rs`, which the search's 14.81 s plan survives.
-    Fast,
-    /// The reference search (the default): ~50 trial timings, hundreds of
-    /// QP solves.
+    /// Sequential convex programming on the durations (the default): the
+    /// QP linearised in them, minimising their total; about ten trials.
     #[default]
+    Fast,
+    /// The reference search: ~50 trial timings, hundreds of QP solves.
     Search,
 }
 
@@ -136,17 +136,19 @@ fn initial(setup: &Setup) -> Vec<f64> {
         .collect()
 }
 
-/// The trial grid's durations on the configured grid; a leg that now
-/// breaks a limit between the coarse points is stretched a little.
+/// The trial grid's durations on the configured grid, starting from the
+/// grid rows `warm` (the last trial's, at the same normalised times); a leg
+/// that now breaks a limit between the coarse points is stretched a little.
 fn confirm(
     fine: &Setup,
     free: &[bool],
     mut t: Vec<f64>,
     counts: &mut Counts,
+    warm: &mut Vec<GridRow>,
 ) -> Result<Plan, PlanError> {
     let mut reason = String::new();
     for _ in 0..8 {
-        match evaluate(fine, &t, true, false, counts) {
+        match evaluate_warm(fine, &t, true, false, counts, warm) {
             Ok((mut p, _)) if p.report.violations.is_empty() => {
                 p.stats.qp_solves = counts.solves;
                 p.stats.solve_time_ms = counts.solve_ms;

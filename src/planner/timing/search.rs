@@ -95,7 +95,7 @@ pub(crate) fn allocate(
             }
         }
     }
-    confirm(fine, &free, best_t, &mut search.counts)
+    confirm(fine, &free, best_t, &mut search.counts, &mut Vec::new())
 }
 
 /// Evaluations in the growth part of phase 1 before giving up.

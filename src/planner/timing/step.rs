@@ -1,0 +1,241 @@
+//! One step of the fast time allocation: the planning QP linearised in the
+//! leg durations about a plan that keeps every limit, with the durations as
+//! variables, their total minimised within a trust region.
+//!
+//! Control points are on normalised time, so a bound on a derivative of
+//! order m is a row aᵀc ≤ β·T^m: exact in T for velocity and the arm rate
+//! (m = 1), and for acceleration (m = 2) the tangent at the base, which lies
+//! below T² — the step keeps those bounds for the durations it proposes.
+//! The equalities are m·Σ_seg T_seg^(−k)·(Δᵏc)_seg = m·value (continuity,
+//! start state, rest): bilinear in c and T, linearised at the base plan.
+//! That is the only approximation, so the step is checked by solving the
+//! QP itself at the durations it proposes (`fast`), and the region shrinks
+//! when it was too optimistic.
+
+use crate::planner::cost::hessian;
+use crate::planner::eliminate::csc_from_triplets;
+use crate::planner::error::Limit;
+use crate::planner::problem::Setup;
+use crate::planner::rows::{candidates, equalities_with_orders, grid_row, GridRow, Ineq};
+use crate::planner::solver::clarabel_solve;
+use crate::planner::Counts;
+use clarabel::solver::{NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT};
+use std::time::Instant;
+
+/// Samples per leg (and channel) of the velocity and acceleration rows the
+/// step imposes besides the base plan's own grid rows.
+const SAMPLES: usize = 32;
+/// A sampled row enters the step when the base plan already uses this
+/// fraction of its bound there: elsewhere a step within the trust region
+/// cannot reach it.
+const SAMPLE_NEAR: f64 = 0.4;
+/// Weight of the base-relative snap cost against the total duration (s):
+/// only a tie-break among equally short timings, keeping the step's curve
+/// smooth.
+const SNAP_WEIGHT: f64 = 1e-3;
+/// No leg is proposed shorter than this, s.
+const MIN_DURATION: f64 = 0.05;
+
+/// The base the step is linearised at: a plan keeping every limit.
+pub(crate) struct Base<'a> {
+    pub durations: &'a [f64],
+    /// The plan's control points, in the QP's variable order.
+    pub x: &'a [f64],
+    /// The grid rows its QP ended with.
+    pub warm: &'a [GridRow],
+}
+
+/// Power of its leg's duration in a bound row's right-hand side.
+fn time_power(limit: Limit) -> i32 {
+    match limit {
+        Limit::Velocity | Limit::ArmRate => 1,
+        Limit::Acceleration => 2,
+        _ => 0,
+    }
+}
+
+/// What a step proposes: the durations, and the grid rows that bind its
+/// curve (where the QP at those durations will bind too: its first rows).
+pub(crate) struct Proposal {
+    pub durations: Vec<f64>,
+    pub binding: Vec<GridRow>,
+}
+
+/// A sampled row binds the step's curve within this fraction of its bound.
+const BINDING_NEAR: f64 = 0.02;
+
+/// Durations within `radius` (relative) of the base's, as short in total as
+/// the linearised QP allows; `None` when the step's QP has no solution.
+pub(crate) fn propose(
+    setup: &Setup,
+    base: &Base,
+    free: &[bool],
+    radius: f64,
+    counts: &mut Counts,
+) -> Option<Proposal> {
+    let nv = setup.n_vars();
+    let nl = setup.legs.len();
+    let tb = base.durations;
+    let seg_of = |var: usize| var / (4 * setup.np1());
+    let mut trip: Vec<(usize, usize, f64)> = Vec::new();
+    let mut b: Vec<f64> = Vec::new();
+    let mut push_row = |entries: &[(usize, f64)], rhs: f64, b: &mut Vec<f64>| {
+        let i = b.len();
+        for &(j, v) in entries {
+            if v != 0.0 {
+                trip.push((j, i, v));
+            }
+        }
+        b.push(rhs);
+    };
+
+    // Equalities, linearised in T at the base: the derivative of row
+    // Σ a_j c_j (a_j ∝ T_seg^(−k)) in T_seg is −k/T_seg · Σ_seg a_j c_j.
+    let mut n_eq = 0;
+    for (row, k) in equalities_with_orders(setup, tb) {
+        let mut entries = row.entries.clone();
+        let mut rhs = row.rhs;
+        if k > 0 {
+            let mut d = vec![0.0; nl];
+            for &(j, a) in &row.entries {
+                d[seg_of(j)] += a * base.x[j];
+            }
+            for (seg, dv) in d.into_iter().enumerate() {
+                if dv != 0.0 {
+                    let dv = -(k as f64) / tb[seg] * dv;
+                    entries.push((nv + seg, dv));
+                    rhs += dv * tb[seg];
+                }
+            }
+        }
+        push_row(&entries, rhs, &mut b);
+        n_eq += 1;
+    }
+    for i in (0..nl).filter(|&i| !free[i]) {
+        push_row(&[(nv + i, 1.0)], tb[i], &mut b);
+        n_eq += 1;
+    }
+
+    // Bounds: aᵀc ≤ β·(T/T̄)^m, linearised: aᵀc − m·β/T̄·T ≤ (1 − m)·β.
+    let mut rows: Vec<Ineq> = candidates(setup, tb);
+    // Each grid row with where it samples (to hand on as a first row).
+    let mut tags: Vec<Option<GridRow>> = vec![None; rows.len()];
+    for w in base.warm {
+        if let Some(r) = grid_row(setup, tb, w.leg, w.channel, w.s, w.sign) {
+            rows.push(r);
+            tags.push(Some(*w));
+        }
+    }
+    for (i, g) in setup.legs.iter().enumerate() {
+        let channels = 0..if g.speed.is_some() { 7 } else { 6 };
+        for channel in channels {
+            for j in 0..=SAMPLES {
+                for sign in [1.0, -1.0] {
+                    let s = j as f64 / SAMPLES as f64;
+                    if let Some(r) = grid_row(setup, tb, i, channel, s, sign) {
+                        if r.row.value(base.x) >= SAMPLE_NEAR * r.row.rhs {
+                            rows.push(r);
+                            tags.push(Some(GridRow {
+                                leg: i,
+                                channel,
+                                s,
+                                sign,
+                            }));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let first_bound = b.len();
+    let mut n_ineq = 0;
+    for r in &rows {
+        let m = time_power(r.limit);
+        let mut entries = r.row.entries.clone();
+        let mut rhs = r.row.rhs;
+        if m > 0 {
+            let beta = r.row.rhs;
+            entries.push((nv + r.leg, -(m as f64) * beta / tb[r.leg]));
+            rhs = (1 - m) as f64 * beta;
+        }
+        push_row(&entries, rhs, &mut b);
+        n_ineq += 1;
+    }
+    // The trust region, for the legs the mission leaves open.
+    for i in (0..nl).filter(|&i| free[i]) {
+        push_row(&[(nv + i, 1.0)], tb[i] * (1.0 + radius), &mut b);
+        push_row(
+            &[(nv + i, -1.0)],
+            -(tb[i] * (1.0 - radius)).max(MIN_DURATION),
+            &mut b,
+        );
+        n_ineq += 2;
+    }
+    let n = nv + nl;
+    let a = csc_from_triplets(b.len(), n, trip);
+
+    // Cost: total duration, plus the snap relative to the base's as a
+    // tie-break.
+    let h = hessian(setup, tb);
+    let mut hx = vec![0.0; nv];
+    crate::planner::solver::sym_upper_mul_add(&h, base.x, &mut hx);
+    let j_base: f64 = hx.iter().zip(base.x).map(|(a, b)| a * b).sum();
+    let total: f64 = tb.iter().sum();
+    let scale = if j_base > 0.0 {
+        SNAP_WEIGHT * total / j_base
+    } else {
+        SNAP_WEIGHT
+    };
+    let mut ptrip: Vec<(usize, usize, f64)> = Vec::with_capacity(h.nzval.len());
+    for c in 0..h.n {
+        for k in h.colptr[c]..h.colptr[c + 1] {
+            ptrip.push((c, h.rowval[k], 2.0 * scale * h.nzval[k]));
+        }
+    }
+    let p = csc_from_triplets(n, n, ptrip);
+    let mut q = vec![0.0; n];
+    for (i, qi) in q[nv..].iter_mut().enumerate() {
+        *qi = if free[i] { 1.0 } else { 0.0 };
+    }
+    let cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(n_eq), NonnegativeConeT(n_ineq)];
+    let t0 = Instant::now();
+    let solved = clarabel_solve(&p, &q, &a, &b, &cones, true);
+    counts.solves += 1;
+    counts.solve_ms += t0.elapsed().as_secs_f64() * 1e3;
+    let (status, sol) = solved?;
+    if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+        tracing::debug!(?status, "timing step has no solution");
+        return None;
+    }
+    // Rows whose slack at the step's solution is small: they bind.
+    let value = |k: usize| -> f64 {
+        // Row k of A (CSC by column): recomputed from the row list.
+        let r = &rows[k];
+        let m = time_power(r.limit);
+        let mut v = r.row.value(&sol.x[..nv]);
+        if m > 0 {
+            v -= m as f64 * r.row.rhs / tb[r.leg] * sol.x[nv + r.leg];
+        }
+        v
+    };
+    let binding: Vec<GridRow> = (0..rows.len())
+        .filter_map(|k| {
+            let tag = tags[k]?;
+            let slack = b[first_bound + k] - value(k);
+            (slack <= BINDING_NEAR * rows[k].row.rhs.abs()).then_some(tag)
+        })
+        .collect();
+    let durations = (0..nl)
+        .map(|i| {
+            if free[i] {
+                sol.x[nv + i].clamp(
+                    (tb[i] * (1.0 - radius)).max(MIN_DURATION),
+                    tb[i] * (1.0 + radius),
+                )
+            } else {
+                tb[i]
+            }
+        })
+        .collect();
+    Some(Proposal { durations, binding })
+}
