@@ -81,6 +81,18 @@ pub struct PlannerConfig {
     /// How durations the mission leaves open are chosen.
     #[serde(default)]
     pub timing: TimingMethod,
+    /// How much heavier than its file the vehicle may be for the plans the
+    /// automatic timing makes (durations it chooses keep thrust and motor
+    /// speeds for a vehicle this fraction heavier; given durations are held
+    /// to the file's own). Timed to the file's limits alone, a plan leaves
+    /// no thrust for what the model does not know: the paper mission timed
+    /// that way drops 0.3–0.9 m in the corridor on a vehicle 15 % heavier.
+    #[serde(default = "default_mass_margin")]
+    pub mass_margin: f64,
+}
+
+fn default_mass_margin() -> f64 {
+    0.15
 }
 
 impl Default for PlannerConfig {
@@ -94,6 +106,7 @@ impl Default for PlannerConfig {
             verify_step: 1e-3,
             export_qp: false,
             timing: TimingMethod::Fast,
+            mass_margin: default_mass_margin(),
         }
     }
 }

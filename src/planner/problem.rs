@@ -88,6 +88,9 @@ pub(crate) fn validate<'a>(
     if !(cfg.mu_r.is_finite() && cfg.mu_r > 0.0 && cfg.mu_l.is_finite() && cfg.mu_l > 0.0) {
         return bad_cfg("mu_r and mu_l must be finite and > 0");
     }
+    if !(cfg.mass_margin.is_finite() && (0.0..=1.0).contains(&cfg.mass_margin)) {
+        return bad_cfg("mass_margin must be in [0, 1]");
+    }
     if !(cfg.verify_step.is_finite() && cfg.verify_step > 0.0 && cfg.verify_step <= 1.0) {
         return bad_cfg("verify_step must be in (0, 1] s");
     }

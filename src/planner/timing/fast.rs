@@ -12,8 +12,9 @@
 //!    verification grid (tilt, thrust, motors): kept when it breaks
 //!    nothing (the region then grows), else the region halves.
 //!
-//! It stops when a step gains less than `STOP_GAIN` of the total. The
-//! result is confirmed on the configured grid like the search's.
+//! It stops when a step gains less than `STOP_GAIN` of the total, or after
+//! `MAX_MISSES` proposals in a row that broke a limit. The result is
+//! confirmed on the configured grid like the search's.
 
 use super::step::{self, Base};
 use super::{coarse_config, confirm, give_up, initial, with_config};
@@ -35,6 +36,10 @@ const MIN_RADIUS: f64 = 0.01;
 const STOP_GAIN: f64 = 2e-3;
 /// Most proposals checked.
 const MAX_STEPS: usize = 12;
+/// Proposals in a row that break a limit before the search ends: the
+/// linear model no longer sees what binds (motor speeds under the arm's
+/// torque, say), and what is left to gain is small.
+const MAX_MISSES: usize = 2;
 
 pub(crate) fn allocate(
     fine: &Setup,
@@ -80,6 +85,7 @@ pub(crate) fn allocate(
     let mut base_warm = trial.warm.clone();
 
     let mut radius = FIRST_RADIUS;
+    let mut misses = 0;
     for _ in 0..MAX_STEPS {
         let x = control_vector(&setup, &base_plan);
         let base = Base {
@@ -115,12 +121,17 @@ pub(crate) fn allocate(
         }
         match outcome {
             Some(p) => {
+                misses = 0;
                 base_t = cand;
                 base_plan = p;
                 base_warm.clone_from(&trial.warm);
                 radius = (radius * 1.5).min(MAX_RADIUS);
             }
             None => {
+                misses += 1;
+                if misses >= MAX_MISSES {
+                    break;
+                }
                 // The linearisation was too optimistic: half that step.
                 let moved = cand
                     .iter()

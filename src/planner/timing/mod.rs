@@ -20,6 +20,7 @@ mod step;
 use super::error::PlanError;
 use super::problem::Setup;
 use super::rows::GridRow;
+use super::verify;
 use super::{
     evaluate, evaluate_warm, refusals, to_plan_error, Counts, Plan, PlanProgress, PlannerConfig,
 };
@@ -66,10 +67,44 @@ pub(crate) fn allocate(
     setup: &Setup,
     progress: &mut dyn FnMut(PlanProgress),
 ) -> Result<Plan, PlanError> {
-    match setup.cfg.timing {
-        TimingMethod::Fast => fast::allocate(setup, progress),
-        TimingMethod::Search => search::allocate(setup, progress),
+    // Timed for the vehicle with the mass margin (thrust and motor speeds
+    // for a heavier one), then reported for the vehicle itself.
+    let mut heavier = setup.vehicle.clone();
+    heavier.body.mass *= 1.0 + setup.cfg.mass_margin;
+    let timed = Setup {
+        vehicle: &heavier,
+        start: setup.start,
+        legs: setup.legs.clone(),
+        cfg: setup.cfg,
+        degree: setup.degree,
+        quick: setup.quick,
+    };
+    let mut plan = match setup.cfg.timing {
+        TimingMethod::Fast => fast::allocate(&timed, progress),
+        TimingMethod::Search => search::allocate(&timed, progress),
+    }?;
+    if setup.cfg.mass_margin > 0.0 {
+        let owner = segment_owners(setup);
+        plan.report = verify::verify(
+            setup,
+            &plan.trajectory,
+            &owner,
+            setup.cfg.verify_step,
+            false,
+        )
+        .report;
     }
+    Ok(plan)
+}
+
+/// The leg each trajectory segment belongs to (a hold follows its leg).
+fn segment_owners(setup: &Setup) -> Vec<usize> {
+    setup
+        .legs
+        .iter()
+        .enumerate()
+        .flat_map(|(i, g)| std::iter::repeat_n(i, if g.hold > 0.0 { 2 } else { 1 }))
+        .collect()
 }
 
 /// Verification grid of the trial timings, s (the result is confirmed on
