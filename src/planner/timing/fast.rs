@@ -49,6 +49,7 @@ pub(crate) fn allocate(
     let mut setup = with_config(fine, &coarse_cfg);
     setup.quick = true;
     let free: Vec<bool> = setup.legs.iter().map(|g| g.duration.is_none()).collect();
+    let nl = free.len();
     let mut trial = Trial {
         setup: &setup,
         counts: Counts::default(),
@@ -58,6 +59,7 @@ pub(crate) fn allocate(
         reason: String::from("no solution tried"),
         best: None,
         numerical: false,
+        blamed: Vec::new(),
         progress,
     };
 
@@ -118,6 +120,23 @@ pub(crate) fn allocate(
             // iterations: once more from the base's rows alone.
             trial.warm.clone_from(&base_warm);
             outcome = trial.run(&cand);
+        }
+        let mut cand = cand;
+        if outcome.is_none() && !trial.blamed.is_empty() {
+            // Repair: the legs the breach names, and their neighbours (a
+            // leg's curve depends on theirs), go back to the base; the
+            // rest of the step stands.
+            let mut repaired = cand.clone();
+            for &j in &trial.blamed {
+                let near = j.saturating_sub(1)..=(j + 1).min(nl - 1);
+                repaired[near.clone()].copy_from_slice(&base_t[near]);
+            }
+            let gain = before - repaired.iter().sum::<f64>();
+            if gain >= STOP_GAIN * before {
+                trial.warm.clone_from(&base_warm);
+                outcome = trial.run(&repaired);
+                cand = repaired;
+            }
         }
         match outcome {
             Some(p) => {
@@ -181,6 +200,9 @@ struct Trial<'a, 'b, 'p> {
     best: Option<f64>,
     /// The last trial failed numerically (not for a limit).
     numerical: bool,
+    /// The legs the last trial's breaches (or its QP's infeasibility
+    /// certificate) name.
+    blamed: Vec<usize>,
     progress: &'p mut dyn FnMut(PlanProgress),
 }
 
@@ -189,6 +211,7 @@ impl Trial<'_, '_, '_> {
     fn run(&mut self, t: &[f64]) -> Option<Plan> {
         self.trials += 1;
         self.numerical = false;
+        self.blamed.clear();
         let out = match evaluate_warm(self.setup, t, true, false, &mut self.counts, &mut self.warm)
         {
             Ok((plan, _)) if plan.report.violations.is_empty() => {
@@ -198,11 +221,18 @@ impl Trial<'_, '_, '_> {
             }
             Ok((plan, _)) => {
                 self.reason = plan.report.violations[0].to_string();
+                self.blamed = plan.report.violations.iter().map(|v| v.leg).collect();
                 self.last = Some(plan);
                 None
             }
             Err(e) => {
                 self.numerical = matches!(e, SolveError::Numerical(_));
+                if let SolveError::Infeasible {
+                    leg, implicated, ..
+                } = &e
+                {
+                    self.blamed.extend(leg.iter().chain(implicated));
+                }
                 self.reason = to_plan_error(self.setup, e).to_string();
                 None
             }

@@ -201,7 +201,9 @@ pub(crate) fn propose(
     let t0 = Instant::now();
     let solved = clarabel_solve(&p, &q, &a, &b, &cones, true);
     counts.solves += 1;
-    counts.solve_ms += t0.elapsed().as_secs_f64() * 1e3;
+    let ms = t0.elapsed().as_secs_f64() * 1e3;
+    counts.solve_ms += ms;
+    tracing::debug!(rows = b.len(), vars = n, ms, "timing step solved");
     let (status, sol) = solved?;
     if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
         tracing::debug!(?status, "timing step has no solution");
