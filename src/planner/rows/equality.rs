@@ -49,9 +49,13 @@ pub(crate) fn equalities_with_orders(setup: &Setup, durations: &[f64]) -> Vec<(R
         } else {
             start_vals[dim].to_vec()
         };
-        if is_arm {
-            // The servo starts smoothly: no arm acceleration, jerk or snap
-            // at the start (the arm's rate may be nonzero).
+        if is_arm && s.arm_rate == 0.0 {
+            // An arm at rest starts smoothly: no arm acceleration, jerk or
+            // snap at the start. A moving arm (a re-plan in flight) keeps
+            // only its length and rate: its acceleration is not measured,
+            // and pinned to zero it would force the first control points
+            // onto a line that, stretched over a long leg, leaves the arm's
+            // range (no timing then keeps it).
             starts.extend(std::iter::repeat_n(0.0, rest - 1));
         }
         for (k, &v) in starts.iter().enumerate() {

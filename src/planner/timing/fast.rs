@@ -26,8 +26,10 @@ use crate::planner::{evaluate_warm, to_plan_error, Counts, Plan, PlanProgress};
 
 /// Whole-timing stretches tried before giving up on a first clean plan.
 const MAX_GROWTH: usize = 12;
-/// Stretch of the whole timing while no plan keeps every limit.
-const GROW: f64 = 1.2;
+/// Stretch of the legs a breach names (and their neighbours), and of the
+/// others, while no plan keeps every limit.
+const GROW: f64 = 1.25;
+const GROW_OTHERS: f64 = 1.05;
 /// Trust region of the first step, and its bounds (relative to each leg).
 const FIRST_RADIUS: f64 = 0.2;
 const MAX_RADIUS: f64 = 0.3;
@@ -78,9 +80,16 @@ pub(crate) fn allocate(
             } = trial;
             return give_up(fine, last, &mut counts, trials, reason);
         }
-        for (ti, f) in t.iter_mut().zip(&free) {
+        // Stretch the legs the breach names and their neighbours (all of
+        // them when it names none): stretching every leg for one leg's
+        // breach leaves the rest far from their limits.
+        let mut grow = vec![trial.blamed.is_empty(); nl];
+        for &j in &trial.blamed {
+            grow[j.saturating_sub(1)..=(j + 1).min(nl - 1)].fill(true);
+        }
+        for ((ti, f), g) in t.iter_mut().zip(&free).zip(&grow) {
             if *f {
-                *ti *= GROW;
+                *ti *= if *g { GROW } else { GROW_OTHERS };
             }
         }
     };
