@@ -24,7 +24,7 @@ use std::time::Instant;
 
 /// Samples per leg (and channel) of the velocity and acceleration rows the
 /// step imposes besides the base plan's own grid rows.
-const SAMPLES: usize = 32;
+const SAMPLES: usize = 48;
 /// A sampled row enters the step when the base plan already uses this
 /// fraction of its bound there: elsewhere a step within the trust region
 /// cannot reach it.
