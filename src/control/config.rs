@@ -38,15 +38,24 @@ pub struct ControlConfig {
     /// Prediction horizon (steps), both loops unless `position_ny` /
     /// `attitude_ny` say otherwise.
     pub ny: usize,
-    /// Prediction horizon (steps) of the attitude loop alone. `None`
-    /// (default): `ny`. Measured (issue 10 item 6, examples/control_chatter,
-    /// docs/benchmarks.md): with 20 (80 ms, a third of its period) the loop
-    /// does not see its own 4–5 Hz yaw mode, which the sensor noise rings
-    /// (yaw torque peak 4.4 Hz, motor jitter 0.87–1.41 % of range); 40
-    /// removes the peak (jitter 0.69–0.89 %) but slows the recovery from
-    /// large sideways bursts (a 0.3 m one at 3 s back in 3.5 s or more), so
-    /// it is not the default yet.
+    /// Prediction horizon (steps) of the attitude loop's roll and pitch.
+    /// `None` (default): `ny` (80 ms at 250 Hz). Longer (40) also damps the
+    /// yaw mode but slows the recovery from large sideways bursts (a 0.3 m
+    /// one at 3 s back in 3.5 s or more); `yaw_ny` does that for yaw alone.
     pub attitude_ny: Option<usize>,
+    /// Prediction horizon (steps) of the attitude loop's yaw axis (the
+    /// three axes are decoupled, so the attitude MPC predicts the longer of
+    /// the two horizons and weights each axis over its own). `None`: the
+    /// roll/pitch horizon. Why 40 (issue 10 item 6, docs/benchmarks.md):
+    /// yaw has a tenth of the roll axes' authority (±0.095 N·m from the
+    /// props' drag against 0.56 N·m, on an inertia that grows with 4·m·l²),
+    /// so in 80 ms a torque move barely shows in the predicted yaw error and
+    /// the MPC's unconstrained gain is all proportional and integral with
+    /// almost no rate damping: the linear yaw loop has a pole at 4.1 Hz with
+    /// ζ = −0.02 at full arm (5.3 Hz, ζ = 0.23 at l = 0.11), which the
+    /// sensor noise rings (the tone in yaw, motor jitter up to 1.4 % of
+    /// range). 160 ms puts it at 2.3 Hz, ζ = 0.65 (2.5 Hz, 0.63 at 0.11).
+    pub yaw_ny: Option<usize>,
     /// Control horizon (moves), both loops.
     pub nu: usize,
     pub position_weights: LoopWeights,
@@ -132,6 +141,8 @@ impl Default for ControlConfig {
             attitude_rate_hz: 250.0,
             ny: 20,
             attitude_ny: None,
+            // 40 (see the field) once the large-burst swing it perturbs is gone.
+            yaw_ny: None,
             nu: 3,
             // Tuned on the SITL plant with the seed's noise: lighter move
             // weights react faster but pass the measurement noise (it reaches

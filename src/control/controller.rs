@@ -123,16 +123,20 @@ impl Controller {
             &cfg.position_weights.output,
             &cfg.position_weights.moves,
         )?;
+        // Roll and pitch over their horizon, yaw over its own (see `yaw_ny`).
+        let att_ny = cfg.attitude_ny.unwrap_or(cfg.ny);
+        let yaw_ny = cfg.yaw_ny.unwrap_or(att_ny);
         let att_mpc = AugmentedMpc::new(
             a,
             &attitude_input_matrix(vehicle, vehicle.arm.nominal),
             c,
             dt_att,
-            cfg.attitude_ny.unwrap_or(cfg.ny),
+            att_ny.max(yaw_ny),
             cfg.nu,
             &cfg.attitude_weights.output,
             &cfg.attitude_weights.moves,
-        )?;
+        )?
+        .with_output_horizons(&[att_ny, att_ny, yaw_ny])?;
         let filt = cfg.median_filter.map(MedianFilter::<3>::new);
         Ok(Self {
             vehicle: vehicle.clone(),

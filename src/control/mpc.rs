@@ -14,7 +14,10 @@
 //!
 //! Q̄ repeats the output weights `q` over the horizon (the seed writes Q = I;
 //! unequal units — metres against radians — need real weights), W̄ repeats
-//! the move weights `w`. The seed prints `F = 2Hᵀ(Rs − Px)`; with its own
+//! the move weights `w`. An output may be weighted over fewer steps than
+//! `ny` ([`AugmentedMpc::with_output_horizons`]): its weight is zero beyond
+//! its own horizon, so decoupled axes can look ahead as far as each needs
+//! (the attitude loop's slow yaw axis further than roll and pitch). The seed prints `F = 2Hᵀ(Rs − Px)`; with its own
 //! `+ΔUᵀF` that sign would drive the output away from the reference, so the
 //! minus sign here is the correct gradient.
 //!
@@ -42,6 +45,8 @@ pub enum MpcError {
     Dimensions(&'static str),
     #[error("horizons must satisfy 1 ≤ nu ≤ ny (got ny = {ny}, nu = {nu})")]
     Horizon { ny: usize, nu: usize },
+    #[error("an output's horizon must be ≥ 1 and ≤ ny = {ny} (got {horizon})")]
+    OutputHorizon { horizon: usize, ny: usize },
     #[error("sample time must be finite and > 0 (got {0})")]
     SampleTime(f64),
     #[error("weights must be finite, output weights ≥ 0 and move weights > 0: {0}")]
@@ -143,6 +148,8 @@ pub struct AugmentedMpc {
     p: DMatrix<f64>,
     h: DMatrix<f64>,
     q_w: Vec<f64>,
+    /// Steps over which each output is weighted (`ny` unless set).
+    out_ny: Vec<usize>,
     w_w: Vec<f64>,
     /// M row-major.
     hessian: Vec<f64>,
@@ -265,6 +272,7 @@ impl AugmentedMpc {
             p,
             h: DMatrix::zeros(ny * qo, nvar),
             q_w: q.to_vec(),
+            out_ny: vec![ny; qo],
             w_w: w.to_vec(),
             hessian: vec![0.0; nvar * nvar],
             g: DMatrix::zeros(nvar, ny * qo),
@@ -279,14 +287,51 @@ impl AugmentedMpc {
         Ok(mpc)
     }
 
+    /// Weight output `j` over its first `horizons[j]` predicted steps only
+    /// (each in `1..=ny`); the model and its prediction matrices keep `ny`.
+    pub fn with_output_horizons(mut self, horizons: &[usize]) -> Result<Self, MpcError> {
+        if horizons.len() != self.ny_out {
+            return Err(MpcError::Dimensions("one horizon per output"));
+        }
+        if let Some(&h) = horizons.iter().find(|h| **h == 0 || **h > self.ny) {
+            return Err(MpcError::OutputHorizon {
+                horizon: h,
+                ny: self.ny,
+            });
+        }
+        self.out_ny = horizons.to_vec();
+        self.rebuild_gains()?;
+        Ok(self)
+    }
+
+    /// Steps over which each output is weighted.
+    pub fn output_horizons(&self) -> &[usize] {
+        &self.out_ny
+    }
+
+    /// The weight of row `k` of Y (step `k / q`, output `k % q`).
+    fn output_weight(&self, k: usize) -> f64 {
+        let (step, j) = (k / self.ny_out, k % self.ny_out);
+        if step < self.out_ny[j] {
+            self.q_w[j]
+        } else {
+            0.0
+        }
+    }
+
     /// Rebuild everything that depends on B (the LPV step): B_d, H, M, its
     /// factor and the gradient map. A and C, hence P, stay.
     pub fn set_input_matrix(&mut self, b: &DMatrix<f64>) -> Result<(), MpcError> {
         if b.nrows() != self.nx || b.ncols() != self.nu_in {
             return Err(MpcError::Dimensions("B must be n×m"));
         }
-        let (nx, m, qo, ny, nu) = (self.nx, self.nu_in, self.ny_out, self.ny, self.nu);
         self.b_d = &self.gamma * b;
+        self.rebuild_gains()
+    }
+
+    /// H, the gradient map and M (and its factor) from B_d and the weights.
+    fn rebuild_gains(&mut self) -> Result<(), MpcError> {
+        let (nx, m, qo, ny, nu) = (self.nx, self.nu_in, self.ny_out, self.ny, self.nu);
         let na = nx + qo;
         let mut b_a = DMatrix::zeros(na, m);
         b_a.view_mut((0, 0), (nx, m)).copy_from(&self.b_d);
@@ -307,7 +352,8 @@ impl AugmentedMpc {
         // g = 2 Hᵀ Q̄.
         for r in 0..nvar {
             for k in 0..ny * qo {
-                self.g[(r, k)] = 2.0 * self.h[(k, r)] * self.q_w[k % qo];
+                let q = self.output_weight(k);
+                self.g[(r, k)] = 2.0 * self.h[(k, r)] * q;
             }
         }
         self.gp = &self.g * &self.p;
@@ -692,6 +738,34 @@ mod tests {
         let bad = MoveBounds::uniform(3, &[1.0; 3], &[-1.0; 3], &[-0.1; 3], &[0.1; 3]);
         let step = m.solve(&xa, None, &[0.0; 3], &bad);
         assert!(step.fallback && step.du.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn output_horizons_are_checked_and_zero_the_weights_beyond() {
+        let m = mpc([1.5, -9.81, -0.625], 0.02);
+        assert!(matches!(
+            m.clone().with_output_horizons(&[20, 0, 20]),
+            Err(MpcError::OutputHorizon { horizon: 0, ny: 20 })
+        ));
+        assert!(matches!(
+            m.clone().with_output_horizons(&[20, 21, 20]),
+            Err(MpcError::OutputHorizon { horizon: 21, .. })
+        ));
+        assert!(matches!(
+            m.clone().with_output_horizons(&[20, 20]),
+            Err(MpcError::Dimensions(_))
+        ));
+        // Axis 1 weighted over 10 steps of 20 is the 10-step MPC's axis 1.
+        let mut part = m.with_output_horizons(&[20, 10, 20]).unwrap();
+        let (a, b, c) = double_integrators([1.5, -9.81, -0.625]);
+        let mut ten =
+            AugmentedMpc::new(a, &b, c, 0.02, 10, 3, &[1.0, 2.0, 0.5], &[0.1, 0.2, 0.05]).unwrap();
+        let xa: Vec<f64> = (0..9).map(|i| 0.2 * (i as f64 - 4.0)).collect();
+        let (mut d1, mut d2) = ([0.0; 3], [0.0; 3]);
+        part.unconstrained_move(&xa, None, &mut d1);
+        ten.unconstrained_move(&xa, None, &mut d2);
+        assert!((d1[1] - d2[1]).abs() < 1e-9 * d2[1].abs());
+        assert!((d1[0] - d2[0]).abs() > 1e-6, "axis 0 keeps its 20 steps");
     }
 
     #[test]

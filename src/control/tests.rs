@@ -134,11 +134,12 @@ fn lpv_rebuild_matches_a_direct_linearization_at_several_arm_lengths() {
             &b_model,
             attitude_model(tau_m).1,
             dt,
-            20,
+            m.ny,
             3,
             &c.cfg.attitude_weights.output,
             &c.cfg.attitude_weights.moves,
         )
+        .and_then(|f| f.with_output_horizons(m.output_horizons()))
         .unwrap();
         assert!((m.h() - fresh.h()).amax() <= 1e-12 * fresh.h().amax());
         let hm: f64 = m
@@ -396,12 +397,17 @@ fn the_attitude_horizon_is_its_own_and_checked() {
         Controller::new(&v, cfg),
         Err(ControlError::Mpc(MpcError::Horizon { ny: 2, nu: 3 }))
     ));
-    let short = Controller::new(&v, ControlConfig::default()).unwrap();
+    // Yaw on the roll/pitch horizon here, so that P's rows are that horizon.
+    let same_yaw = ControlConfig {
+        yaw_ny: None,
+        ..ControlConfig::default()
+    };
+    let short = Controller::new(&v, same_yaw.clone()).unwrap();
     let long = Controller::new(
         &v,
         ControlConfig {
             attitude_ny: Some(40),
-            ..ControlConfig::default()
+            ..same_yaw
         },
     )
     .unwrap();
@@ -411,4 +417,136 @@ fn the_attitude_horizon_is_its_own_and_checked() {
         2 * rows(&short, Loop::Attitude)
     );
     assert_eq!(rows(&long, Loop::Position), rows(&short, Loop::Position));
+}
+
+/// Yaw 40 steps ahead and roll/pitch 20: the MPC predicts 40 and weights
+/// roll/pitch over their first 20 only, which leaves their gain exactly
+/// that of a 20-step MPC (the axes are decoupled).
+#[test]
+fn yaw_has_its_own_horizon_and_roll_pitch_keep_theirs() {
+    let v = Vehicle::paper();
+    let def = Controller::new(
+        &v,
+        ControlConfig {
+            yaw_ny: Some(40),
+            ..ControlConfig::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(def.mpc(Loop::Attitude).output_horizons(), &[20, 20, 40]);
+    assert_eq!(def.mpc(Loop::Attitude).p().nrows(), 3 * 40);
+    let short = Controller::new(
+        &v,
+        ControlConfig {
+            yaw_ny: None,
+            ..ControlConfig::default()
+        },
+    )
+    .unwrap();
+    let gain = |c: &Controller| {
+        let mut m = c.mpc(Loop::Attitude).clone();
+        let x: Vec<f64> = (0..12).map(|i| 0.01 * (i as f64 - 5.0)).collect();
+        let mut du = [0.0; 3];
+        m.unconstrained_move(&x, None, &mut du);
+        du
+    };
+    let (a, b) = (gain(&def), gain(&short));
+    for k in 0..2 {
+        assert!(
+            (a[k] - b[k]).abs() <= 1e-9 * b[k].abs().max(1e-9),
+            "{a:?} {b:?}"
+        );
+    }
+    assert!(
+        (a[2] - b[2]).abs() > 1e-3 * b[2].abs(),
+        "yaw's gain changes"
+    );
+    assert!(matches!(
+        Controller::new(
+            &v,
+            ControlConfig {
+                yaw_ny: Some(1),
+                ..ControlConfig::default()
+            }
+        ),
+        Err(ControlError::Mpc(MpcError::Horizon { ny: 1, nu: 3 }))
+    ));
+}
+
+/// The lightest damping ratio of the attitude loop's unconstrained closed
+/// loop on axis `k` (its own model, discrete), at arm length `l`.
+fn attitude_axis_damping(cfg: ControlConfig, k: usize, l: f64) -> (f64, f64) {
+    let v = Vehicle::paper();
+    let mut c = Controller::new(&v, cfg).unwrap();
+    c.att_mpc
+        .set_input_matrix(&attitude_input_matrix(&v, l))
+        .unwrap();
+    let dt = c.attitude_period();
+    // Axis k's states in x = (e, ė, s) and in x_a = (Δx, e).
+    let idx = [k, 3 + k, 6 + k];
+    let mut gain = [0.0; 4];
+    for (j, g) in gain.iter_mut().enumerate() {
+        let mut xa = [0.0; 12];
+        xa[if j < 3 { idx[j] } else { 9 + k }] = 1.0;
+        let mut du = [0.0; 3];
+        c.att_mpc.unconstrained_move(&xa, None, &mut du);
+        *g = du[k];
+    }
+    let (ad, bd) = (c.att_mpc.a_d(), c.att_mpc.b_d());
+    // z = (x(k), x(k−1), u(k−1)); u(k) = u(k−1) + K_Δx (x − x_prev) + K_y e.
+    let mut u_row = [0.0; 7];
+    for j in 0..3 {
+        u_row[j] += gain[j];
+        u_row[3 + j] -= gain[j];
+    }
+    u_row[0] += gain[3];
+    u_row[6] = 1.0;
+    let mut cl = DMatrix::zeros(7, 7);
+    for i in 0..3 {
+        for j in 0..3 {
+            cl[(i, j)] = ad[(idx[i], idx[j])];
+        }
+        for (j, u) in u_row.iter().enumerate() {
+            cl[(i, j)] += bd[(idx[i], k)] * u;
+        }
+        cl[(3 + i, i)] = 1.0;
+    }
+    for (j, u) in u_row.iter().enumerate() {
+        cl[(6, j)] = *u;
+    }
+    // The least damped pole with a frequency of its own (s = ln z / dt).
+    cl.complex_eigenvalues()
+        .iter()
+        .map(|z| z.ln() / dt)
+        .filter(|s| s.im > 1e-6)
+        .map(|s| (-s.re / s.norm(), s.norm() / (2.0 * std::f64::consts::PI)))
+        .fold((f64::INFINITY, 0.0), |a, b| if b.0 < a.0 { b } else { a })
+}
+
+/// Issue 10 item 6, the yaw tone's cause: on the 80 ms roll/pitch horizon
+/// the yaw axis (a tenth of the roll torque on twice the inertia) gets an
+/// MPC gain with almost no rate damping, and its linear closed loop has a
+/// 4.1 Hz pole at ζ ≈ 0 at full arm (5.3 Hz, ζ ≈ 0.23 short) that the
+/// sensor noise rings. Yaw's own 40-step horizon damps it (ζ > 0.6), and
+/// roll keeps its well-damped loop either way.
+#[test]
+fn the_yaw_horizon_damps_the_yaw_mode_that_rang() {
+    let short = || ControlConfig {
+        yaw_ny: None,
+        ..ControlConfig::default()
+    };
+    let long = || ControlConfig {
+        yaw_ny: Some(40),
+        ..ControlConfig::default()
+    };
+    let (z, f) = attitude_axis_damping(short(), 2, 0.18);
+    assert!(z < 0.05 && (3.5..5.0).contains(&f), "ζ {z}, {f} Hz");
+    let (z, f) = attitude_axis_damping(short(), 2, 0.11);
+    assert!(z < 0.3 && (4.5..6.0).contains(&f), "ζ {z}, {f} Hz");
+    for l in [0.11, 0.145, 0.18] {
+        let (z, f) = attitude_axis_damping(long(), 2, l);
+        assert!(z > 0.6 && f < 3.0, "l {l}: ζ {z}, {f} Hz");
+        let (z, _) = attitude_axis_damping(long(), 0, l);
+        assert!(z > 0.5, "roll at l {l}: ζ {z}");
+    }
 }

@@ -106,7 +106,7 @@ impl ControlConfig {
                 return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
         }
-        if let Some(ny) = self.attitude_ny {
+        for ny in [self.attitude_ny, self.yaw_ny].into_iter().flatten() {
             if self.nu == 0 || self.nu > ny {
                 return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
