@@ -1,7 +1,8 @@
 //! Issue 10's burst sweep: bursts up and sideways, at 3 s, just before the
 //! corridor entrance (−0.2 s) and at it, in Direct and Attitude mode, over
 //! seeds; for each cell the tumbles, other failures (ground contact, wall
-//! strike, not completed), limit cycles, settling times (xy < 0.02 m and
+//! strike, not completed), limit cycles (a full swing through the
+//! reference 5 s or more after the burst: `Settling::limit_cycle`), settling times (xy < 0.02 m and
 //! < 0.02 m peak-to-peak over the next 3 s: `flight::settling`) and the
 //! worst clearance. Every flight is configured exactly as `morphlink sim`
 //! would (`cmd::sim::flight_config`).
@@ -81,7 +82,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                                 Failure::Tumble { .. } => {}
                             }
                         }
-                        if !s.failed() && st.limit_cycle() {
+                        // A lost vehicle is counted as lost; one that ran
+                        // out the governor's hold while swinging is both
+                        // incomplete and a limit cycle.
+                        let lost = s.failures.iter().any(|f| {
+                            matches!(f, Failure::Tumble { .. } | Failure::GroundContact { .. })
+                        });
+                        if !lost && st.limit_cycle() {
                             cycles += 1;
                         }
                         if let Some(ts) = st.settled_after_s {

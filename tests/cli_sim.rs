@@ -160,16 +160,18 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
 /// Issue 10 item 7: a crash into the ground is a failure, said on the
 /// terminal, in summary.json, and in the exit status; the plant keeps the
 /// crashed vehicle down (the flight ends at the impact, not "completed").
-/// The case: a 2.0 m sideways burst at 3 s without the governor (Direct
-/// mode), which the controller still loses (1.0 m, the case before, now
-/// completes since the tilt is bounded by the thrust attitude priority
-/// leaves); if it ever survives it, this test must move to a case that
-/// still fails.
+/// The case: ten times the seed's noise as process noise (the true state
+/// displaced by up to ±5 cm and ±0.05 rad every 4 ms), which no controller
+/// flies through. The cases before it, a 1.0 m and then a 2.0 m sideways
+/// burst at 3 s without the governor, now complete (the tilt bounded by
+/// the thrust attitude priority leaves; then, branch settle, the jumps kept
+/// out of the position increments and the error clamp); if this one ever
+/// survives, the test must move to a case that still fails.
 #[test]
 fn a_crash_into_the_ground_is_reported_as_a_failure() {
     let (ok, text, s) = sim_outcome(
         &out_dir("crash"),
-        &["--disturbance", "2.0@3:side", "--no-governor"],
+        &["--noise", "0.1", "--noise-model", "state"],
     );
     let f = &s["flight"];
     assert!(!ok, "{text}");

@@ -130,8 +130,18 @@ pub struct ControlConfig {
     /// at a bounded speed it can still brake from inside its 0.4 s horizon.
     /// Unclamped, a 0.6 m sideways burst drives the tilt between its
     /// bounds for 20 s (3.7 m swings). Also the embedded integrator's
-    /// anti-windup: it sums the clamped error. `None` (default): unclamped.
+    /// anti-windup: it sums the clamped error. `None`: unclamped. It only
+    /// works with `position_jump_m` (see the default).
     pub position_error_max: Option<f64>,
+    /// Position change (m per position step beyond what the velocity
+    /// explains; horizontal norm, vertical) beyond which the position
+    /// loop's increments leave it out (`Controller::explain_jumps`). After a burst
+    /// the estimate moves a tenth of the jump every step (the estimator's
+    /// 0.2 s time constant) with no velocity, and the velocity-form MPC
+    /// read that as a phantom velocity of up to 5 m/s that it braked with
+    /// full tilt, building up the real speed that then swung through the
+    /// plan. `None`: off.
+    pub position_jump_m: Option<f64>,
 }
 
 impl Default for ControlConfig {
@@ -141,8 +151,7 @@ impl Default for ControlConfig {
             attitude_rate_hz: 250.0,
             ny: 20,
             attitude_ny: None,
-            // 40 (see the field) once the large-burst swing it perturbs is gone.
-            yaw_ny: None,
+            yaw_ny: Some(40),
             nu: 3,
             // Tuned on the SITL plant with the seed's noise: lighter move
             // weights react faster but pass the measurement noise (it reaches
@@ -173,10 +182,12 @@ impl Default for ControlConfig {
             // headroom alone tumbled 48 of 120 Direct flights.
             attitude_priority: Some(0.7),
             disturbance_observer: Some(ObserverConfig::default()),
-            // Measured (docs/benchmarks.md): 0.3–0.6 m end the 20 s swing of
-            // a 0.6–1.0 m sideways burst but the slower return then runs
-            // out the governor's hold (flight incomplete): not the default.
-            position_error_max: None,
+            // With the jumps left out of the increments (next), 0.3 m ends
+            // the 20 s swing of a 0.6–1.0 m sideways burst at 3 s: settled
+            // in 2.0–2.3 s, no governor delay (docs/benchmarks.md). Alone,
+            // the clamp made the swing worse (the phantom velocity stayed).
+            position_error_max: Some(0.3),
+            position_jump_m: Some(0.01),
         }
     }
 }

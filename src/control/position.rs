@@ -131,7 +131,10 @@ impl Controller {
             sl[1] = frames::wrap_pi(pitch - now.pitch - comp[1]);
         }
         let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
-        let prev = self.pos_x_prev.unwrap_or(x);
+        let mut prev = self.pos_x_prev.unwrap_or(x);
+        if let Some(jump) = self.cfg.position_jump_m {
+            self.explain_jumps(&x, &mut prev, jump);
+        }
         let xa: [f64; 12] = augmented_state(&x, &prev);
         let (lo, hi, dmax) = self.position_limits();
         // The feed-forward the correction is added to, one per move; its own
@@ -172,6 +175,29 @@ impl Controller {
         self.pos_applied = u;
         self.pos_correction = std::array::from_fn(|r| u[r] - u_ff[r]);
         self.pos_x_prev = Some(x);
+    }
+
+    /// Take out of the position increments what the velocity does not
+    /// explain, when it is more than `jump` in a step (horizontal norm and
+    /// vertical apart): the velocity-form MPC reads `e(k) − e(k−1)` as the
+    /// velocity, and a position jump (a burst, an estimator reset, or the
+    /// complementary filter pulling the estimate a tenth of a jump's way
+    /// every step after it) would be a phantom velocity of metres per
+    /// second that it brakes with full tilt, building the real speed that
+    /// then swings through the plan. The error itself (the output) keeps
+    /// the jump, so the loop still closes it (through its integral, and at
+    /// the bounded rate `position_error_max` leaves). Noise moves the
+    /// estimate by well under a millimetre a step.
+    fn explain_jumps(&self, x: &[f64; 9], prev: &mut [f64; 9], jump: f64) {
+        let moved: [f64; 3] =
+            std::array::from_fn(|i| x[i] - prev[i] - 0.5 * self.dt_pos * (x[3 + i] + prev[3 + i]));
+        if moved[0].hypot(moved[1]) > jump {
+            prev[0] += moved[0];
+            prev[1] += moved[1];
+        }
+        if moved[2].abs() > jump {
+            prev[2] += moved[2];
+        }
     }
 
     /// Attitude target at this instant: feed-forward plus the held correction,

@@ -303,6 +303,7 @@ fn bad_estimates_and_configs_never_panic() {
     assert!(bad(&|c| c.feedforward_lead_s = Some([-0.1, 0.0])).contains("feedforward_lead_s"));
     assert!(bad(&|c| c.tilt_rate_max = Some(0.0)).contains("tilt_rate_max"));
     assert!(bad(&|c| c.position_ny = Some(2)).contains("nu"));
+    assert!(bad(&|c| c.position_jump_m = Some(-1.0)).contains("position_jump_m"));
 }
 
 /// In `Attitude` mode the FC gets the plan's attitude `feedforward_lead_s`

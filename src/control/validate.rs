@@ -21,6 +21,8 @@ pub enum ControlError {
     Lead([f64; 2]),
     #[error("position_error_max must be finite and > 0 (got {0})")]
     ErrorMax(f64),
+    #[error("position_jump_m must be finite and > 0 (got {0})")]
+    Jump(f64),
     #[error("tilt_rate_max must be finite and > 0 (got {0})")]
     TiltRate(f64),
     #[error("attitude_priority must be in [0, 1) (got {0})")]
@@ -84,6 +86,11 @@ impl ControlConfig {
         if let Some(o) = self.disturbance_observer {
             if !o.is_valid() {
                 return Err(ControlError::Observer(o));
+            }
+        }
+        if let Some(j) = self.position_jump_m {
+            if !(j.is_finite() && j > 0.0) {
+                return Err(ControlError::Jump(j));
             }
         }
         if let Some(m) = self.position_error_max {
