@@ -16,52 +16,8 @@ mod common;
 
 use morphlink::cmd::sim::ModeArg;
 use morphlink::control::pilot::StepRecord;
+use morphlink::flight::chatter::{jitter, peak, power_spectrum, rms, share_above};
 use morphlink::flight::fly;
-
-/// rms of `x` minus its centred moving average of `n` samples.
-fn jitter(x: &[f64], n: usize) -> f64 {
-    let h = n / 2;
-    let mut sum = 0.0;
-    let mut count = 0;
-    for i in h..x.len().saturating_sub(h) {
-        let avg = x[i - h..=i + h].iter().sum::<f64>() / (2 * h + 1) as f64;
-        sum += (x[i] - avg).powi(2);
-        count += 1;
-    }
-    (sum / count.max(1) as f64).sqrt()
-}
-
-fn rms(x: &[f64]) -> f64 {
-    let m = x.iter().sum::<f64>() / x.len() as f64;
-    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
-}
-
-/// (peak frequency, peak power / median power, share of power above 5 Hz)
-/// of `x` sampled every `dt`, by a plain DFT (mean removed).
-fn spectrum(x: &[f64], dt: f64) -> (f64, f64, f64) {
-    let n = x.len();
-    let m = x.iter().sum::<f64>() / n as f64;
-    let mut p = Vec::with_capacity(n / 2);
-    for k in 1..n / 2 {
-        let (mut re, mut im) = (0.0, 0.0);
-        for (i, v) in x.iter().enumerate() {
-            let a = -2.0 * std::f64::consts::PI * (k * i) as f64 / n as f64;
-            re += (v - m) * a.cos();
-            im += (v - m) * a.sin();
-        }
-        p.push((k as f64 / (n as f64 * dt), re * re + im * im));
-    }
-    let total: f64 = p.iter().map(|(_, v)| v).sum();
-    let above: f64 = p.iter().filter(|(f, _)| *f > 5.0).map(|(_, v)| v).sum();
-    let (fpk, ppk) = p
-        .iter()
-        .copied()
-        .fold((0.0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
-    let mut sorted: Vec<f64> = p.iter().map(|(_, v)| *v).collect();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2].max(1e-300);
-    (fpk, ppk / median, above / total.max(1e-300))
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seeds: u64 = std::env::args().nth(1).map_or(Ok(3), |a| a.parse())?;
@@ -118,7 +74,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .map(|r| r.truth.as_ref().expect("sim fills the truth").state[9])
                 .sum::<f64>()
                 / rows.len() as f64;
-            let (fpk, ratio, above) = spectrum(&yaw, dt);
+            let spec = power_spectrum(&yaw, dt);
+            let (fpk, ratio) = peak(&spec, 0.0, f64::INFINITY);
+            let above = share_above(&spec, 5.0);
             println!(
                 "| {seed} | {name} | {arm:.3} | {j:.2} rad/s = **{:.2} %** | {step:.1} rad/s ({:.1} %) | {:.4} | {:.4} | {fpk:.1} | {ratio:.0} | {:.0} % | {:.4} | {:.4} |",
                 100.0 * j / range,

@@ -530,8 +530,16 @@ fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
 /// and the position loop kept asking full tilt; the tilt is now bounded by
 /// what that thrust carries (`Controller::tilt_limit`). Direct mode,
 /// 0.6 and 1.0 m at 3 s: no tumble, no ground contact, completed.
+///
+/// They then swung through the plan for about 20 s (±4 m, the tilt from
+/// bound to bound) and ran out most of the governor's hold: the velocity
+/// form read the estimator pulling toward the jump as a phantom velocity.
+/// With the jumps kept out of the position increments and the error clamp
+/// (`position_jump_m`, `position_error_max`): back under 0.02 m and quiet
+/// (< 0.02 m peak-to-peak over 3 s) within 3 s, no swing after, no delay.
 #[test]
 fn large_sideways_bursts_at_3s_no_longer_end_on_the_ground() {
+    use morphlink::flight::settling::settling;
     let v = Vehicle::paper();
     let (tr, legs) = planned_paper_scenario(&v);
     let c = legs[0];
@@ -546,8 +554,71 @@ fn large_sideways_bursts_at_3s_no_longer_end_on_the_ground() {
             )),
             ..FlightConfig::default()
         };
-        let s = fly(&v, &tr, &cfg).unwrap().summary;
+        let log = fly(&v, &tr, &cfg).unwrap();
+        let s = &log.summary;
         assert!(s.failures.is_empty(), "{amp} m: {:?}", s.failures);
         assert!(s.max_tilt_rad < 0.8, "{amp} m: tilt {}", s.max_tilt_rad);
+        // Settled, not only still flying (branch settle).
+        let st = settling(&log.rows, tr.start_time(), 3.0);
+        let t = st.settled_after_s.unwrap_or(f64::INFINITY);
+        assert!(t <= 3.0, "{amp} m: settled after {t} s");
+        assert!(!st.limit_cycle(), "{amp} m: {st:?}");
+        assert!(s.plan_delay_s < 0.5, "{amp} m: delay {} s", s.plan_delay_s);
+        assert!(s.min_clearance_m.unwrap() >= 0.0, "{amp} m: {s:?}");
+    }
+}
+
+/// Motor jitter (% of the speed range, about a 0.1 s moving average) and
+/// the yaw torque's strongest line in 2–20 Hz (Hz, power / the band's
+/// median) over `window` (flight seconds, plan start `t0`) of a flight.
+fn chatter(v: &Vehicle, log: &FlightLog, t0: f64, window: (f64, f64)) -> (f64, f64, f64) {
+    use morphlink::flight::chatter::{jitter, peak, power_spectrum};
+    let rows: Vec<_> = log
+        .rows
+        .iter()
+        .filter(|r| r.t - t0 >= window.0 && r.t - t0 < window.1)
+        .collect();
+    let dt = rows[1].t - rows[0].t;
+    let (lo, hi) = v.speed_range();
+    let j2: f64 = (0..4)
+        .map(|m| {
+            let w: Vec<f64> = rows.iter().map(|r| r.w_cmd[m]).collect();
+            jitter(&w, (0.1 / dt).round() as usize).powi(2) / 4.0
+        })
+        .sum();
+    let yaw: Vec<f64> = rows.iter().map(|r| r.tau[2]).collect();
+    let (f, ratio) = peak(&power_spectrum(&yaw, dt), 2.0, 20.0);
+    (100.0 * j2.sqrt() / (hi - lo), f, ratio)
+}
+
+/// Issue 10 item 6: sensor noise rang a lightly damped yaw mode (4.4 Hz at
+/// full arm; the linear yaw loop's pole, see
+/// control::tests::the_yaw_horizon_damps_the_yaw_mode_that_rang) and the
+/// motor jitter reached 1.41 % of range. Paper mission, Direct, centred
+/// seed noise, seed 3 (the noisiest before): with yaw on its own horizon
+/// the jitter is at most 1 % in hover at full arm and in the corridor, and
+/// no line in the yaw torque's 2–20 Hz band stands out of it. Measured
+/// here before (`yaw_ny` None): full arm 1.41 %, a 4.4 Hz line at 754× the
+/// band's median; corridor 0.87 %, 16×. After: 0.89 %, 14×; 0.78 %, 14×.
+#[test]
+fn motor_jitter_stays_under_1_percent_and_yaw_carries_no_tone() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let t0 = tr.start_time();
+    let entrance = legs[0].t_start - t0;
+    let cfg = FlightConfig {
+        seed: 3,
+        legs,
+        ..FlightConfig::default()
+    };
+    let log = fly(&v, &tr, &cfg).unwrap();
+    assert!(log.summary.max_xy_error_m <= 0.02, "tracking still met");
+    for (name, w) in [
+        ("full arm", (0.2, 2.0)),
+        ("corridor", (entrance, entrance + 1.8)),
+    ] {
+        let (j, f, ratio) = chatter(&v, &log, t0, w);
+        assert!(j <= 1.0, "{name}: jitter {j} %");
+        assert!(ratio < 50.0, "{name}: a {f} Hz line at {ratio}× the median");
     }
 }

@@ -13,6 +13,7 @@
 //! TRUE state, not the noisy one the controller sees.
 
 pub mod burst;
+pub mod chatter;
 pub mod outcome;
 pub mod settling;
 mod summary;
