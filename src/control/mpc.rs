@@ -356,8 +356,19 @@ impl AugmentedMpc {
                 self.g[(r, k)] = 2.0 * self.h[(k, r)] * q;
             }
         }
-        self.gp = &self.g * &self.p;
-        let ghh = &self.g * &self.h;
+        // Rows weighted zero (an output past its own horizon) add nothing:
+        // leave them out of the products.
+        let rows: Vec<usize> = (0..ny * qo)
+            .filter(|&k| self.output_weight(k) != 0.0)
+            .collect();
+        let ghh = if rows.len() == ny * qo {
+            self.gp = &self.g * &self.p;
+            &self.g * &self.h
+        } else {
+            let g = self.g.select_columns(&rows);
+            self.gp = &g * self.p.select_rows(&rows);
+            g * self.h.select_rows(&rows)
+        };
         for i in 0..nvar {
             for j in 0..nvar {
                 let mut v = 0.5 * (ghh[(i, j)] + ghh[(j, i)]);
