@@ -17,7 +17,12 @@
 //!   catches up, and oscillates on the plant. The lag state comes from an
 //!   internal model of the applied corrections (no noisy differencing) in
 //!   `Direct` mode, from the estimate (measured − plan attitude) in
-//!   `Attitude` mode (`measured_lag_state`).
+//!   `Attitude` mode (`measured_lag_state`). A step's position change
+//!   that the velocity does not explain (a burst, the estimator pulling
+//!   toward one) is left out of the increments (`position_jump_m`), and the
+//!   error the loop acts on is clamped (`position_error_max`): the velocity
+//!   form would read the one as a phantom velocity, and the 0.4 s horizon
+//!   cannot brake the speed the other asks for.
 //! - **`Attitude` mode** hands the target and thrust to an FC attitude
 //!   controller that follows with ~0.17 s of lag and is blind to the plan:
 //!   the feed-forward roll/pitch is sampled that far ahead
@@ -63,7 +68,9 @@
 //! be several times faster than the position loop it serves and slower than
 //! what the motors follow: a 15 ms motor lag allows ~20 rad/s of attitude
 //! bandwidth, which at 250 Hz is 12 samples per closed-loop time constant and
-//! keeps ny = 20 covering 80 ms, the motor-plus-attitude settling time. At
+//! keeps ny = 20 covering 80 ms, the motor-plus-attitude settling time of
+//! roll and pitch; yaw, with a tenth of their torque, is weighted over 40
+//! steps (`yaw_ny`: on 20 its loop had an undamped 4 Hz pole). At
 //! 50 Hz the position horizon ny = 20 spans 0.4 s, a little over one
 //! closed-loop time constant of the ~3 rad/s position loop. The position loop
 //! has to run at an integer fraction of the attitude rate.
