@@ -38,15 +38,24 @@ pub struct ControlConfig {
     /// Prediction horizon (steps), both loops unless `position_ny` /
     /// `attitude_ny` say otherwise.
     pub ny: usize,
-    /// Prediction horizon (steps) of the attitude loop alone. `None`
-    /// (default): `ny`. Measured (issue 10 item 6, examples/control_chatter,
-    /// docs/benchmarks.md): with 20 (80 ms, a third of its period) the loop
-    /// does not see its own 4–5 Hz yaw mode, which the sensor noise rings
-    /// (yaw torque peak 4.4 Hz, motor jitter 0.87–1.41 % of range); 40
-    /// removes the peak (jitter 0.69–0.89 %) but slows the recovery from
-    /// large sideways bursts (a 0.3 m one at 3 s back in 3.5 s or more), so
-    /// it is not the default yet.
+    /// Prediction horizon (steps) of the attitude loop's roll and pitch.
+    /// `None` (default): `ny` (80 ms at 250 Hz). Longer (40) also damps the
+    /// yaw mode but slows the recovery from large sideways bursts (a 0.3 m
+    /// one at 3 s back in 3.5 s or more); `yaw_ny` does that for yaw alone.
     pub attitude_ny: Option<usize>,
+    /// Prediction horizon (steps) of the attitude loop's yaw axis (the
+    /// three axes are decoupled, so the attitude MPC predicts the longer of
+    /// the two horizons and weights each axis over its own). `None`: the
+    /// roll/pitch horizon. Why 40 (issue 10 item 6, docs/benchmarks.md):
+    /// yaw has a tenth of the roll axes' authority (±0.095 N·m from the
+    /// props' drag against 0.56 N·m, on an inertia that grows with 4·m·l²),
+    /// so in 80 ms a torque move barely shows in the predicted yaw error and
+    /// the MPC's unconstrained gain is all proportional and integral with
+    /// almost no rate damping: the linear yaw loop has a pole at 4.1 Hz with
+    /// ζ = −0.02 at full arm (5.3 Hz, ζ = 0.23 at l = 0.11), which the
+    /// sensor noise rings (the tone in yaw, motor jitter up to 1.4 % of
+    /// range). 160 ms puts it at 2.3 Hz, ζ = 0.65 (2.5 Hz, 0.63 at 0.11).
+    pub yaw_ny: Option<usize>,
     /// Control horizon (moves), both loops.
     pub nu: usize,
     pub position_weights: LoopWeights,
@@ -121,8 +130,18 @@ pub struct ControlConfig {
     /// at a bounded speed it can still brake from inside its 0.4 s horizon.
     /// Unclamped, a 0.6 m sideways burst drives the tilt between its
     /// bounds for 20 s (3.7 m swings). Also the embedded integrator's
-    /// anti-windup: it sums the clamped error. `None` (default): unclamped.
+    /// anti-windup: it sums the clamped error. `None`: unclamped. It only
+    /// works with `position_jump_m` (see the default).
     pub position_error_max: Option<f64>,
+    /// Position change (m per position step beyond what the velocity
+    /// explains; horizontal norm, vertical) beyond which the position
+    /// loop's increments leave it out (`Controller::explain_jumps`). After a burst
+    /// the estimate moves a tenth of the jump every step (the estimator's
+    /// 0.2 s time constant) with no velocity, and the velocity-form MPC
+    /// read that as a phantom velocity of up to 5 m/s that it braked with
+    /// full tilt, building up the real speed that then swung through the
+    /// plan. `None`: off.
+    pub position_jump_m: Option<f64>,
 }
 
 impl Default for ControlConfig {
@@ -132,6 +151,7 @@ impl Default for ControlConfig {
             attitude_rate_hz: 250.0,
             ny: 20,
             attitude_ny: None,
+            yaw_ny: Some(40),
             nu: 3,
             // Tuned on the SITL plant with the seed's noise: lighter move
             // weights react faster but pass the measurement noise (it reaches
@@ -162,10 +182,12 @@ impl Default for ControlConfig {
             // headroom alone tumbled 48 of 120 Direct flights.
             attitude_priority: Some(0.7),
             disturbance_observer: Some(ObserverConfig::default()),
-            // Measured (docs/benchmarks.md): 0.3–0.6 m end the 20 s swing of
-            // a 0.6–1.0 m sideways burst but the slower return then runs
-            // out the governor's hold (flight incomplete): not the default.
-            position_error_max: None,
+            // With the jumps left out of the increments (next), 0.3 m ends
+            // the 20 s swing of a 0.6–1.0 m sideways burst at 3 s: settled
+            // in 2.0–2.3 s, no governor delay (docs/benchmarks.md). Alone,
+            // the clamp made the swing worse (the phantom velocity stayed).
+            position_error_max: Some(0.3),
+            position_jump_m: Some(0.01),
         }
     }
 }

@@ -21,6 +21,8 @@ pub enum ControlError {
     Lead([f64; 2]),
     #[error("position_error_max must be finite and > 0 (got {0})")]
     ErrorMax(f64),
+    #[error("position_jump_m must be finite and > 0 (got {0})")]
+    Jump(f64),
     #[error("tilt_rate_max must be finite and > 0 (got {0})")]
     TiltRate(f64),
     #[error("attitude_priority must be in [0, 1) (got {0})")]
@@ -86,6 +88,11 @@ impl ControlConfig {
                 return Err(ControlError::Observer(o));
             }
         }
+        if let Some(j) = self.position_jump_m {
+            if !(j.is_finite() && j > 0.0) {
+                return Err(ControlError::Jump(j));
+            }
+        }
         if let Some(m) = self.position_error_max {
             if !(m.is_finite() && m > 0.0) {
                 return Err(ControlError::ErrorMax(m));
@@ -106,7 +113,7 @@ impl ControlConfig {
                 return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
         }
-        if let Some(ny) = self.attitude_ny {
+        for ny in [self.attitude_ny, self.yaw_ny].into_iter().flatten() {
             if self.nu == 0 || self.nu > ny {
                 return Err(MpcError::Horizon { ny, nu: self.nu }.into());
             }
