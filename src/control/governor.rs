@@ -40,7 +40,10 @@ pub struct GovernorConfig {
     pub resume_speed_m_s: f64,
     /// Largest |τ̈| while braking, 1/s².
     pub max_clock_accel: f64,
-    /// τ̈ while resuming, 1/s² (gentler: nothing is urgent then).
+    /// τ̈ while resuming, 1/s² (gentler than braking: nothing is urgent
+    /// then). 2.5: at 1.0 the hold after a burst just before an entrance
+    /// kept the vehicle from settling within 3 s (3.2–3.4 s, sim and serve);
+    /// at 3.0 the faster resume itself disturbs the settling again.
     pub resume_clock_accel: f64,
     /// Braking starts once the deceleration needed to stop in time reaches
     /// this fraction of `max_clock_accel` (some left for the discretisation).
@@ -56,7 +59,7 @@ impl Default for GovernorConfig {
             resume_error_m: 0.02,
             resume_speed_m_s: 0.1,
             max_clock_accel: 6.0,
-            resume_clock_accel: 1.0,
+            resume_clock_accel: 2.5,
             brake_fraction: 0.8,
             entry_margin_s: 0.03,
         }
