@@ -40,8 +40,9 @@ const STOP_GAIN: f64 = 2e-3;
 const MAX_STEPS: usize = 12;
 /// Proposals in a row that break a limit before the search ends: the
 /// linear model no longer sees what binds (motor speeds under the arm's
-/// torque, say), and what is left to gain is small.
-const MAX_MISSES: usize = 2;
+/// torque, say). Two stopped the bench's paper legs at 15.07 s (search
+/// 14.55 s); three reach 14.42 s, at 63 solves instead of 27.
+const MAX_MISSES: usize = 3;
 
 pub(crate) fn allocate(
     fine: &Setup,
