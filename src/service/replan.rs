@@ -32,8 +32,11 @@ pub fn state_at(traj: &Trajectory, t: f64) -> StartState {
 
 /// FC-time margin before a new plan takes over: the planning time expected
 /// (wall s, from the last plan, padded) at the rate FC time runs against
-/// the wall clock (a lockstep SITL runs faster than real time), doubled
-/// for each attempt that came too late.
+/// the wall clock (a lockstep SITL runs faster than real time), four times
+/// longer for each attempt that came too late: the automatic timing's
+/// planning time varies several-fold with the state it starts from (4 ms
+/// to 0.5 s along the paper mission), so doubling could be late again at
+/// every try.
 pub fn margin(expected_plan_wall_s: f64, fc_rate: f64, attempt: u32) -> f64 {
     let rate = if fc_rate.is_finite() && fc_rate > 0.0 {
         fc_rate
@@ -41,7 +44,7 @@ pub fn margin(expected_plan_wall_s: f64, fc_rate: f64, attempt: u32) -> f64 {
         1.0
     };
     let wall = expected_plan_wall_s.max(0.0) * 1.5 + 0.3;
-    (wall * rate).max(MIN_MARGIN_S) * f64::from(1u32 << attempt.min(8))
+    (wall * rate).max(MIN_MARGIN_S) * 4f64.powi(attempt.min(8) as i32)
 }
 
 /// The left part of `seg`, from its start to absolute time `t` (inside it),
@@ -224,7 +227,7 @@ mod tests {
         assert_eq!(margin(0.0, 1.0, 0), MIN_MARGIN_S);
         let m = margin(1.0, 4.0, 0);
         assert!(close(m, (1.5 + 0.3) * 4.0), "{m}");
-        assert!(close(margin(1.0, 4.0, 2), 4.0 * m));
+        assert!(close(margin(1.0, 4.0, 2), 16.0 * m));
         // A bad rate estimate falls back to real time.
         assert!(close(margin(1.0, f64::NAN, 0), 1.8));
         assert!(close(margin(1.0, 0.0, 0), 1.8));
