@@ -471,9 +471,12 @@ fn centred_noise_attitude_error_meets_the_target() {
 /// Issue 10 item 3: the plant flies a perturbed vehicle file while the
 /// controller keeps the nominal one; the model error is absorbed (max xy
 /// ≤ 0.02 m), not just tolerated, with the corridor kept and no u/Δu
-/// violation. Direct mode: every perturbation. Attitude mode: the ones the
-/// FC's fixed-gain attitude loop absorbs (its ×1.3 inertia and ×2 motor lag
-/// are open, docs/benchmarks.md).
+/// violation, in Direct and in Attitude mode. In Attitude mode the FC's
+/// attitude loop is built from the plant's vehicle, as `morphlink-sitl`
+/// builds it (a real FC is tuned on its own airframe): built from the
+/// nominal one, inertia ×1.3 gave 0.0272 m here. Motor lag ×2 is not in
+/// item 3's list and stays out of Attitude mode here: the position loop
+/// and the slower FC ring at about 2.3 Hz (docs/benchmarks.md).
 #[test]
 fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
     let v = Vehicle::paper();
@@ -494,7 +497,7 @@ fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
         let plant = Vehicle::load(Some(std::path::Path::new(&path))).expect("perturbed file loads");
         assert_ne!(plant, v, "{name} must differ from the nominal vehicle");
         for mode in [OutputMode::Direct, OutputMode::Attitude] {
-            if mode == OutputMode::Attitude && matches!(name, "inertia_x1.3" | "motor_lag_x2") {
+            if mode == OutputMode::Attitude && name == "motor_lag_x2" {
                 continue;
             }
             let mut cfg = FlightConfig {

@@ -1,14 +1,17 @@
 //! The flight controller's own attitude controller, PX4-like: a P loop on the
 //! quaternion error gives a body-rate setpoint, a rate PID gives an angular
-//! acceleration, the NOMINAL inertia turns it into a torque, and
-//! [`Effectiveness::allocate`] at the NOMINAL arm length turns thrust and
-//! torque into motor speeds.
+//! acceleration, the inertia at the NOMINAL arm length turns it into a
+//! torque, and [`Effectiveness::allocate`] at the NOMINAL arm length turns
+//! thrust and torque into motor speeds.
 //!
 //! It is deliberately not morph-aware: it never learns that the arm moved.
-//! That is what the service's `attitude` mode is compared against.
+//! That is what the service's `attitude` mode is compared against. It is
+//! built from the airframe it flies (the plant's vehicle), as a real FC's
+//! loop is tuned on its own airframe; the service's model of the vehicle
+//! may differ from it (model error), the FC's does not.
 
 use crate::plant::PlantState;
-use morphlink_vehicle::{Effectiveness, Vehicle};
+use morphlink_vehicle::{ActuatorScaling, Effectiveness, Vehicle};
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 
 /// Gains, per body axis (roll, pitch, yaw).
@@ -50,19 +53,24 @@ pub struct AttitudeController {
     gains: AttitudeGains,
     inertia_nominal: Vector3<f64>,
     eff_nominal: Effectiveness,
+    scaling: ActuatorScaling,
     motor_time_constant: f64,
     integral: Vector3<f64>,
     last_rate: Option<Vector3<f64>>,
 }
 
 impl AttitudeController {
-    pub fn new(vehicle: &Vehicle, gains: AttitudeGains) -> Self {
-        let l = vehicle.arm.nominal;
+    /// The loop of an FC flying `airframe` (the plant's vehicle: every
+    /// simulated FC, in `morphlink-sitl` and in `flight::fly`, is built
+    /// this one way).
+    pub fn new(airframe: &Vehicle, gains: AttitudeGains) -> Self {
+        let l = airframe.arm.nominal;
         Self {
             gains,
-            inertia_nominal: vehicle.inertia_diag(l),
-            eff_nominal: vehicle.effectiveness(l),
-            motor_time_constant: vehicle.motor.time_constant,
+            inertia_nominal: airframe.inertia_diag(l),
+            eff_nominal: airframe.effectiveness(l),
+            scaling: ActuatorScaling::new(airframe),
+            motor_time_constant: airframe.motor.time_constant,
             integral: Vector3::zeros(),
             last_rate: None,
         }
@@ -70,6 +78,13 @@ impl AttitudeController {
 
     pub fn gains(&self) -> &AttitudeGains {
         &self.gains
+    }
+
+    /// The thrust (N) a SET_ATTITUDE_TARGET's normalized `thrust` asks of
+    /// this airframe: the sender scaled it on ITS model of the vehicle, so
+    /// a thrust-coefficient error shows here as it would on a real FC.
+    pub fn thrust_of(&self, normalized: f32) -> f64 {
+        self.scaling.normalized_to_thrust(normalized)
     }
 
     /// Forget the integrator and the rate history (on arming, on the ground).

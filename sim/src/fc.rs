@@ -229,7 +229,7 @@ impl FlightController {
                 self.refusals.invalid_setpoints += 1;
                 return;
             }
-            self.scaling.normalized_to_thrust(d.thrust)
+            self.att.thrust_of(d.thrust)
         };
         self.attitude_sp = Some(AttitudeSetpoint {
             q: UnitQuaternion::from_quaternion(q),

@@ -6,8 +6,10 @@
 //! configured measurement noise) and its commands are held between its
 //! steps. In `Attitude` mode the flight controller's own, fixed-arm
 //! `morphlink_sim::AttitudeController` turns the position loop's attitude
-//! target and thrust into motor speeds at every plant step, as a real FC's
-//! rate loop would.
+//! target and normalized thrust into motor speeds at every plant step, as a
+//! real FC's rate loop would. That FC is built from the plant's vehicle
+//! (`plant_vehicle`), as `morphlink-sitl` builds it: a real FC is tuned on
+//! the airframe it flies, while the controller keeps its own model.
 //!
 //! Every error and clearance in the [`FlightSummary`] is measured on the
 //! TRUE state, not the noisy one the controller sees.
@@ -22,9 +24,9 @@ pub use summary::{FlightSummary, Timing, Violations};
 
 use crate::control::estimator::Measurement;
 use crate::control::pilot::record::{CsvLayout, Truth};
-use crate::control::pilot::{Pilot, PilotConfig, PilotError, StepRecord};
+use crate::control::pilot::{Pilot, PilotConfig, PilotError, PilotStep, StepRecord};
 use crate::control::{
-    ControlConfig, ControlError, ControlOutput, Estimate, GovernorConfig, GovernorError, OutputMode,
+    ControlConfig, ControlError, Estimate, GovernorConfig, GovernorError, OutputMode,
 };
 use crate::mission::Corridor;
 use crate::planner::trajectory::Trajectory;
@@ -269,7 +271,8 @@ pub fn fly_with_progress(
     let mut start = Plant::hover_state(truth, trajectory.position(t0), trajectory.arm(t0));
     start.on_ground = false;
     let mut plant = Plant::try_with_state(truth.clone(), pcfg.clone(), start)?;
-    let mut fc = AttitudeController::new(vehicle, cfg.fc_gains);
+    // The FC flies the plant's airframe, whatever the controller models.
+    let mut fc = AttitudeController::new(truth, cfg.fc_gains);
     let mode = cfg.control.mode;
 
     let total = trajectory.duration() + cfg.extra_time;
@@ -315,7 +318,7 @@ pub fn fly_with_progress(
             break;
         }
         progress(tau - t0, total);
-        est = hold_commands(&mut plant, &mut fc, &mut pilot, &out, mode, sub);
+        est = hold_commands(&mut plant, &mut fc, &mut pilot, &step, mode, sub);
         pilot.advance(dt_c);
         if plant.state().on_ground {
             // The flight starts in the air: any touch-down is a loss.
@@ -427,21 +430,22 @@ fn hold_commands(
     plant: &mut Plant,
     fc: &mut AttitudeController,
     pilot: &mut Pilot,
-    out: &ControlOutput,
+    step: &PilotStep,
     mode: OutputMode,
     sub: usize,
 ) -> Estimate {
     let plant_dt = plant.config().dt;
+    let out = &step.output;
+    // The thrust goes as it goes on MAVLink: normalized on the controller's
+    // model, read back on the FC's airframe.
+    let thrust = fc.thrust_of(step.actuators.thrust);
     let mut est = None;
     for _ in 0..sub {
         let motor_speed = match mode {
             OutputMode::Direct => out.motor_speed,
-            OutputMode::Attitude => fc.update(
-                &plant.measured(),
-                &out.attitude_target,
-                out.thrust,
-                plant_dt,
-            ),
+            OutputMode::Attitude => {
+                fc.update(&plant.measured(), &out.attitude_target, thrust, plant_dt)
+            }
         };
         plant.step(&ActuatorCommand {
             motor_speed,
