@@ -571,6 +571,44 @@ fn large_sideways_bursts_at_3s_no_longer_end_on_the_ground() {
     }
 }
 
+/// Issue 10: a burst 0.2 s before the corridor entrance in Attitude mode.
+/// The governor holds the plan's clock short of the entrance until the
+/// vehicle is back (error < 0.02 m, < 0.1 m/s), then resumes it. With τ̈
+/// stepped to 2.5 /s² the resume asked a tilt step the FC follows only with
+/// its ~0.17 s lag and pulled the vehicle off again: 0.3 m up settled in
+/// 3.54 s here. With τ̈ ramped (`resume_clock_jerk`): 1.58 s up, 2.36 s
+/// sideways, the corridor kept, no swing.
+#[test]
+fn attitude_mode_bursts_just_before_the_entrance_settle_within_3s() {
+    use morphlink::flight::parse_disturbance_along;
+    use morphlink::flight::settling::settling;
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let t_burst = legs[0].t_start - tr.start_time() - 0.2;
+    for dir in ["up", "side"] {
+        let spec = format!("0.3@{t_burst}:{dir}");
+        let mut cfg = FlightConfig {
+            legs: legs.clone(),
+            disturbance: Some(parse_disturbance_along(&spec, &tr).unwrap()),
+            ..FlightConfig::default()
+        };
+        cfg.control.mode = OutputMode::Attitude;
+        let log = fly(&v, &tr, &cfg).unwrap();
+        let s = &log.summary;
+        assert!(s.failures.is_empty(), "{spec}: {:?}", s.failures);
+        assert!(s.plan_delay_s > 0.5, "{spec}: the clock was held");
+        let st = settling(&log.rows, tr.start_time(), t_burst);
+        let t = st.settled_after_s.unwrap_or(f64::INFINITY);
+        eprintln!(
+            "{spec}: settled after {t:.2} s, delay {:.2} s",
+            s.plan_delay_s
+        );
+        assert!(t <= 3.0, "{spec}: settled after {t} s");
+        assert!(!st.limit_cycle(), "{spec}: {st:?}");
+        assert!(s.min_clearance_m.unwrap() >= 0.0, "{spec}: {s:?}");
+    }
+}
+
 /// Motor jitter (% of the speed range, about a 0.1 s moving average) and
 /// the yaw torque's strongest line in 2–20 Hz (Hz, power / the band's
 /// median) over `window` (flight seconds, plan start `t0`) of a flight.

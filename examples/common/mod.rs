@@ -5,7 +5,7 @@
 #![allow(dead_code)]
 
 use morphlink::cmd::sim::{flight_config, ModeArg, NoiseModelArg, SimArgs};
-use morphlink::control::ControlConfig;
+use morphlink::control::{ControlConfig, GovernorConfig};
 use morphlink::flight::FlightConfig;
 use morphlink::planner::Plan;
 use std::path::{Path, PathBuf};
@@ -19,9 +19,19 @@ pub fn control_override() -> Result<Option<ControlConfig>, serde_json::Error> {
     }
 }
 
+/// `GOVERNOR_JSON`: a GovernorConfig (partial, JSON) to fly instead of the
+/// default, for trying settings.
+pub fn governor_override() -> Result<Option<GovernorConfig>, serde_json::Error> {
+    match std::env::var("GOVERNOR_JSON") {
+        Ok(j) => Ok(Some(serde_json::from_str(&j)?)),
+        Err(_) => Ok(None),
+    }
+}
+
 /// `morphlink sim MISSION --seed SEED --mode MODE [--disturbance D]
 /// [--plant-vehicle P]` with the default (centred seed) noise, then the
-/// override's controller settings in the same mode.
+/// override's controller settings in the same mode, and `GOVERNOR_JSON`'s
+/// governor if set.
 pub fn sim_config(
     mission: &Path,
     plan: &Plan,
@@ -46,6 +56,9 @@ pub fn sim_config(
         export_mpc_qp: None,
     };
     let mut cfg = flight_config(&a, plan)?;
+    if let Some(g) = governor_override()? {
+        cfg.governor = Some(g);
+    }
     if let Some(c) = control {
         cfg.control = ControlConfig {
             mode: cfg.control.mode,

@@ -8,7 +8,10 @@
 //! `entry_margin_s` plan-seconds before the entrance; the reference then
 //! hovers at that point while the MPC recovers. Once the error is back under
 //! `resume_error_m` (and the velocity error under `resume_speed_m_s`) the
-//! clock accelerates back to τ̇ = 1 at `resume_clock_accel`.
+//! clock accelerates back to τ̇ = 1 at up to `resume_clock_accel`, its τ̈
+//! ramped up and back down at `resume_clock_jerk`: a step in τ̈ is a step of
+//! p′·τ̈ in the reference's acceleration, i.e. a step in the tilt it asks,
+//! which an FC attitude loop follows only with its lag.
 //!
 //! The reference stays consistent with its feed-forward: the controller
 //! differentiates p(τ(t)) by the chain rule ([`PlanClock::flat_output`]),
@@ -45,6 +48,17 @@ pub struct GovernorConfig {
     /// kept the vehicle from settling within 3 s (3.2–3.4 s, sim and serve);
     /// at 3.0 the faster resume itself disturbs the settling again.
     pub resume_clock_accel: f64,
+    /// |τ⃛| while resuming, 1/s³: τ̈ ramps from 0 up (to at most
+    /// `resume_clock_accel`) and back to 0 as τ̇ reaches 1, so the
+    /// reference's acceleration, and the tilt it asks, change at most by
+    /// |p′|·this per second. With the step (an unbounded jerk) the resume
+    /// after a burst 0.2 s before the entrance pulled the vehicle 0.05–0.07 m
+    /// off again in Attitude mode, whose FC follows a tilt with ~0.17 s of
+    /// lag. 2: the resume takes 2/√j = 1.4 s (τ̈ peaks at √j = 1.4 /s², under
+    /// the cap); in `control_settling_sweep` (2 seeds, 0.1–1.0 m) 1.5, 2 and
+    /// 3 settled those bursts in the same times, 4, 5, 10 and 20 did not
+    /// (docs/benchmarks.md).
+    pub resume_clock_jerk: f64,
     /// Braking starts once the deceleration needed to stop in time reaches
     /// this fraction of `max_clock_accel` (some left for the discretisation).
     pub brake_fraction: f64,
@@ -60,6 +74,7 @@ impl Default for GovernorConfig {
             resume_speed_m_s: 0.1,
             max_clock_accel: 6.0,
             resume_clock_accel: 2.5,
+            resume_clock_jerk: 2.0,
             brake_fraction: 0.8,
             entry_margin_s: 0.03,
         }
@@ -95,6 +110,7 @@ impl GovernorConfig {
         pos("resume_speed_m_s", self.resume_speed_m_s)?;
         pos("max_clock_accel", self.max_clock_accel)?;
         pos("resume_clock_accel", self.resume_clock_accel)?;
+        pos("resume_clock_jerk", self.resume_clock_jerk)?;
         pos("entry_margin_s", self.entry_margin_s)?;
         if self.resume_error_m > self.hold_error_m {
             return Err(GovernorError::Invalid {
@@ -123,6 +139,11 @@ pub struct PlanClock {
     pub rate: f64,
     /// τ̈, 1/s.
     pub accel: f64,
+    /// τ⃛, 1/s² (a resume's ramp of τ̈). It enters the chain rule at the
+    /// present instant only: [`PlanClock::ahead`] holds τ̈ (the ramp lasts a
+    /// fraction of a second and the MPC absorbs the rest).
+    #[serde(default)]
+    pub jerk: f64,
 }
 
 impl PlanClock {
@@ -132,20 +153,25 @@ impl PlanClock {
             tau: t,
             rate: 1.0,
             accel: 0.0,
+            jerk: 0.0,
         }
     }
 
     pub fn is_on_time(&self) -> bool {
-        self.rate == 1.0 && self.accel == 0.0
+        self.rate == 1.0 && self.accel == 0.0 && self.jerk == 0.0
     }
 
     /// τ, τ̇ and τ̈ `h` flight-seconds ahead (h ≥ 0), τ̈ held until τ̇ reaches
-    /// 0 or 1.
+    /// 0 or 1 (τ⃛ is kept at h = 0 only).
     pub fn ahead(&self, h: f64) -> PlanClock {
         let h = h.max(0.0);
+        if h == 0.0 {
+            return *self;
+        }
         if self.accel == 0.0 {
             return Self {
                 tau: self.tau + self.rate * h,
+                jerk: 0.0,
                 ..*self
             };
         }
@@ -156,6 +182,7 @@ impl PlanClock {
                 tau: self.tau + self.rate * h + 0.5 * self.accel * h * h,
                 rate: self.rate + self.accel * h,
                 accel: self.accel,
+                jerk: 0.0,
             }
         } else {
             Self {
@@ -165,21 +192,23 @@ impl PlanClock {
                     + bound * (h - h_hit),
                 rate: bound,
                 accel: 0.0,
+                jerk: 0.0,
             }
         }
     }
 
     /// The flat output of p(τ(t)) `h` flight-seconds ahead, derivatives with
-    /// respect to flight time (chain rule with τ⃛ = 0):
-    /// ṗ = p′τ̇, p̈ = p″τ̇² + p′τ̈, p⃛ = p‴τ̇³ + 3p″τ̇τ̈,
-    /// p⁗ = p⁗τ̇⁴ + 6p‴τ̇²τ̈ + 3p″τ̈² (p′ = dp/dτ); the same for l and ψ.
+    /// respect to flight time (chain rule with τ⁗ = 0):
+    /// ṗ = p′τ̇, p̈ = p″τ̇² + p′τ̈, p⃛ = p‴τ̇³ + 3p″τ̇τ̈ + p′τ⃛,
+    /// p⁗ = p⁗τ̇⁴ + 6p‴τ̇²τ̈ + 3p″τ̈² + 4p″τ̇τ⃛ (p′ = dp/dτ); the same for
+    /// l and ψ (to second order).
     pub fn flat_output(&self, trajectory: &Trajectory, h: f64) -> FlatOutput {
         let c = self.ahead(h);
         let f = trajectory.flat_output(c.tau);
         if c.is_on_time() {
             return f;
         }
-        let (s, a) = (c.rate, c.accel);
+        let (s, a, j) = (c.rate, c.accel, c.jerk);
         let p = f.pos;
         let d2 = |x1: f64, x2: f64| x2 * s * s + x1 * a;
         FlatOutput {
@@ -187,8 +216,10 @@ impl PlanClock {
                 p[0],
                 p[1] * s,
                 p[2] * (s * s) + p[1] * a,
-                p[3] * (s * s * s) + p[2] * (3.0 * s * a),
-                p[4] * (s * s * s * s) + p[3] * (6.0 * s * s * a) + p[2] * (3.0 * a * a),
+                p[3] * (s * s * s) + p[2] * (3.0 * s * a) + p[1] * j,
+                p[4] * (s * s * s * s)
+                    + p[3] * (6.0 * s * s * a)
+                    + p[2] * (3.0 * a * a + 4.0 * s * j),
             ],
             yaw: [f.yaw[0], f.yaw[1] * s, d2(f.yaw[1], f.yaw[2])],
             arm: [f.arm[0], f.arm[1] * s, d2(f.arm[1], f.arm[2])],
@@ -207,6 +238,10 @@ pub struct ReferenceGovernor {
     lag: f64,
     rate: f64,
     accel: f64,
+    /// τ⃛ of the last clock (a resume's ramp).
+    jerk: f64,
+    /// The flight-seconds of the last advance (the ramp's step).
+    last_dt: f64,
     holding: bool,
     braked: bool,
     /// τ of the last clock: the caller's t and the advanced dt may differ
@@ -230,6 +265,8 @@ impl ReferenceGovernor {
             lag: 0.0,
             rate: 1.0,
             accel: 0.0,
+            jerk: 0.0,
+            last_dt: 0.0,
             holding: false,
             braked: false,
             last_tau: f64::NEG_INFINITY,
@@ -271,11 +308,7 @@ impl ReferenceGovernor {
                 self.holding = false;
             }
         }
-        let resume = if self.rate < 1.0 {
-            c.resume_clock_accel
-        } else {
-            0.0
-        };
+        let (resume, resume_jerk) = self.resume_accel();
         // The next entrance not yet reached by the reference.
         let next = self.entrances.iter().copied().find(|&e| e > tau);
         self.accel = match next {
@@ -305,11 +338,40 @@ impl ReferenceGovernor {
         if self.accel < 0.0 {
             self.braked = true;
         }
+        // The ramp's τ⃛ only while it is the resume that was chosen.
+        self.jerk = if self.accel == resume {
+            resume_jerk
+        } else {
+            0.0
+        };
         PlanClock {
             tau,
             rate: self.rate,
             accel: self.accel,
+            jerk: self.jerk,
         }
+    }
+
+    /// τ̈ of the resume for this step and its τ⃛: up from the last τ̈ (0
+    /// after braking or holding) at `resume_clock_jerk`, capped at
+    /// `resume_clock_accel`, and at √(2·j·(1 − τ̇)) so that τ̈ is back at 0
+    /// as τ̇ reaches 1.
+    fn resume_accel(&self) -> (f64, f64) {
+        let c = &self.cfg;
+        if self.rate >= 1.0 {
+            return (0.0, 0.0);
+        }
+        let j = c.resume_clock_jerk;
+        let from = self.accel.max(0.0);
+        // Before any step has been advanced, ramp as at the 250 Hz default.
+        let dt = if self.last_dt > 0.0 {
+            self.last_dt
+        } else {
+            0.004
+        };
+        let taper = (2.0 * j * (1.0 - self.rate)).sqrt();
+        let a = (from + j * dt).min(c.resume_clock_accel).min(taper);
+        (a, (a - from) / dt)
     }
 
     /// [`ReferenceGovernor::clock`] with the errors measured here: the
@@ -326,12 +388,14 @@ impl ReferenceGovernor {
             tau: (t - self.lag).max(self.last_tau),
             rate: self.rate,
             accel: 0.0,
+            jerk: 0.0,
         };
         if self.rate == 1.0 && !self.entrances.iter().any(|&e| e > prev.tau) {
             // No entrance ahead and on time: nothing to decide, skip the
             // reference evaluation (the error would not be used).
             self.holding = false;
             self.accel = 0.0;
+            self.jerk = 0.0;
             self.last_tau = prev.tau;
             return PlanClock::on_time(prev.tau);
         }
@@ -342,7 +406,11 @@ impl ReferenceGovernor {
     /// Advance the clock by `dt` flight-seconds with the τ̈ chosen by the
     /// last [`ReferenceGovernor::clock`].
     pub fn advance(&mut self, dt: f64) {
-        if !(dt.is_finite() && dt > 0.0) || (self.rate == 1.0 && self.accel == 0.0) {
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        self.last_dt = dt;
+        if self.rate == 1.0 && self.accel == 0.0 {
             return;
         }
         let next = (self.rate + self.accel * dt).clamp(0.0, 1.0);
@@ -351,6 +419,7 @@ impl ReferenceGovernor {
         if self.rate >= 1.0 {
             self.rate = 1.0;
             self.accel = 0.0;
+            self.jerk = 0.0;
         }
     }
 }
@@ -387,6 +456,7 @@ mod tests {
             tau: 1.3,
             rate: 0.6,
             accel: -0.8,
+            jerk: 0.0,
         };
         let pos = |h: f64| tr.flat_output(c.ahead(h).tau).pos[0];
         let arm = |h: f64| tr.flat_output(c.ahead(h).tau).arm[0];
@@ -414,6 +484,7 @@ mod tests {
             tau: 2.0,
             rate: 0.5,
             accel: -1.0,
+            jerk: 0.0,
         };
         let a = c.ahead(2.0);
         assert_eq!((a.rate, a.accel), (0.0, 0.0));
@@ -465,6 +536,46 @@ mod tests {
         assert!(c.is_on_time(), "{c:?}");
         assert!(c.tau > entrance);
         assert!(g.delay() > 1.0);
+    }
+
+    /// The resume ramps τ̈ at about `resume_clock_jerk` per second, up and
+    /// back down, and reaches full rate with τ̈ ≈ 0 (no step in the
+    /// reference's acceleration at either end); the reported τ⃛ is that ramp.
+    #[test]
+    fn the_resume_ramps_the_clock_acceleration_up_and_down() {
+        let cfg = GovernorConfig::default();
+        let mut g = ReferenceGovernor::new(cfg, &[5.0]).unwrap();
+        let (mut t, dt) = (0.0, 0.004);
+        let c = run(&mut g, &mut t, dt, 0.3, 2000);
+        assert_eq!(c.rate, 0.0);
+        let (mut prev, mut peak, mut steps) = (0.0f64, 0.0f64, 0);
+        loop {
+            let c = g.clock(t, 0.005, 0.0);
+            if c.is_on_time() {
+                break;
+            }
+            let slack = 1e-9;
+            // The taper's discrete steps grow a little past j·dt as τ̈ → 0.
+            let step = (c.accel - prev).abs();
+            assert!(step <= 2.0 * cfg.resume_clock_jerk * dt, "Δτ̈ {step}");
+            assert!((c.jerk * dt - (c.accel - prev)).abs() <= slack);
+            assert!(c.accel >= 0.0 && c.accel <= cfg.resume_clock_accel);
+            // Ramping down: τ̈ ≤ √(2j(1 − τ̇)), so it is small at the end.
+            assert!(c.accel <= (2.0 * cfg.resume_clock_jerk * (1.0 - c.rate)).sqrt() + slack);
+            (prev, peak) = (c.accel, peak.max(c.accel));
+            g.advance(dt);
+            t += dt;
+            steps += 1;
+            assert!(steps < 10_000, "never back on time");
+        }
+        assert!(prev < 0.2, "τ̈ {prev} at full rate");
+        assert!(peak > 0.5 * cfg.resume_clock_jerk.sqrt(), "peak τ̈ {peak}");
+        let secs = steps as f64 * dt;
+        let expect = 2.0 / cfg.resume_clock_jerk.sqrt();
+        assert!(
+            (secs - expect).abs() < 0.1 * expect,
+            "{secs} s vs {expect} s"
+        );
     }
 
     #[test]
