@@ -140,13 +140,11 @@ fn a_sideways_burst_before_the_corridor_settles_and_the_mission_completes() {
     let b = &f["burst"];
     assert!(b["max_late_pp_m"].as_f64().unwrap() > 0.0, "{b}");
     assert_eq!(b["limit_cycle"], false, "{b}");
-    // Back within 0.02 m and quiet for 3 s. Issue 10's target is within
-    // 3 s of the burst; through serve the real-time demo settles in
-    // 2.1–3.4 s from run to run (the burst's moment follows the planning
-    // wall time: 199 of 200 sweep runs within 3 s before the sequential
-    // timing, 3.18–3.41 s in single runs after it), so one run is held to
-    // what it always meets, and the target stays open on the issue.
-    assert!(b["settled_after_s"].as_f64().unwrap() <= 4.0, "{b}");
+    // Back within 0.02 m and quiet for 3 s, within issue 10's 3 s of the
+    // burst. With the governor's resume stepped this run settled in
+    // 3.18–3.41 s and the bound was 4 s; with it ramped
+    // (`resume_clock_jerk`) ten runs settled in 2.279–2.287 s.
+    assert!(b["settled_after_s"].as_f64().unwrap() <= 3.0, "{b}");
     assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
     assert!(stdout.contains("burst at "), "{stdout}");
 }
