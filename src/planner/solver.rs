@@ -99,6 +99,11 @@ pub(crate) fn clarabel_solve(
             },
             ..DefaultSettings::default()
         };
+        if quick {
+            settings.tol_gap_abs = 1e-6;
+            settings.tol_gap_rel = 1e-6;
+            settings.tol_feas = 1e-7;
+        }
         if attempt >= 1 {
             settings.static_regularization_constant = 1e-7;
             settings.max_iter = max_iter;
@@ -118,6 +123,16 @@ pub(crate) fn clarabel_solve(
         };
         s.solve();
         let status = s.solution.status;
+        tracing::debug!(
+            n = p.n,
+            m = a.m,
+            nnz_a = a.nzval.len(),
+            nnz_p = p.nzval.len(),
+            iters = s.info.iterations,
+            ms = s.info.solve_time * 1e3,
+            ?status,
+            "clarabel"
+        );
         solver = Some(s);
         if !is_numerical_failure(status) {
             break;

@@ -2,7 +2,7 @@
 
 use super::corridor::corridor_row;
 use super::{Ineq, Row, GRID_ROW_MARGIN};
-use crate::planner::bernstein::{basis, falling};
+use crate::planner::bernstein::{basis, binom, falling};
 use crate::planner::error::Limit;
 use crate::planner::poly::PolySeg;
 use crate::planner::problem::Setup;
@@ -121,25 +121,36 @@ pub(crate) fn grid_refinement(
                 } else {
                     f64::NEG_INFINITY
                 };
-                if !(near && e >= left && e > right && seen.insert((i, ch, j))) {
+                if !(near && e >= left && e > right) {
                     continue;
                 }
-                let s = grid(j);
                 let sign = vals[j].0.signum();
-                if let Some(row) = grid_row(setup, durations, i, ch, s, sign) {
-                    let g = GridRow {
-                        leg: i,
-                        channel: ch,
-                        s,
-                        sign,
-                    };
-                    extra.push((row, g));
+                // A bound that binds at one grid point flattens the curve
+                // into a plateau whose edges bulge next: the neighbours go
+                // in with it rather than a round later.
+                for jj in j.saturating_sub(NEIGHBOURS)..=(j + NEIGHBOURS).min(steps) {
+                    if !seen.insert((i, ch, jj)) {
+                        continue;
+                    }
+                    let s = grid(jj);
+                    if let Some(row) = grid_row(setup, durations, i, ch, s, sign) {
+                        let g = GridRow {
+                            leg: i,
+                            channel: ch,
+                            s,
+                            sign,
+                        };
+                        extra.push((row, g));
+                    }
                 }
             }
         }
     }
     (broken && !extra.is_empty()).then_some(extra)
 }
+
+/// Grid points on either side of a breach that get a row with it.
+const NEIGHBOURS: usize = 1;
 
 /// Steps of the verification grid on a leg of duration `t`.
 pub(crate) fn grid_steps(setup: &Setup, t: f64) -> usize {
@@ -206,18 +217,24 @@ fn kinematic_row(
 ) -> Ineq {
     let n = setup.degree;
     let b = basis(n - order, s);
-    let diff = crate::planner::bernstein::difference(n, order);
     let scale = t.powi(order as i32) / falling(n, order);
-    let mut e = Vec::new();
+    // Coefficient of control point k: Σ_r b_r·Δ^order[r][k], where row r of
+    // the difference operator is (−1)^(order−j)·C(order, j) at k = r + j.
+    let mut coef = vec![0.0; n + 1];
+    for (r, br) in b.iter().enumerate() {
+        for j in 0..=order {
+            let sign = if (order - j) % 2 == 0 { 1.0 } else { -1.0 };
+            coef[r + j] += br * sign * binom(order, j);
+        }
+    }
+    let mut e = Vec::with_capacity(dims.len() * (n + 1));
     for &(dim, w) in dims {
         if w == 0.0 {
             continue;
         }
-        for (r, bk) in b.iter().enumerate() {
-            for (k, dk) in diff[r].iter().enumerate() {
-                if *dk != 0.0 {
-                    e.push((setup.var(leg, dim, k), sign * w * bk * dk));
-                }
+        for (k, ck) in coef.iter().enumerate() {
+            if *ck != 0.0 {
+                e.push((setup.var(leg, dim, k), sign * w * ck));
             }
         }
     }

@@ -33,6 +33,9 @@ const SAMPLE_NEAR: f64 = 0.4;
 /// only a tie-break among equally short timings, keeping the step's curve
 /// smooth.
 const SNAP_WEIGHT: f64 = 1e-3;
+/// Fraction of each velocity, acceleration and arm-rate bound the step
+/// keeps in reserve (see `propose`).
+const BACKOFF: f64 = 5e-3;
 /// No leg is proposed shorter than this, s.
 const MIN_DURATION: f64 = 0.05;
 
@@ -154,7 +157,11 @@ pub(crate) fn propose(
         let mut entries = r.row.entries.clone();
         let mut rhs = r.row.rhs;
         if m > 0 {
-            let beta = r.row.rhs;
+            // Backed off from the bound: a proposal on the linearised
+            // boundary leaves the QP at its durations barely feasible (or
+            // barely not), which the interior-point solver settles slowly or
+            // not within a trial's iterations.
+            let beta = r.row.rhs * (1.0 - BACKOFF);
             entries.push((nv + r.leg, -(m as f64) * beta / tb[r.leg]));
             rhs = (1 - m) as f64 * beta;
         }
@@ -216,7 +223,7 @@ pub(crate) fn propose(
         let m = time_power(r.limit);
         let mut v = r.row.value(&sol.x[..nv]);
         if m > 0 {
-            v -= m as f64 * r.row.rhs / tb[r.leg] * sol.x[nv + r.leg];
+            v -= m as f64 * r.row.rhs * (1.0 - BACKOFF) / tb[r.leg] * sol.x[nv + r.leg];
         }
         v
     };
