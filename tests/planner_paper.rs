@@ -730,3 +730,38 @@ fn fast_timing_is_within_2_percent_of_the_search_on_every_mission_file() {
         );
     }
 }
+
+/// A mid-flight re-plan (the service plans an upload from the reference
+/// state at the take-over time, here 4 s into the paper plan, flying its
+/// legs from the one under way): the fast timing flies it within 2 % of
+/// the search, as it does a plan from rest.
+#[test]
+fn a_mid_flight_replan_is_timed_within_2_percent_of_the_search() {
+    let v = Vehicle::paper();
+    let legs = paper_legs(None, Some(paper_corridor(0)));
+    let first = plan(&v, &start(), &legs, &PlannerConfig::default()).unwrap();
+    let at = 4.0;
+    let k = first.legs.iter().position(|l| l.t_end > at).unwrap();
+    let moving = morphlink::service::replan::state_at(&first.trajectory, at);
+    let rest = &legs[k..];
+    let fast = plan(&v, &moving, rest, &with_timing(TimingMethod::Fast)).unwrap();
+    let search = plan(&v, &moving, rest, &with_timing(TimingMethod::Search)).unwrap();
+    println!(
+        "re-plan at {at} s: fast {:.3} s ({} solves), search {:.3} s ({} solves)",
+        fast.duration(),
+        fast.stats.qp_solves,
+        search.duration(),
+        search.stats.qp_solves
+    );
+    assert!(
+        fast.report.violations.is_empty(),
+        "{:?}",
+        fast.report.violations
+    );
+    assert!(
+        fast.duration() <= 1.02 * search.duration(),
+        "fast {:.3} s, search {:.3} s",
+        fast.duration(),
+        search.duration()
+    );
+}

@@ -76,6 +76,20 @@ pub(crate) fn propose(
     radius: f64,
     counts: &mut Counts,
 ) -> Option<Proposal> {
+    // Without the reserve when it leaves no solution: a start state on a
+    // bound (a re-plan at cruise speed) pins rows the reserve cannot meet.
+    propose_with(setup, base, free, radius, BACKOFF, counts)
+        .or_else(|| propose_with(setup, base, free, radius, 0.0, counts))
+}
+
+fn propose_with(
+    setup: &Setup,
+    base: &Base,
+    free: &[bool],
+    radius: f64,
+    backoff: f64,
+    counts: &mut Counts,
+) -> Option<Proposal> {
     let nv = setup.n_vars();
     let nl = setup.legs.len();
     let tb = base.durations;
@@ -161,7 +175,7 @@ pub(crate) fn propose(
             // boundary leaves the QP at its durations barely feasible (or
             // barely not), which the interior-point solver settles slowly or
             // not within a trial's iterations.
-            let beta = r.row.rhs * (1.0 - BACKOFF);
+            let beta = r.row.rhs * (1.0 - backoff);
             entries.push((nv + r.leg, -(m as f64) * beta / tb[r.leg]));
             rhs = (1 - m) as f64 * beta;
         }
@@ -223,7 +237,7 @@ pub(crate) fn propose(
         let m = time_power(r.limit);
         let mut v = r.row.value(&sol.x[..nv]);
         if m > 0 {
-            v -= m as f64 * r.row.rhs * (1.0 - BACKOFF) / tb[r.leg] * sol.x[nv + r.leg];
+            v -= m as f64 * r.row.rhs * (1.0 - backoff) / tb[r.leg] * sol.x[nv + r.leg];
         }
         v
     };
