@@ -154,8 +154,8 @@ pub enum ModeRequest {
 pub enum ModeError {
     #[error("mode parameters must be whole numbers 0..255, got {0}")]
     BadNumber(String),
-    #[error("base mode {0} without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: only PX4 custom modes are supported")]
-    NotCustom(u8),
+    #[error("base mode {0} asks for no mode (no CUSTOM_MODE, AUTO or MANUAL_INPUT flag)")]
+    NoMode(u8),
     #[error("{0} is not available: no manual or offboard control from a GCS on this vehicle")]
     Unavailable(String),
     #[error("{0} is not a PX4 mode")]
@@ -169,6 +169,11 @@ impl ModeRequest {
             Px4Mode::LOITER => Self::Hold,
             Px4Mode::TAKEOFF => Self::Takeoff,
             Px4Mode::MISSION => Self::Mission,
+            // PX4's commander: AUTO with no sub mode is AUTO.MISSION.
+            Px4Mode {
+                main: main::AUTO,
+                sub: 0,
+            } => Self::Mission,
             Px4Mode::RTL => Self::ReturnToLaunch,
             Px4Mode::LAND => Self::Land,
             // Real PX4 modes this vehicle has no use for: stick modes (no
@@ -205,10 +210,32 @@ impl ModeRequest {
     }
 
     fn of_base_custom(base: u8, mode: Px4Mode) -> Result<Self, ModeError> {
-        if base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() == 0 {
-            return Err(ModeError::NotCustom(base));
+        if base & MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() != 0 {
+            return Self::of(mode);
         }
-        Self::of(mode)
+        Self::of(Self::base_only(base)?)
+    }
+
+    /// A base mode without CUSTOM_MODE_ENABLED, as PX4's commander reads
+    /// it (DO_SET_MODE, "use base mode"), flags tested in its order: AUTO
+    /// is AUTO.MISSION (MAVProxy's `mode 4` sends base 4 alone); with
+    /// MANUAL_INPUT, GUIDED is POSCTL, STABILIZE is STABILIZED, else
+    /// MANUAL. PX4 ACKs a base mode with none of these flags ACCEPTED and
+    /// changes nothing; here it is refused, as it asks for nothing.
+    fn base_only(base: u8) -> Result<Px4Mode, ModeError> {
+        let has = |flag: MavModeFlag| base & flag.bits() != 0;
+        let main = if has(MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED) {
+            return Ok(Px4Mode::MISSION);
+        } else if !has(MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED) {
+            return Err(ModeError::NoMode(base));
+        } else if has(MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED) {
+            main::POSCTL
+        } else if has(MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED) {
+            main::STABILIZED
+        } else {
+            main::MANUAL
+        };
+        Ok(Px4Mode { main, sub: 0 })
     }
 }
 
@@ -275,9 +302,13 @@ mod tests {
             ModeRequest::of_command(1.0, 4.0, 2.0),
             Ok(ModeRequest::Takeoff)
         );
-        // Main mode 4 with no sub mode was our old "hold": not a mode now.
-        assert!(matches!(
+        // Main mode 4 with no sub mode: PX4's commander flies the mission.
+        assert_eq!(
             ModeRequest::of_command(1.0, 4.0, 0.0),
+            Ok(ModeRequest::Mission)
+        );
+        assert!(matches!(
+            ModeRequest::of_command(1.0, 4.0, 7.0),
             Err(ModeError::Unknown(_))
         ));
         assert!(matches!(
@@ -292,10 +323,14 @@ mod tests {
             ModeRequest::of_command(1.0, 9.0, 0.0),
             Err(ModeError::Unknown(_))
         ));
-        assert!(matches!(
-            ModeRequest::of_command(0.0, 4.0, 4.0),
-            Err(ModeError::NotCustom(0))
-        ));
+        // Base modes that ask for no mode (armed, test, guided or stabilize
+        // without manual input); the custom fields are then not read.
+        for base in [0.0, 128.0, 2.0, 8.0, 16.0] {
+            assert!(matches!(
+                ModeRequest::of_command(base, 4.0, 4.0),
+                Err(ModeError::NoMode(_))
+            ));
+        }
         for bad in [f32::NAN, -1.0, 4.5, 256.0, f32::INFINITY] {
             assert!(
                 matches!(
@@ -305,6 +340,36 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn base_mode_without_custom_flag_means_what_it_means_to_px4() {
+        // MAVProxy `mode 4`: base 4 (AUTO_ENABLED), params 2 and 3 zero.
+        assert_eq!(
+            ModeRequest::of_command(4.0, 0.0, 0.0),
+            Ok(ModeRequest::Mission)
+        );
+        // MAV_MODE_AUTO_ARMED (220) has AUTO among others: AUTO wins.
+        assert_eq!(
+            ModeRequest::of_command(220.0, 6.0, 0.0),
+            Ok(ModeRequest::Mission)
+        );
+        for (base, name) in [
+            (64.0, "MANUAL"),     // MAV_MODE_MANUAL_DISARMED
+            (80.0, "STABILIZED"), // MAV_MODE_STABILIZE_DISARMED
+            (88.0, "POSCTL"),     // MAV_MODE_GUIDED_DISARMED (guided + stabilize)
+            (192.0, "MANUAL"),    // MAV_MODE_MANUAL_ARMED
+        ] {
+            assert_eq!(
+                ModeRequest::of_command(base, 0.0, 0.0),
+                Err(ModeError::Unavailable(name.into())),
+                "{base}"
+            );
+        }
+        assert_eq!(
+            ModeRequest::of_set_mode(MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED, 0),
+            Ok(ModeRequest::Mission)
+        );
     }
 
     #[test]

@@ -61,7 +61,7 @@ def test_each_mode_request_is_performed_or_refused_with_a_reason(vehicle):
         ((CUSTOM, 9, 0), L.MAV_RESULT_UNSUPPORTED, "not a PX4 mode"),
         ((CUSTOM, 3, 0), L.MAV_RESULT_UNSUPPORTED, "POSCTL is not available"),
         ((CUSTOM, 6, 0), L.MAV_RESULT_UNSUPPORTED, "OFFBOARD is not available"),
-        ((0, 4, 4), L.MAV_RESULT_UNSUPPORTED, "without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED"),
+        ((0, 4, 4), L.MAV_RESULT_UNSUPPORTED, "base mode 0 asks for no mode"),
         ((CUSTOM, float("nan"), 4), L.MAV_RESULT_DENIED, "NaN"),
         ((CUSTOM, -4, 4), L.MAV_RESULT_DENIED, "outside [0, 255]"),
         ((CUSTOM, 4, 4), L.MAV_RESULT_DENIED, "no mission plan"),
@@ -105,3 +105,55 @@ def test_each_mode_request_is_performed_or_refused_with_a_reason(vehicle):
     assert mode_after(m) == LOITER
     # MISSION_CURRENT says there is no mission.
     assert wait(m, "MISSION_CURRENT", 5).mission_state == L.MISSION_STATE_NO_MISSION
+
+
+def test_base_mode_only_requests_mean_what_they_mean_to_px4(vehicle):
+    """PX4's commander reads a base mode without CUSTOM_MODE_ENABLED (and
+    main mode AUTO with no sub mode) as AUTO.MISSION: MAVProxy's `mode 4`
+    sends DO_SET_MODE base 4, params 2 and 3 zero. Each form is performed
+    (the HEARTBEAT shows AUTO.MISSION) or refused with PX4's mode name."""
+    from test_serve import load_plan, upload
+
+    m = vehicle.m
+    wait(m, "SYS_STATUS", 10, lambda s: s.onboard_control_sensors_health & L.MAV_SYS_STATUS_PREARM_CHECK)
+    AUTO = L.MAV_MODE_FLAG_AUTO_ENABLED
+    MANUAL = L.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    for p, why in [
+        ((MANUAL,), "MANUAL is not available"),
+        ((MANUAL | L.MAV_MODE_FLAG_STABILIZE_ENABLED,), "STABILIZED is not available"),
+        ((MANUAL | L.MAV_MODE_FLAG_GUIDED_ENABLED,), "POSCTL is not available"),
+        ((L.MAV_MODE_FLAG_SAFETY_ARMED, 4, 4), "asks for no mode"),
+    ]:
+        res, texts = command(m, L.MAV_CMD_DO_SET_MODE, *p)
+        assert res == L.MAV_RESULT_UNSUPPORTED and why in "".join(texts), (p, res, texts)
+        assert mode_after(m) == LOITER
+    # Decoded as AUTO.MISSION: refused for the mission's own reason.
+    for p in [(AUTO,), (CUSTOM, 4, 0)]:
+        res, texts = command(m, L.MAV_CMD_DO_SET_MODE, *p)
+        assert res == L.MAV_RESULT_DENIED and "no mission plan" in "".join(texts), (p, res, texts)
+
+    assert upload(m, load_plan("paper_corridor.plan"))[0] == L.MAV_MISSION_ACCEPTED
+
+    def fly(send, then=lambda: None):
+        """Arm, start by `send`: AUTO.MISSION, flown to its NAV_LAND."""
+        assert command(m, L.MAV_CMD_COMPONENT_ARM_DISARM, 1)[0] == L.MAV_RESULT_ACCEPTED
+        send()
+        wait_mode(m, MISSION, 10)
+        then()
+        wait(m, "MISSION_ITEM_REACHED", 60)
+        wait_mode(m, LAND, 60)
+        wait(m, "HEARTBEAT", 60, lambda h: not h.base_mode & L.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def do_set_mode(*p):
+        before_ack = []
+        assert command(m, L.MAV_CMD_DO_SET_MODE, *p, modes=before_ack)[0] == L.MAV_RESULT_ACCEPTED
+        assert before_ack[-1:] == [MISSION], before_ack  # performed before the ACK
+
+    def still_mission():
+        # Main mode AUTO, no sub mode, asked in the mission: the mode it is
+        # in (accepted, nothing changes).
+        assert command(m, L.MAV_CMD_DO_SET_MODE, CUSTOM, 4, 0)[0] == L.MAV_RESULT_ACCEPTED
+        assert mode_after(m) == MISSION
+
+    fly(lambda: do_set_mode(AUTO), still_mission)  # MAVProxy `mode 4`
+    fly(lambda: m.mav.set_mode_send(1, AUTO, 0))  # the SET_MODE message
