@@ -14,7 +14,7 @@ import time
 
 from pymavlink import mavutil
 
-from conftest import REPO
+from conftest import REPO, wait as wait_msg
 
 L = mavutil.mavlink
 HOME = (47.397742, 8.545594, 488.0)  # the SITL's default home
@@ -361,7 +361,21 @@ class MavProxy:
         self.p.wait()
 
 
+def mavproxy_rate(m, hz=10.0):
+    """Fast telemetry at `hz` (TEL_RATE_HZ, default 50) for a MAVProxy test.
+
+    MAVProxy parses every frame in Python; on a loaded 2-core machine it
+    falls behind the default ~200 frames/s, its 208 KiB receive buffer
+    fills (`ss -uam`: r = rb, drops climbing) and the kernel drops
+    COMMAND_ACKs the service did send, so the test fails on a missing
+    "Got COMMAND_ACK" line. What MAVProxy is tested for here (its
+    commands, its mode names) does not depend on the rate."""
+    m.mav.param_set_send(1, 1, b"TEL_RATE_HZ", hz, L.MAV_PARAM_TYPE_REAL32)
+    wait_msg(m, "PARAM_VALUE", 5, lambda p: p.param_id == "TEL_RATE_HZ" and p.param_value == hz)
+
+
 def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
+    mavproxy_rate(vehicle.m)
     obs = Observer(vehicle.m)
     wp, n = global_waypoints(tmp_path)
     _, plan = global_plan(tmp_path)
@@ -411,10 +425,12 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         shows("LAND")
         mp.expect("DISARMED", 60)
         shows("LOITER")
-        # The whole mission from the ground: MISSION, then its NAV_LAND.
+        # The whole mission from the ground, by MAVProxy's own `mode 4`
+        # (DO_SET_MODE base 4, AUTO_ENABLED alone: AUTO.MISSION to PX4's
+        # commander), then its NAV_LAND.
         mp.send("arm throttle")
         mp.expect_all(["COMPONENT_ARM_DISARM: ACCEPTED", "ARMED"])
-        set_mode("MISSION")
+        mp.send("mode 4")
         acked_in("MISSION")
         mp.expect("Mission complete", 120)
         shows("LAND")
@@ -443,6 +459,7 @@ def test_mavproxy_flies_by_the_commands_that_stand_in_for_mode_names(vehicle, tm
     """MAVProxy 1.8.75's `mode NAME` cannot command a PX4 vehicle, whatever
     the vehicle advertises (docs/serve.md): the error a user sees, then the
     `long` commands docs/serve.md gives instead, each ACCEPTED and performed."""
+    mavproxy_rate(vehicle.m)
     obs = Observer(vehicle.m)
     wp, _ = global_waypoints(tmp_path)
     mp = MavProxy(vehicle.addrs["gcs"], tmp_path)
