@@ -276,3 +276,48 @@ def test_paper_mission_flown_end_to_end(vehicle):
                         float(truth[round(float(st["t"]) * 1000)]["y"]) - float(st["y_ref"]))
              for st in steps)
     assert xy <= 0.02, xy
+
+
+def test_a_refused_request_is_told_once_however_often_it_is_retried(vehicle):
+    """MAVProxy re-sends its FILE_TRANSFER_PROTOCOL requests every 2 s after
+    connecting; each is refused (FTP would reach the FC), and the sender is
+    told once, not at every retry. Another refused message is told once too.
+    A REQUEST_MESSAGE after each is a fence: answered, every time.
+
+    The retries are a vehicle HEARTBEAT apart, read all the while. This test
+    once slept between them without reading: the service's telemetry (about
+    100 datagrams a second) filled the script's 208 KiB UDP receive buffer,
+    and the kernel dropped the fence's COMMAND_ACK on arrival (the socket's
+    drop count in /proc/net/udp rose by exactly those frames); the service
+    had sent it. A ground station reads its socket continuously."""
+    m = vehicle.m
+    texts = []
+
+    def fence():
+        # A command's ACK: any text about the frames sent before it came
+        # first (one link, one sender, handled in order).
+        m.mav.command_long_send(1, 1, L.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+
+        def text_or_ack(msg):
+            if msg.get_type() == "STATUSTEXT":  # chunks of one text share an id
+                if texts and msg.id and texts[-1][0] == msg.id:
+                    texts[-1][1] += msg.text
+                else:
+                    texts.append([msg.id, msg.text])
+                return False
+            return msg.command == L.MAV_CMD_REQUEST_MESSAGE
+        wait(m, ["STATUSTEXT", "COMMAND_ACK"], 10, text_or_ack)
+
+    ftp = lambda t: t[1].startswith("FILE_TRANSFER_PROTOCOL to component 1 refused")
+    for k in range(5):
+        if k:
+            wait(m, "HEARTBEAT", 5)  # a retry a while later, reading meanwhile
+        m.mav.file_transfer_protocol_send(0, 1, 1, [0] * 251)
+        fence()
+        assert len([t for t in texts if ftp(t)]) == 1, (k, texts)
+    m.mav.set_position_target_local_ned_send(0, 1, 1, L.MAV_FRAME_LOCAL_NED, 0, *[0.0] * 11)
+    m.mav.set_position_target_local_ned_send(0, 1, 1, L.MAV_FRAME_LOCAL_NED, 0, *[0.0] * 11)
+    fence()
+    setpoint = [t for t in texts if t[1].startswith("SET_POSITION_TARGET_LOCAL_NED to component 1 refused")]
+    assert len(setpoint) == 1, texts
+    assert len([t for t in texts if ftp(t)]) == 1, texts
