@@ -825,8 +825,9 @@ fn table() -> Vec<Case> {
                 custom_mode: 0,
                 base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
             })),
+            // SAFETY_ARMED alone names no mode (PX4 would ACK it and do nothing).
             vec![txt(
-                "Mode change refused: base mode 128 without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: only PX4 custom modes are supported",
+                "Mode change refused: base mode 128 asks for no mode (no CUSTOM_MODE, AUTO or MANUAL_INPUT flag)",
             )],
         ),
         case(
