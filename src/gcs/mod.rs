@@ -14,7 +14,6 @@ pub mod command;
 pub mod item_check;
 pub mod mission_protocol;
 pub mod params;
-pub mod text;
 
 use mavlink::dialects::common::MavMessage;
 
@@ -81,7 +80,5 @@ impl<E> Output<E> {
     }
 }
 
-// Char arrays live in the wire layer, shared with the SITL; the service's
-// STATUSTEXT goes through `text` (ASCII only).
-pub use morphlink_wire::text::char_array_text;
-pub use text::{ascii, status_text};
+// STATUSTEXT and char arrays live in the wire layer, shared with the SITL.
+pub use morphlink_wire::text::{char_array_text, status_text};
