@@ -25,7 +25,8 @@ from mavsdk.plugins.mission_raw import MissionRawError
 from pymavlink import mavutil
 
 from conftest import REPO
-from test_real_gcs import MavProxy, Observer, is_subsequence, mavsdk_autopilot, until, upload_and_download
+from test_real_gcs import (MavProxy, Observer, is_subsequence, mavproxy_rate, mavsdk_autopilot, until,
+                           upload_and_download)
 
 L = mavutil.mavlink
 
@@ -196,6 +197,7 @@ PX4_SUB = {"LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 
 @pytest.mark.parametrize("name", FLOWN + list(REFUSED) + [BENCH])
 def test_mavproxy_loads_and_flies(vehicle, tmp_path, name):
+    mavproxy_rate(vehicle.m)
     obs = Observer(vehicle.m)
     wp = path(name) if name.endswith(".waypoints") else plan_as_wpl(name, tmp_path)
     want = [(16, 0)] + mission_commands(name)
