@@ -153,7 +153,9 @@ def test_base_mode_only_requests_mean_what_they_mean_to_px4(vehicle):
         # Main mode AUTO, no sub mode, asked in the mission: the mode it is
         # in (accepted, nothing changes).
         assert command(m, L.MAV_CMD_DO_SET_MODE, CUSTOM, 4, 0)[0] == L.MAV_RESULT_ACCEPTED
-        assert mode_after(m) == MISSION
+        # Lockstep flies faster than wall time: the mission may already be
+        # at its NAV_LAND, but no other mode (hold, return) may follow.
+        assert mode_after(m) in (MISSION, LAND)
 
     fly(lambda: do_set_mode(AUTO), still_mission)  # MAVProxy `mode 4`
     fly(lambda: m.mav.set_mode_send(1, AUTO, 0))  # the SET_MODE message
