@@ -164,6 +164,11 @@ fn propose_with(
             }
         }
     }
+    // Backed off from the bound: a proposal on the linearised boundary
+    // leaves the QP at its durations barely feasible (or barely not), which
+    // the interior-point solver settles slowly or not within a trial's
+    // iterations. One β for the row and for its slack below.
+    let beta = |r: &Ineq| r.row.rhs * (1.0 - backoff);
     let first_bound = b.len();
     let mut n_ineq = 0;
     for r in &rows {
@@ -171,11 +176,7 @@ fn propose_with(
         let mut entries = r.row.entries.clone();
         let mut rhs = r.row.rhs;
         if m > 0 {
-            // Backed off from the bound: a proposal on the linearised
-            // boundary leaves the QP at its durations barely feasible (or
-            // barely not), which the interior-point solver settles slowly or
-            // not within a trial's iterations.
-            let beta = r.row.rhs * (1.0 - backoff);
+            let beta = beta(r);
             entries.push((nv + r.leg, -(m as f64) * beta / tb[r.leg]));
             rhs = (1 - m) as f64 * beta;
         }
@@ -237,7 +238,7 @@ fn propose_with(
         let m = time_power(r.limit);
         let mut v = r.row.value(&sol.x[..nv]);
         if m > 0 {
-            v -= m as f64 * r.row.rhs * (1.0 - backoff) / tb[r.leg] * sol.x[nv + r.leg];
+            v -= m as f64 * beta(r) / tb[r.leg] * sol.x[nv + r.leg];
         }
         v
     };
