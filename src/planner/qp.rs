@@ -214,10 +214,22 @@ pub(crate) fn solve(
             other => return Err(SolveError::Numerical(format!("{other:?}"))),
         };
         let mut added = false;
+        // A leg whose arm rate breaks its bound gets every arm-rate row at
+        // once: added one at a time, they cost a round each (50 legs: 49
+        // solves, 30 this way).
+        let mut rate_legs = std::collections::BTreeSet::new();
         for (c, a) in cands.iter().zip(active.iter_mut()) {
             if !*a && c.row.value(&x) > c.bound + CHECK_TOL {
                 *a = true;
                 added = true;
+                if c.limit == Limit::ArmRate {
+                    rate_legs.insert(c.leg);
+                }
+            }
+        }
+        for (c, a) in cands.iter().zip(active.iter_mut()) {
+            if c.limit == Limit::ArmRate && rate_legs.contains(&c.leg) {
+                *a = true;
             }
         }
         if let Some(extra) = grid_refinement(setup, durations, &x, kinematic, &mut sampled) {
@@ -320,7 +332,11 @@ fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq], quick: bool) -> Opti
     }
     let t = Instant::now();
     let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones, quick)?;
-    if is_numerical_failure(status) {
+    // A trial (quick) reports the failure as it is: the full problem costs
+    // several times the reduced one and, measured at 50 and 100 legs,
+    // fails the same way (MaxIterations); the timing then retries from
+    // other rows or other durations.
+    if is_numerical_failure(status) && !quick {
         return None;
     }
     let mut z = vec![0.0; n_eq + ineqs.len()];

@@ -96,7 +96,12 @@ pub(crate) fn allocate(
     };
     let mut base_warm = trial.warm.clone();
 
-    let mut radius = FIRST_RADIUS;
+    // One trust region per leg: a leg whose proposal broke a limit the
+    // linearisation does not see (thrust, motor speeds) moves less next
+    // time, while the others keep theirs. With one region for all, at 100
+    // legs the same leg broke thrust in every other trial and held every
+    // leg back with it.
+    let mut radius = vec![FIRST_RADIUS; nl];
     let mut misses = 0;
     for _ in 0..MAX_STEPS {
         let x = control_vector(&setup, &base_plan);
@@ -108,10 +113,10 @@ pub(crate) fn allocate(
         let Some(step::Proposal {
             durations: cand,
             binding,
-        }) = step::propose(&setup, &base, &free, radius, &mut trial.counts)
+        }) = step::propose(&setup, &base, &free, &radius, &mut trial.counts)
         else {
-            radius *= 0.5;
-            if radius < MIN_RADIUS {
+            radius.iter_mut().for_each(|r| *r *= 0.5);
+            if largest(&radius, &free) < MIN_RADIUS {
                 break;
             }
             continue;
@@ -132,6 +137,11 @@ pub(crate) fn allocate(
             outcome = trial.run(&cand);
         }
         let mut cand = cand;
+        // The legs the breach names, and their neighbours.
+        let mut near = vec![false; nl];
+        for &j in &trial.blamed {
+            near[j.saturating_sub(1)..=(j + 1).min(nl - 1)].fill(true);
+        }
         if outcome.is_none() && !trial.blamed.is_empty() {
             // Repair: the legs the breach names, and their neighbours (a
             // leg's curve depends on theirs), go back to the base; the
@@ -154,7 +164,15 @@ pub(crate) fn allocate(
                 base_t = cand;
                 base_plan = p;
                 base_warm.clone_from(&trial.warm);
-                radius = (radius * 1.5).min(MAX_RADIUS);
+                // The legs the repair held back shrink their region; the
+                // rest, whose step stood, grow theirs.
+                for (r, n) in radius.iter_mut().zip(&near) {
+                    *r = if *n {
+                        0.5 * *r
+                    } else {
+                        (*r * 1.5).min(MAX_RADIUS)
+                    };
+                }
             }
             None => {
                 misses += 1;
@@ -167,8 +185,16 @@ pub(crate) fn allocate(
                     .zip(&base_t)
                     .map(|(c, b)| (c / b - 1.0).abs())
                     .fold(0.0f64, f64::max);
-                radius = 0.5 * moved.min(radius);
-                if radius < MIN_RADIUS {
+                if near.iter().any(|n| *n) {
+                    for (r, n) in radius.iter_mut().zip(&near) {
+                        if *n {
+                            *r *= 0.5;
+                        }
+                    }
+                } else {
+                    radius.iter_mut().for_each(|r| *r = 0.5 * moved.min(*r));
+                }
+                if largest(&radius, &free) < MIN_RADIUS {
                     break;
                 }
             }
@@ -176,6 +202,15 @@ pub(crate) fn allocate(
     }
     let Trial { mut counts, .. } = trial;
     confirm(fine, &free, base_t, &mut counts, &mut base_warm)
+}
+
+/// The largest trust region of the legs the mission leaves open.
+fn largest(radius: &[f64], free: &[bool]) -> f64 {
+    radius
+        .iter()
+        .zip(free)
+        .filter(|(_, f)| **f)
+        .fold(0.0, |m, (r, _)| m.max(*r))
 }
 
 /// The plan's control points in the QP's variable order (hold segments,

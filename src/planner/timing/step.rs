@@ -67,13 +67,13 @@ pub(crate) struct Proposal {
 /// A sampled row binds the step's curve within this fraction of its bound.
 const BINDING_NEAR: f64 = 0.02;
 
-/// Durations within `radius` (relative) of the base's, as short in total as
+/// Durations within `radius` (relative, per leg) of the base's, as short in total as
 /// the linearised QP allows; `None` when the step's QP has no solution.
 pub(crate) fn propose(
     setup: &Setup,
     base: &Base,
     free: &[bool],
-    radius: f64,
+    radius: &[f64],
     counts: &mut Counts,
 ) -> Option<Proposal> {
     // Without the reserve when it leaves no solution: a start state on a
@@ -86,7 +86,7 @@ fn propose_with(
     setup: &Setup,
     base: &Base,
     free: &[bool],
-    radius: f64,
+    radius: &[f64],
     backoff: f64,
     counts: &mut Counts,
 ) -> Option<Proposal> {
@@ -185,10 +185,10 @@ fn propose_with(
     }
     // The trust region, for the legs the mission leaves open.
     for i in (0..nl).filter(|&i| free[i]) {
-        push_row(&[(nv + i, 1.0)], tb[i] * (1.0 + radius), &mut b);
+        push_row(&[(nv + i, 1.0)], tb[i] * (1.0 + radius[i]), &mut b);
         push_row(
             &[(nv + i, -1.0)],
-            -(tb[i] * (1.0 - radius)).max(MIN_DURATION),
+            -(tb[i] * (1.0 - radius[i])).max(MIN_DURATION),
             &mut b,
         );
         n_ineq += 2;
@@ -253,8 +253,8 @@ fn propose_with(
         .map(|i| {
             if free[i] {
                 sol.x[nv + i].clamp(
-                    (tb[i] * (1.0 - radius)).max(MIN_DURATION),
-                    tb[i] * (1.0 + radius),
+                    (tb[i] * (1.0 - radius[i])).max(MIN_DURATION),
+                    tb[i] * (1.0 + radius[i]),
                 )
             } else {
                 tb[i]
