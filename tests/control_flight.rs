@@ -474,9 +474,9 @@ fn centred_noise_attitude_error_meets_the_target() {
 /// violation, in Direct and in Attitude mode. In Attitude mode the FC's
 /// attitude loop is built from the plant's vehicle, as `morphlink-sitl`
 /// builds it (a real FC is tuned on its own airframe): built from the
-/// nominal one, inertia ×1.3 gave 0.0272 m here. Motor lag ×2 is not in
-/// item 3's list and stays out of Attitude mode here: the position loop
-/// and the slower FC ring at about 2.3 Hz (docs/benchmarks.md).
+/// nominal one, inertia ×1.3 gave 0.0272 m here. Motor lag ×2 (not in
+/// item 3's list) is flown in both modes too: see
+/// `motor_lag_x2_in_attitude_mode_stays_on_the_paper_mission`.
 #[test]
 fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
     let v = Vehicle::paper();
@@ -497,9 +497,6 @@ fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
         let plant = Vehicle::load(Some(std::path::Path::new(&path))).expect("perturbed file loads");
         assert_ne!(plant, v, "{name} must differ from the nominal vehicle");
         for mode in [OutputMode::Direct, OutputMode::Attitude] {
-            if mode == OutputMode::Attitude && name == "motor_lag_x2" {
-                continue;
-            }
             let mut cfg = FlightConfig {
                 legs: legs.clone(),
                 plant_vehicle: Some(plant.clone()),
@@ -525,6 +522,48 @@ fn every_model_perturbation_is_absorbed_on_the_paper_mission() {
                 "{name} {mode:?}"
             );
         }
+    }
+}
+
+/// Issue 10: a vehicle whose motors are twice as slow as modelled, in
+/// Attitude mode (the FC's own attitude loop flies). With the FC modelled
+/// as a first-order 0.17 s lag, the position loop's feedback of the
+/// measured tilt and the slower FC rang at about 2.3 Hz, the target tilt
+/// swinging ±0.2 rad for the whole flight: 0.10–0.28 m off. With the FC's
+/// attitude-P / rate-P cascade in the position model (`fc_loop`) that loop
+/// is damped (`control::tests::the_fc_cascade_in_the_position_model_tolerates_slower_motors`).
+#[test]
+fn motor_lag_x2_in_attitude_mode_stays_on_the_paper_mission() {
+    let v = Vehicle::paper();
+    let (tr, legs) = planned_paper_scenario(&v);
+    let path = "mission/perturbed/motor_lag_x2.toml";
+    let plant = Vehicle::load(Some(std::path::Path::new(path))).expect("perturbed file loads");
+    assert!(plant.motor.time_constant > 1.9 * v.motor.time_constant);
+    for seed in [0, 1] {
+        let mut cfg = FlightConfig {
+            legs: legs.clone(),
+            plant_vehicle: Some(plant.clone()),
+            seed,
+            ..FlightConfig::default()
+        };
+        cfg.control.mode = OutputMode::Attitude;
+        let s = fly(&v, &tr, &cfg).unwrap().summary;
+        eprintln!(
+            "seed {seed}: xy {:.4} m, tilt {:.3} rad, delay {:.2} s",
+            s.max_xy_error_m, s.max_tilt_rad, s.plan_delay_s
+        );
+        assert!(s.failures.is_empty(), "seed {seed}: {:?}", s.failures);
+        assert!(
+            s.max_xy_error_m <= 0.02,
+            "seed {seed}: xy {}",
+            s.max_xy_error_m
+        );
+        assert!(
+            s.plan_delay_s < 0.1,
+            "seed {seed}: delay {}",
+            s.plan_delay_s
+        );
+        assert!(s.min_clearance_m.unwrap() >= 0.0, "seed {seed}: {s:?}");
     }
 }
 
@@ -578,6 +617,10 @@ fn large_sideways_bursts_at_3s_no_longer_end_on_the_ground() {
 /// its ~0.17 s lag and pulled the vehicle off again: 0.3 m up settled in
 /// 3.54 s here. With τ̈ ramped (`resume_clock_jerk`): 1.58 s up, 2.36 s
 /// sideways, the corridor kept, no swing.
+///
+/// 1.0 m sideways settled in 3.28 s: the 0.3 m error clamp, meant for the
+/// 0.4 s horizon, closed the gap half as fast on Attitude mode's 0.8 s one.
+/// The clamp now scales with the horizon (`position_error_max`).
 #[test]
 fn attitude_mode_bursts_just_before_the_entrance_settle_within_3s() {
     use morphlink::flight::parse_disturbance_along;
@@ -585,8 +628,8 @@ fn attitude_mode_bursts_just_before_the_entrance_settle_within_3s() {
     let v = Vehicle::paper();
     let (tr, legs) = planned_paper_scenario(&v);
     let t_burst = legs[0].t_start - tr.start_time() - 0.2;
-    for dir in ["up", "side"] {
-        let spec = format!("0.3@{t_burst}:{dir}");
+    for (amp, dir) in [(0.3, "up"), (0.3, "side"), (1.0, "side")] {
+        let spec = format!("{amp}@{t_burst}:{dir}");
         let mut cfg = FlightConfig {
             legs: legs.clone(),
             disturbance: Some(parse_disturbance_along(&spec, &tr).unwrap()),

@@ -83,6 +83,26 @@ pub struct ControlConfig {
     /// in `Direct` mode (this crate's attitude loop), 0.17 s / 0.02 s in
     /// `Attitude` mode (the FC's default attitude controller).
     pub attitude_lag_s: Option<[f64; 2]>,
+    /// `Attitude` mode: the FC attitude loop the position model assumes for
+    /// roll and pitch, `[k_a, k_r]`: attitude P (rate setpoint per rad of
+    /// error, 1/s) and rate P (angular acceleration per rad/s of rate error,
+    /// 1/s), PX4's cascade. The tilt then follows `s̈ = k_a·k_r·(δu − s) −
+    /// k_r·ṡ` in the model, and the measured tilt rate joins its state.
+    /// `None`: the first-order lag of `attitude_lag_s` (in Direct mode
+    /// always: this crate's own loop).
+    ///
+    /// Why (issue 10): the position loop feeds the measured tilt back
+    /// (`measured_lag_state`), a loop through the FC. The first-order model
+    /// has the FC's low-frequency lag (1/k_a = 0.17 s) but not its phase
+    /// above ~1 Hz (at 3 Hz the FC lags 136°, the model 73°), and its gain
+    /// on the measured tilt left that loop at ζ = 0.03 at 3 Hz on the nominal
+    /// vehicle and unstable (ζ = −0.10) with motors twice as slow: a ±0.2 rad
+    /// limit cycle, 0.15–0.28 m off on the paper mission. With the cascade
+    /// in the model: ζ = 0.48 nominal, 0.17 at motor lag ×2, stable up to
+    /// ×3 (`control::tests`, docs/reliability.md). The motors' own lag is
+    /// left out on purpose: it is what varies between airframes. Default
+    /// `[6, 18]`, the SITL FC's roll/pitch gains (`morphlink_sim::AttitudeGains`).
+    pub fc_loop: Option<[f64; 2]>,
     /// How far ahead (s) of the plan the feed-forward roll/pitch/thrust
     /// handed out is sampled. The position model lags only the correction:
     /// it assumes the feed-forward itself is flown on time. That holds for
@@ -132,6 +152,16 @@ pub struct ControlConfig {
     /// bounds for 20 s (3.7 m swings). Also the embedded integrator's
     /// anti-windup: it sums the clamped error. `None`: unclamped. It only
     /// works with `position_jump_m` (see the default).
+    ///
+    /// The value is for the `ny`-step horizon; a position loop with a
+    /// longer one (`position_ny`, 40 in Attitude mode) clamps at
+    /// `position_error_max · position_ny / ny`. The clamp bounds the
+    /// closing speed only through the horizon: the MPC plans to close the
+    /// clamped error within it, so the speed it builds is about the error
+    /// over the horizon, and the same 0.3 m over the 0.8 s horizon closed
+    /// half as fast (issue 10: 1.0 m sideways bursts in Attitude mode took
+    /// 2.9–3.3 s to settle, Direct 2.1–2.2 s). Scaled, both modes close at
+    /// the same ≈ 0.75 m/s, which the tilt limit brakes in either.
     pub position_error_max: Option<f64>,
     /// Position change (m per position step beyond what the velocity
     /// explains; horizontal norm, vertical) beyond which the position
@@ -174,6 +204,7 @@ impl Default for ControlConfig {
             // wall with 0.15 throughout, 0.012 m with 0.05 while tracking.
             thrust_headroom_tracking: Some(0.05),
             attitude_lag_s: None,
+            fc_loop: Some([6.0, 18.0]),
             feedforward_lead_s: None,
             position_ny: None,
             measured_lag_state: None,

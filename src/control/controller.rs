@@ -4,7 +4,7 @@
 use super::attitude::{attitude_input_matrix, attitude_model, vee_log};
 use super::median::MedianFilter;
 use super::mpc::AugmentedMpc;
-use super::position::position_model;
+use super::position::{fc_rate_gains, position_model};
 use super::{
     ControlConfig, ControlError, ControlOutput, DisturbanceObserver, Estimate, LoopDiagnostics,
     OutputMode, PlanClock, StepDiagnostics,
@@ -30,13 +30,19 @@ pub struct Controller {
     pub(super) dt_att: f64,
     pub(super) dt_pos: f64,
     pub(super) pos_mpc: AugmentedMpc,
+    /// With `fc_loop`: the position MPC at each grid arm length
+    /// (`POSITION_SCHEDULE` points over the arm's range), the one in use
+    /// taken out into `pos_mpc`; empty otherwise.
+    pub(super) pos_schedule: Vec<Option<AugmentedMpc>>,
+    pub(super) pos_active: usize,
     pub(super) att_mpc: AugmentedMpc,
     pub(super) calls: u64,
     // Position loop memory.
-    pub(super) pos_x_prev: Option<[f64; 9]>,
-    /// The lag state s of the position model, advanced with the corrections
-    /// applied (an open-loop actuator model, no noisy differencing).
-    pub(super) pos_lag_state: [f64; 3],
+    pub(super) pos_x_prev: Option<Vec<f64>>,
+    /// The lag state s of the position model (and, with `fc_loop`, the
+    /// tilt rates ṡ_φ, ṡ_θ after it), advanced with the corrections applied
+    /// (an open-loop actuator model, no noisy differencing).
+    pub(super) pos_lag_state: Vec<f64>,
     pub(super) pos_lag_decay: [f64; 3],
     pub(super) pos_correction: [f64; 3],
     pub(super) pos_applied: [f64; 3],
@@ -58,6 +64,10 @@ pub struct Controller {
     pub(super) ff_lead: [f64; 2],
     /// `measured_lag_state` resolved for the mode.
     pub(super) measured_lag: bool,
+    /// `position_error_max` scaled to the position horizon (see there).
+    pub(super) pos_error_max: Option<f64>,
+    /// `fc_loop` resolved for the mode (`None` in Direct mode).
+    pub(super) fc_loop: Option<[f64; 2]>,
     /// Plan clock of the current step (on time unless a governor scales it).
     pub(super) clock: PlanClock,
     pub(super) observer: Option<DisturbanceObserver>,
@@ -69,6 +79,11 @@ pub struct Controller {
     /// Top of the thrust band attitude priority left on the last step, N.
     pub(super) priority_top: f64,
 }
+
+/// Grid points of the position model's arm-length schedule (Attitude mode
+/// with `fc_loop`): 1 cm apart over the paper's 0.11–0.18 m, so the FC's
+/// effective rate gain (∝ 1/I(l)) differs by under 9 % from the grid's.
+pub const POSITION_SCHEDULE: usize = 8;
 
 /// x = [e; ė] ⇒ x_a = [x(k) − x(k−1); e(k)] (seed eq. 27).
 ///
@@ -104,25 +119,48 @@ impl Controller {
             OutputMode::Direct => [0.0, 0.0],
             OutputMode::Attitude => lag,
         });
-        let (pa, pb, pc) = position_model(vehicle, lag);
-        let (a, c) = attitude_model(vehicle.motor.time_constant);
+        let fc_loop = match cfg.mode {
+            OutputMode::Direct => None,
+            OutputMode::Attitude => cfg.fc_loop,
+        };
+        let measured_lag = cfg
+            .measured_lag_state
+            .unwrap_or(cfg.mode == OutputMode::Attitude);
         let pos_ny = cfg.position_ny.unwrap_or(match cfg.mode {
             OutputMode::Direct => cfg.ny,
             OutputMode::Attitude => 40,
         });
-        let measured_lag = cfg
-            .measured_lag_state
-            .unwrap_or(cfg.mode == OutputMode::Attitude);
-        let pos_mpc = AugmentedMpc::new(
-            pa,
-            &pb,
-            pc,
-            dt_pos,
-            pos_ny,
-            cfg.nu,
-            &cfg.position_weights.output,
-            &cfg.position_weights.moves,
-        )?;
+        let position_mpc = |l: f64| {
+            let (pa, pb, pc) =
+                position_model(vehicle, lag, fc_loop.map(|g| fc_rate_gains(vehicle, g, l)));
+            AugmentedMpc::new(
+                pa,
+                &pb,
+                pc,
+                dt_pos,
+                pos_ny,
+                cfg.nu,
+                &cfg.position_weights.output,
+                &cfg.position_weights.moves,
+            )
+        };
+        let mut pos_schedule = Vec::new();
+        let mut pos_active = 0;
+        let (lo, hi) = (vehicle.arm.min, vehicle.arm.max);
+        if fc_loop.is_some() && hi > lo {
+            for i in 0..POSITION_SCHEDULE {
+                let l = lo + (hi - lo) * i as f64 / (POSITION_SCHEDULE - 1) as f64;
+                pos_schedule.push(Some(position_mpc(l)?));
+            }
+            // Start at the nominal arm's grid point.
+            let f = (vehicle.arm.nominal - lo) / (hi - lo) * (POSITION_SCHEDULE - 1) as f64;
+            pos_active = (f.round().max(0.0) as usize).min(POSITION_SCHEDULE - 1);
+        }
+        let pos_mpc = match pos_schedule.get_mut(pos_active).and_then(Option::take) {
+            Some(m) => m,
+            None => position_mpc(vehicle.arm.nominal)?,
+        };
+        let (a, c) = attitude_model(vehicle.motor.time_constant);
         // Roll and pitch over their horizon, yaw over its own (see `yaw_ny`).
         let att_ny = cfg.attitude_ny.unwrap_or(cfg.ny);
         let yaw_ny = cfg.yaw_ny.unwrap_or(att_ny);
@@ -145,10 +183,12 @@ impl Controller {
             dt_att,
             dt_pos,
             pos_mpc,
+            pos_schedule,
+            pos_active,
             att_mpc,
             calls: 0,
             pos_x_prev: None,
-            pos_lag_state: [0.0; 3],
+            pos_lag_state: vec![0.0; if fc_loop.is_some() { 5 } else { 3 }],
             pos_lag_decay: [
                 (-dt_pos / lag[0]).exp(),
                 (-dt_pos / lag[0]).exp(),
@@ -170,6 +210,14 @@ impl Controller {
             last_output: None,
             ff_lead,
             measured_lag,
+            pos_error_max: cfg.position_error_max.map(|m| {
+                if pos_ny == cfg.ny {
+                    m
+                } else {
+                    m * pos_ny as f64 / cfg.ny as f64
+                }
+            }),
+            fc_loop,
             clock: PlanClock::on_time(0.0),
             observer: cfg.disturbance_observer.map(|o| {
                 DisturbanceObserver::new(o, vehicle.body.mass, vehicle.body.gravity, lag[1])

@@ -28,6 +28,13 @@
 //!   the feed-forward roll/pitch is sampled that far ahead
 //!   (`feedforward_lead_s`) and the position horizon is 0.8 s
 //!   (`position_ny`); with the 0.4 s one a 5 cm hover offset diverges.
+//!   The tilt follows the FC's attitude-P / rate-P cascade in the model
+//!   (`fc_loop`), not a first-order lag, with the measured tilt rate in
+//!   the state and the rate gain the FC really gets at the arm length
+//!   (a schedule of models over the arm's range): the feedback of the
+//!   measured tilt closes a loop through the FC that the first-order
+//!   model left nearly undamped (unstable with slower motors). The error
+//!   clamp scales with the longer horizon (`position_error_max`).
 //!   About the reference instead of hover the gains carry cos-of-tilt
 //!   factors (within 5 % below 18° of tilt); keeping the hover Jacobian keeps
 //!   the loop LTI, so its prediction matrices and Hessian factor are computed

@@ -2,7 +2,6 @@
 //! the disturbance observer's compensation, and the attitude target it
 //! hands the attitude loop.
 
-use super::controller::augmented_state;
 use super::feedforward::Feedforward;
 use super::mpc::MoveBounds;
 use super::{Controller, DisturbanceObserver, Estimate, LoopDiagnostics};
@@ -11,19 +10,32 @@ use morphlink_vehicle::{frames, Vehicle};
 use nalgebra::{DMatrix, Rotation3, Vector3};
 use std::time::Instant;
 
-/// The position loop's model: per axis a double integrator driven through a
-/// first-order lag of the commanded correction. State: error (fwd, right,
-/// down), its rate, and the achieved corrections s = (δφ, δθ, δT); inputs:
-/// the commanded corrections. `ë_fwd = −g·s_θ`, `ë_right = g·s_φ`,
-/// `ë_down = −s_T/m`, `ṡ = (δu − s)/τ`.
+/// The position loop's model: per axis a double integrator driven through
+/// the response of the achieved correction to the commanded one. State:
+/// error (fwd, right, down), its rate, and the achieved corrections
+/// s = (δφ, δθ, δT); inputs: the commanded corrections. `ë_fwd = −g·s_θ`,
+/// `ë_right = g·s_φ`, `ë_down = −s_T/m`, and for the thrust (and, without
+/// `fc_loop`, for the tilt) a first-order lag `ṡ = (δu − s)/τ`.
+///
+/// With `fc_loop = Some([[k_a, k_r]; 2])` (Attitude mode: an FC's cascaded
+/// attitude-P / rate-P loop, PX4's structure, roll and pitch) the tilt
+/// follows that loop's closed loop instead, `s̈ = k_a·k_r·(δu − s) − k_r·ṡ`
+/// (k_r as the airframe really gets it: [`fc_rate_gains`]), and the state
+/// gains the tilt rates (ṡ_φ, ṡ_θ) at indices 9 and 10 (11 states). Its
+/// low-frequency lag is the first-order model's, `k_r/(k_a·k_r) = 1/k_a`;
+/// what differs is the phase above ~1 Hz, where the position loop's
+/// gain on the measured tilt closes a loop through the FC (see
+/// `ControlConfig::fc_loop`).
 pub(super) fn position_model(
     v: &Vehicle,
     lag: [f64; 2],
+    fc_loop: Option<[[f64; 2]; 2]>,
 ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
     let g = v.body.gravity;
-    let mut a = DMatrix::zeros(9, 9);
-    let mut b = DMatrix::zeros(9, 3);
-    let mut c = DMatrix::zeros(3, 9);
+    let n = if fc_loop.is_some() { 11 } else { 9 };
+    let mut a = DMatrix::zeros(n, n);
+    let mut b = DMatrix::zeros(n, 3);
+    let mut c = DMatrix::zeros(3, n);
     for i in 0..3 {
         a[(i, 3 + i)] = 1.0;
         c[(i, i)] = 1.0;
@@ -33,10 +45,44 @@ pub(super) fn position_model(
     a[(5, 8)] = -1.0 / v.body.mass; // more thrust → accelerate up (−down)
     let tau = [lag[0], lag[0], lag[1]];
     for j in 0..3 {
+        if j < 2 {
+            if let Some(gains) = fc_loop {
+                let [ka, kr] = gains[j];
+                // s_j' = ṡ_j (state 9 + j), ṡ_j' = ka·kr·(δu_j − s_j) − kr·ṡ_j.
+                a[(6 + j, 9 + j)] = 1.0;
+                a[(9 + j, 6 + j)] = -ka * kr;
+                a[(9 + j, 9 + j)] = -kr;
+                b[(9 + j, j)] = ka * kr;
+                continue;
+            }
+        }
         a[(6 + j, 6 + j)] = -1.0 / tau[j];
         b[(6 + j, j)] = 1.0 / tau[j];
     }
     (a, b, c)
+}
+
+/// The FC loop `[k_a, k_r]` per tilt axis (roll, pitch) as the vehicle
+/// gets it at arm length `l`. The FC is not morph-aware: it turns its
+/// rate loop's angular-acceleration demand into torque with the inertia of
+/// the nominal arm, so at arm `l` the achieved acceleration, and with it
+/// the effective rate gain, is `k_r·I(l_nominal)/I(l)` (×1.65 at the paper's
+/// 0.11 m). The service knows `l`; the position model follows it.
+pub(super) fn fc_rate_gains(v: &Vehicle, fc: [f64; 2], l: f64) -> [[f64; 2]; 2] {
+    let i_fc = v.inertia_diag(v.arm.nominal);
+    let i = v.inertia_diag(l);
+    [[fc[0], fc[1] * i_fc.x / i.x], [fc[0], fc[1] * i_fc.y / i.y]]
+}
+
+/// The Euler roll and pitch rates of a body turning at `body_rate` at
+/// attitude `(roll, pitch)` (ZYX).
+pub(super) fn tilt_rates(roll: f64, pitch: f64, body_rate: &Vector3<f64>) -> [f64; 2] {
+    let (sr, cr) = roll.sin_cos();
+    let tp = pitch.tan();
+    [
+        body_rate.x + (body_rate.y * sr + body_rate.z * cr) * tp,
+        body_rate.y * cr - body_rate.z * sr,
+    ]
 }
 
 /// `e` with its horizontal part (x, y) scaled to norm ≤ `max` and its z
@@ -91,7 +137,7 @@ impl Controller {
         let nu = self.cfg.nu;
         let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), ff0.yaw);
         let e_true = rz.inverse() * (est.pos - ff0.pos);
-        let e = match self.cfg.position_error_max {
+        let e = match self.pos_error_max {
             Some(m) => clamp_error(&e_true, m),
             None => e_true,
         };
@@ -107,11 +153,28 @@ impl Controller {
         self.pos_comp = self.observe(est, reference, t, ff0);
         let comp = self.pos_comp;
         let ffu = |f: &Feedforward| [f.roll + comp[0], f.pitch + comp[1], f.thrust + comp[2]];
+        self.schedule_position_model(est.arm);
+        let nl = self.pos_lag_state.len();
         if first {
             // Start as if the feed-forward had been flying: no correction yet.
             self.pos_applied = ffu(ff0);
             self.pos_correction = [0.0; 3];
-            self.pos_lag_state = [0.0; 3];
+            self.pos_lag_state = vec![0.0; nl];
+        } else if self.fc_loop.is_some() {
+            // s(k) (and ṡ) from the model's own exact ZOH rows.
+            let (ad, bd) = (self.pos_mpc.a_d(), self.pos_mpc.b_d());
+            let next: Vec<f64> = (0..nl)
+                .map(|r| {
+                    let row = 6 + r;
+                    (0..nl)
+                        .map(|m| ad[(row, 6 + m)] * self.pos_lag_state[m])
+                        .sum::<f64>()
+                        + (0..3)
+                            .map(|i| bd[(row, i)] * self.pos_correction[i])
+                            .sum::<f64>()
+                })
+                .collect();
+            self.pos_lag_state = next;
         } else {
             // s(k) from s(k−1) and the correction held since (exact ZOH).
             for j in 0..3 {
@@ -120,7 +183,7 @@ impl Controller {
                     a * self.pos_lag_state[j] + (1.0 - a) * self.pos_correction[j];
             }
         }
-        let mut sl = self.pos_lag_state;
+        let mut sl = self.pos_lag_state.clone();
         if self.measured_lag {
             // The model's achieved tilt is relative to the plan's attitude
             // now (not the lead sampled one).
@@ -129,13 +192,23 @@ impl Controller {
             let (roll, pitch, _) = frames::euler_from_rotation(&r);
             sl[0] = frames::wrap_pi(roll - now.roll - comp[0]);
             sl[1] = frames::wrap_pi(pitch - now.pitch - comp[1]);
+            if nl == 5 {
+                // And its rate: the measured tilt rates less the plan's
+                // (the observer's compensation moves slowly).
+                let flown = tilt_rates(roll, pitch, &est.body_rate);
+                let plan = tilt_rates(now.roll, now.pitch, &now.body_rate);
+                sl[3] = flown[0] - plan[0];
+                sl[4] = flown[1] - plan[1];
+            }
         }
-        let x = [e.x, e.y, e.z, ed.x, ed.y, ed.z, sl[0], sl[1], sl[2]];
-        let mut prev = self.pos_x_prev.unwrap_or(x);
+        let mut x = vec![e.x, e.y, e.z, ed.x, ed.y, ed.z];
+        x.extend_from_slice(&sl);
+        let mut prev = self.pos_x_prev.clone().unwrap_or_else(|| x.clone());
         if let Some(jump) = self.cfg.position_jump_m {
             self.explain_jumps(&x, &mut prev, jump);
         }
-        let xa: [f64; 12] = augmented_state(&x, &prev);
+        let mut xa: Vec<f64> = x.iter().zip(&prev).map(|(a, b)| a - b).collect();
+        xa.extend_from_slice(&x[..3]);
         let (lo, hi, dmax) = self.position_limits();
         // The feed-forward the correction is added to, one per move; its own
         // change eats into the move bounds.
@@ -177,6 +250,27 @@ impl Controller {
         self.pos_x_prev = Some(x);
     }
 
+    /// With the FC's loop in the model, fly the position MPC built at the
+    /// grid arm length nearest `arm` (the schedule is built once: the
+    /// model's A changes with l, so it is not an input-matrix rebuild).
+    fn schedule_position_model(&mut self, arm: f64) {
+        let n = self.pos_schedule.len();
+        if n < 2 {
+            return;
+        }
+        let (lo, hi) = (self.vehicle.arm.min, self.vehicle.arm.max);
+        let f = ((arm.clamp(lo, hi) - lo) / (hi - lo) * (n - 1) as f64).round();
+        let i = (f as usize).min(n - 1);
+        if i == self.pos_active {
+            return;
+        }
+        if let Some(next) = self.pos_schedule[i].take() {
+            let old = std::mem::replace(&mut self.pos_mpc, next);
+            self.pos_schedule[self.pos_active] = Some(old);
+            self.pos_active = i;
+        }
+    }
+
     /// Take out of the position increments what the velocity does not
     /// explain, when it is more than `jump` in a step (horizontal norm and
     /// vertical apart): the velocity-form MPC reads `e(k) − e(k−1)` as the
@@ -188,7 +282,7 @@ impl Controller {
     /// the jump, so the loop still closes it (through its integral, and at
     /// the bounded rate `position_error_max` leaves). Noise moves the
     /// estimate by well under a millimetre a step.
-    fn explain_jumps(&self, x: &[f64; 9], prev: &mut [f64; 9], jump: f64) {
+    fn explain_jumps(&self, x: &[f64], prev: &mut [f64], jump: f64) {
         let moved: [f64; 3] =
             std::array::from_fn(|i| x[i] - prev[i] - 0.5 * self.dt_pos * (x[3 + i] + prev[3 + i]));
         if moved[0].hypot(moved[1]) > jump {

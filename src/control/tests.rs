@@ -515,7 +515,12 @@ fn attitude_axis_damping(cfg: ControlConfig, k: usize, l: f64) -> (f64, f64) {
     for (j, u) in u_row.iter().enumerate() {
         cl[(6, j)] = *u;
     }
-    // The least damped pole with a frequency of its own (s = ln z / dt).
+    least_damped(&cl, dt)
+}
+
+/// The least damped pole of the discrete closed loop `cl` (sampled at
+/// `dt`) with a frequency of its own (s = ln z / dt): (ζ, Hz).
+fn least_damped(cl: &DMatrix<f64>, dt: f64) -> (f64, f64) {
     cl.complex_eigenvalues()
         .iter()
         .map(|z| z.ln() / dt)
@@ -550,4 +555,123 @@ fn the_yaw_horizon_damps_the_yaw_mode_that_rang() {
         let (z, _) = attitude_axis_damping(long(), 0, l);
         assert!(z > 0.5, "roll at l {l}: ζ {z}");
     }
+}
+
+/// The least damped pole of the position loop's unconstrained law on the
+/// right axis (roll), closed around a PX4-like FC attitude loop as the SITL
+/// flies it (`morphlink_sim::AttitudeController`: attitude P `ka`, rate P
+/// `kr`, rate I `ki`, the motors' first-order lag `tm`; no saturation), with
+/// the position loop's measured tilt (and tilt rate) fed back: (ζ, Hz).
+fn position_loop_around_the_fc(
+    cfg: ControlConfig,
+    ka: f64,
+    kr: f64,
+    ki: f64,
+    tm: f64,
+) -> (f64, f64) {
+    let v = Vehicle::paper();
+    let mut c = Controller::new(&v, cfg).unwrap();
+    let dt = c.position_period();
+    let nx = c.pos_mpc.a_d().nrows();
+    // Right axis: e 1, ė 4, s_φ 6, ṡ_φ 9 (with the FC loop), y 1; input δφ.
+    let mut idx = vec![1usize, 4, 6];
+    if nx == 11 {
+        idx.push(9);
+    }
+    let nm = idx.len();
+    let mut gain = vec![0.0; nm + 1];
+    for (j, g) in gain.iter_mut().enumerate() {
+        let mut xa = vec![0.0; nx + 3];
+        xa[if j < nm { idx[j] } else { nx + 1 }] = 1.0;
+        let mut du = [0.0; 3];
+        c.pos_mpc.unconstrained_move(&xa, None, &mut du);
+        *g = du[0];
+    }
+    // The plant: (e, ė, φ, p, angular acceleration, rate integrator).
+    let mut a = DMatrix::zeros(6, 6);
+    let mut b = DMatrix::zeros(6, 1);
+    a[(0, 1)] = 1.0;
+    a[(1, 2)] = v.body.gravity;
+    a[(2, 3)] = 1.0;
+    a[(3, 4)] = 1.0;
+    a[(4, 2)] = -kr * ka / tm;
+    a[(4, 3)] = -kr / tm;
+    a[(4, 4)] = -1.0 / tm;
+    a[(4, 5)] = 1.0 / tm;
+    b[(4, 0)] = kr * ka / tm;
+    a[(5, 2)] = -ki * ka;
+    a[(5, 3)] = -ki;
+    b[(5, 0)] = ki * ka;
+    // ZOH over the position period, composed from 40 short steps (the
+    // Taylor discretization wants ‖A·dt‖ ≲ 1).
+    let n = 40;
+    let (p1, g1) = super::mpc::discretize(&a, dt / n as f64);
+    let g1 = &g1 * &b;
+    let mut phi = DMatrix::identity(6, 6);
+    let mut gam = DMatrix::zeros(6, 1);
+    for _ in 0..n {
+        gam = &p1 * &gam + &g1;
+        phi = &p1 * &phi;
+    }
+    // z = (plant, the measured model states one step back, u(k−1));
+    // u(k) = u(k−1) + K_Δx·(x(k) − x(k−1)) + K_y·e(k), x the plant's first nm.
+    let nz = 6 + nm + 1;
+    let mut u_row = vec![0.0; nz];
+    for j in 0..nm {
+        u_row[j] += gain[j];
+        u_row[6 + j] -= gain[j];
+    }
+    u_row[0] += gain[nm];
+    u_row[nz - 1] = 1.0;
+    let mut cl = DMatrix::zeros(nz, nz);
+    for i in 0..6 {
+        for j in 0..6 {
+            cl[(i, j)] = phi[(i, j)];
+        }
+        for (j, u) in u_row.iter().enumerate() {
+            cl[(i, j)] += gam[(i, 0)] * u;
+        }
+    }
+    for j in 0..nm {
+        cl[(6 + j, j)] = 1.0;
+    }
+    for (j, u) in u_row.iter().enumerate() {
+        cl[(nz - 1, j)] = *u;
+    }
+    least_damped(&cl, dt)
+}
+
+/// Issue 10: in Attitude mode the position loop feeds the measured tilt
+/// back, a loop through the FC. With the FC modelled as a first-order lag
+/// (0.17 s) that loop had ζ ≈ 0.03 at 3 Hz on the nominal motors and was
+/// unstable with motors twice as slow (the ±0.2 rad ring of `motor_lag_x2`);
+/// with the FC's attitude-P / rate-P cascade in the model (`fc_loop`) it is
+/// damped, and stays stable up to three times the motor lag.
+#[test]
+fn the_fc_cascade_in_the_position_model_tolerates_slower_motors() {
+    let (ka, kr, ki) = (6.0, 18.0, 2.0);
+    let tm = Vehicle::paper().motor.time_constant;
+    let attitude = |fc_loop| ControlConfig {
+        mode: OutputMode::Attitude,
+        fc_loop,
+        ..ControlConfig::default()
+    };
+    let lag = |k: f64| position_loop_around_the_fc(attitude(None), ka, kr, ki, k * tm);
+    let fc = |k: f64| position_loop_around_the_fc(attitude(Some([ka, kr])), ka, kr, ki, k * tm);
+    for k in [1.0, 2.0, 3.0] {
+        eprintln!(
+            "motor lag ×{k}: first-order model {:?}, FC cascade {:?}",
+            lag(k),
+            fc(k)
+        );
+    }
+    let (z, f) = lag(1.0);
+    assert!(
+        z < 0.1 && (2.5..3.5).contains(&f),
+        "first-order, nominal: ζ {z} at {f} Hz"
+    );
+    assert!(lag(2.0).0 < 0.0, "first-order, ×2: {:?}", lag(2.0));
+    assert!(fc(1.0).0 > 0.4, "cascade, nominal: {:?}", fc(1.0));
+    assert!(fc(2.0).0 > 0.15, "cascade, ×2: {:?}", fc(2.0));
+    assert!(fc(3.0).0 > 0.0, "cascade, ×3: {:?}", fc(3.0));
 }

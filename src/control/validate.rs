@@ -17,6 +17,8 @@ pub enum ControlError {
     TorqueStep(f64),
     #[error("attitude_lag_s must be finite and > 0 (got {0:?})")]
     Lag([f64; 2]),
+    #[error("fc_loop gains must be finite and > 0 (got {0:?})")]
+    FcLoop([f64; 2]),
     #[error("feedforward_lead_s must be finite and ≥ 0 (got {0:?})")]
     Lead([f64; 2]),
     #[error("position_error_max must be finite and > 0 (got {0})")]
@@ -76,6 +78,11 @@ impl ControlConfig {
         if let Some(l) = self.attitude_lag_s {
             if l.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
                 return Err(ControlError::Lag(l));
+            }
+        }
+        if let Some(g) = self.fc_loop {
+            if g.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(ControlError::FcLoop(g));
             }
         }
         if let Some(a) = self.attitude_priority {
