@@ -7,7 +7,11 @@
 //! worst clearance. Every flight is configured exactly as `morphlink sim`
 //! would (`cmd::sim::flight_config`).
 //!
-//! `cargo run --release --example control_settling_sweep -- [SEEDS] [AMPS]`
+//! `cargo run --release --example control_settling_sweep -- [SEEDS] [AMPS] [MODES] [CELLS]`
+//! (MODES: `direct`, `attitude` or `direct,attitude`, the default; CELLS:
+//! burst times and directions as `TIME:DIR,…` with TIME `3`, `pre` (entrance
+//! − 0.2 s) or `entrance` and DIR `up` or `side`, default all six; e.g.
+//! `-- 20 0.1,0.3,0.6,1.0 attitude pre:side` flies only that row)
 //! (`CONTROL_JSON='{"thrust_headroom": 0.25}'` flies other controller
 //! settings)
 //! (default 2 seeds, amplitudes 0.1,0.3,0.6,1.0 m; the full sweep of
@@ -29,6 +33,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .split(',')
         .map(str::parse)
         .collect::<Result<_, _>>()?;
+    let modes: Vec<ModeArg> = args
+        .get(3)
+        .map_or("direct,attitude", String::as_str)
+        .split(',')
+        .map(|m| match m {
+            "direct" => Ok(ModeArg::Direct),
+            "attitude" => Ok(ModeArg::Attitude),
+            _ => Err(format!("mode `{m}` is not direct or attitude")),
+        })
+        .collect::<Result<_, _>>()?;
+    let cells: Option<Vec<String>> = args
+        .get(4)
+        .map(|c| c.split(',').map(str::to_string).collect());
     let control = common::control_override()?;
     let common::PaperMission {
         vehicle: v,
@@ -38,18 +55,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         entrance,
     } = common::paper_mission()?;
     let times = [
-        ("3 s", 3.0),
-        ("entrance − 0.2 s", entrance - 0.2),
-        ("entrance", entrance),
+        ("3", "3 s", 3.0),
+        ("pre", "entrance − 0.2 s", entrance - 0.2),
+        ("entrance", "entrance", entrance),
     ];
     println!(
         "paper mission, corridor entrance at {entrance:.2} s; {seeds} seeds × amplitudes {amps:?} m per cell"
     );
     println!("| mode | burst at | dir | flights | tumbles | ground/wall/incomplete | limit cycles | settled ≤ 3 s | settling median / max (s) | min clearance (m) |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    for mode in [ModeArg::Direct, ModeArg::Attitude] {
-        for (tname, time) in times {
+    for mode in modes {
+        for (tkey, tname, time) in times {
             for dir in ["up", "side"] {
+                let key = format!("{tkey}:{dir}");
+                if cells.as_ref().is_some_and(|c| !c.contains(&key)) {
+                    continue;
+                }
                 let (mut n, mut tumbles, mut cycles, mut settled) = (0, 0, 0, 0);
                 let mut times_s = Vec::new();
                 let mut min_clear = f64::INFINITY;
