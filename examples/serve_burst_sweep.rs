@@ -35,6 +35,7 @@ fn fly(seed: u64, amp: f64, root: &std::path::Path) -> Run {
         noise_bias: false,
         flight_timeout: Duration::from_secs(300),
         side_burst: Some(amp),
+        params: None,
         page: false,
     };
     match demo::run(&cfg, &mut ()) {

@@ -41,6 +41,11 @@ pub struct DemoArgs {
     /// Wall-clock limit for the flight, s (it runs in lockstep, far faster).
     #[arg(long, default_value_t = 300.0)]
     pub timeout: f64,
+    /// The service's parameter file, as `serve --params` takes it (TOML,
+    /// `MPC_MODE = 1` flies Attitude mode); written on every accepted
+    /// PARAM_SET.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -93,6 +98,7 @@ pub fn run(args: &DemoArgs) -> Result<(), DemoCmdError> {
         noise_bias: args.noise_bias,
         flight_timeout: Duration::from_secs_f64(args.timeout),
         side_burst: args.side_burst,
+        params: args.params.clone(),
         page: true,
     };
     let mut bar = Bar(std::io::stderr().is_terminal().then(|| {

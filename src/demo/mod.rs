@@ -57,6 +57,8 @@ pub struct DemoConfig {
     /// [`SIDE_BURST_RADIUS_M`] of the first corridor's entrance (the SITL's
     /// `near` trigger), across the corridor to its right.
     pub side_burst: Option<f64>,
+    /// The service's parameter file (`serve --params`), if any.
+    pub params: Option<PathBuf>,
     /// Write report.html and its plots (the logs and summary.json always).
     pub page: bool,
 }
@@ -235,7 +237,7 @@ async fn fly(
         gcs: vec![loopback.clone()],
         fc: loopback,
         vehicle: cfg.vehicle.clone(),
-        params_file: None,
+        params_file: cfg.params.clone(),
         tlog: Some(out.join(files::TLOG)),
         signing_key: None,
         fc_signing_key: None,
