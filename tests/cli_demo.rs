@@ -150,6 +150,42 @@ fn a_sideways_burst_before_the_corridor_settles_and_the_mission_completes() {
 }
 
 #[test]
+fn attitude_mode_through_the_service_settles_after_a_sideways_burst() {
+    // The FC's own attitude loop (MPC_MODE 1, from the service's parameter
+    // file): the service's position model carries that loop's cascade
+    // (`fc_loop`), which `control_flight` checks in one process; this is the
+    // same through serve, the SITL's FC and MAVLink.
+    let out = out_dir("attitude_burst");
+    std::fs::create_dir_all(&out).unwrap();
+    let params = out.join("params.toml");
+    std::fs::write(&params, "MPC_MODE = 1\n").unwrap();
+    let p = params.to_str().unwrap();
+    let o = demo(&out, &["--seed", "2", "--side-burst", "0.3", "--params", p]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let texts: Vec<&str> = s["texts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|t| t.as_str())
+        .collect();
+    assert!(
+        texts.iter().any(|t| t.contains("Offboard (attitude)")),
+        "{texts:?}"
+    );
+    let f = &s["figures"];
+    assert_eq!(s["reached"].as_array().unwrap().len(), 5, "{s}");
+    assert_eq!(f["failures"].as_array().unwrap().len(), 0, "{f}");
+    let b = &f["burst"];
+    assert_eq!(b["limit_cycle"], false, "{b}");
+    // Measured 2.15 s (Direct, the same seed: 2.21 s).
+    assert!(b["settled_after_s"].as_f64().unwrap() <= 3.0, "{b}");
+    assert!(f["min_clearance_m"].as_f64().unwrap() >= 0.0, "{f}");
+}
+
+#[test]
 fn a_mission_that_cannot_be_flown_is_refused_before_anything_starts() {
     let out = out_dir("narrow");
     let o = demo(&out, &["--mission", &repo("mission/too_narrow.plan")]);
