@@ -64,10 +64,14 @@ def global_waypoints(tmp):
 class Observer:
     """Reads the pymavlink link in a thread: every HEARTBEAT (with the mode
     name pymavlink gives it), MISSION_ITEM_REACHED, STATUSTEXT, and a count
-    per message type for rates."""
+    per message type for rates; `log` keeps every message in arrival order,
+    so a wait on it never drops what a later check looks for. `send` writes
+    on the link from the test's thread."""
 
     def __init__(self, m):
         self.m = m
+        self.log = []  # every message, in arrival order
+        self.send_lock = threading.Lock()
         self.heartbeats = []  # (autopilot, mode name, armed)
         self.modes = []  # pymavlink names, on change
         self.reached = []
@@ -84,13 +88,14 @@ class Observer:
             # A ground station heartbeats: the vehicle forgets a peer silent
             # for 10 s (LNK_PEER_TMO), and a long flight outlasts that.
             if time.time() - beat >= 1:
-                self.m.mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.send(lambda mav: mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0))
                 beat = time.time()
             msg = self.m.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
             t = msg.get_type()
             with self.cond:
+                self.log.append(msg)
                 self.counts[t] = self.counts.get(t, 0) + 1
                 if t == "HEARTBEAT" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                     name = mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode)
@@ -112,6 +117,11 @@ class Observer:
                     raise AssertionError(f"{what} not within {timeout} s; modes {self.modes}, "
                                          f"reached {self.reached}, texts {self.texts[-8:]}")
                 self.cond.wait(left)
+
+    def send(self, f):
+        """`f(mav)` sends on the link (pymavlink's sender is not thread-safe)."""
+        with self.send_lock:
+            f(self.m.mav)
 
     def mode(self):
         with self.cond:
