@@ -14,6 +14,7 @@ pub mod command;
 pub mod item_check;
 pub mod mission_protocol;
 pub mod params;
+pub mod text;
 
 use mavlink::dialects::common::MavMessage;
 
@@ -80,5 +81,7 @@ impl<E> Output<E> {
     }
 }
 
-// STATUSTEXT and char arrays live in the wire layer, shared with the SITL.
-pub use morphlink_wire::text::{char_array_text, status_text};
+// Char arrays live in the wire layer, shared with the SITL; the service's
+// STATUSTEXT goes through `text` (ASCII only).
+pub use morphlink_wire::text::char_array_text;
+pub use text::{ascii, status_text};

@@ -24,7 +24,7 @@ import pytest
 from mavsdk.plugins.mission_raw import MissionRawError
 from pymavlink import mavutil
 
-from conftest import REPO
+from conftest import REPO, wait as wait_msg
 from test_real_gcs import (MavProxy, Observer, is_subsequence, mavproxy_rate, mavsdk_autopilot, until,
                            upload_and_download)
 
@@ -122,6 +122,28 @@ def upload_slow_plan(mr, items):
     until("the planned mission held by the vehicle", holds_new, 60)
 
 
+def pymavlink_refusal(m, items):
+    """Upload MAVSDK's `items` by pymavlink: the refusal's STATUSTEXT
+    chunks (the id of the one starting it) joined in order."""
+    m.mav.mission_count_send(1, 1, len(items), L.MAV_MISSION_TYPE_MISSION)
+    chunks = []
+    while True:
+        msg = wait_msg(m, ["MISSION_REQUEST_INT", "MISSION_ACK", "STATUSTEXT"], 120)
+        if msg.get_type() == "STATUSTEXT":
+            chunks.append(msg)
+        elif msg.get_type() == "MISSION_ACK":
+            assert msg.type != L.MAV_MISSION_ACCEPTED
+            break
+        else:
+            i = items[msg.seq]
+            m.mav.mission_item_int_send(1, 1, i.seq, i.frame, i.command, i.current, i.autocontinue, i.param1,
+                                        i.param2, i.param3, i.param4, i.x, i.y, i.z, i.mission_type)
+    first = next(c for c in chunks if c.text.startswith("mission refused"))
+    mine = [c for c in chunks if c.id == first.id] if first.id else [first]
+    assert [c.chunk_seq for c in mine] == list(range(len(mine))), [c.chunk_seq for c in mine]
+    return "".join(c.text for c in mine)
+
+
 @pytest.mark.parametrize("name", FLOWN + list(REFUSED) + [BENCH])
 def test_mavsdk_uploads_and_flies(vehicle, name):
     from mavsdk.plugins.action import Action
@@ -150,6 +172,12 @@ def test_mavsdk_uploads_and_flies(vehicle, name):
                   lambda: any("mission refused" in t and REFUSED[name] in t for t in texts), 10)
             print(f"\n{name}: MAVSDK upload_mission raised {refused.value.result}; texts {texts}")
             assert mr.download_mission() == []  # nothing held before, nothing half-taken
+            # The whole refusal, in plain ASCII: what MAVSDK joined is what
+            # pymavlink receives for the same items, chunk by chunk.
+            shown = next(t for t in texts if "mission refused" in t)
+            obs.close()
+            sent = pymavlink_refusal(vehicle.m, items)
+            assert shown == sent and sent.isascii(), (shown, sent)
             return
         if name in SLOW_PLAN:
             upload_slow_plan(mr, items)
@@ -213,6 +241,7 @@ def test_mavproxy_loads_and_flies(vehicle, tmp_path, name):
             assert "ACCEPTED" not in ack, ack
             reason = mp.said(lambda l: "mission refused" in l and REFUSED[name] in l, 10, REFUSED[name])
             print(f"\n{name}: MAVProxy said {ack!r}, {reason!r}")
+            assert reason.isascii(), reason  # "°" would print as two U+FFFD
             return
         assert ack.endswith("ACCEPTED"), ack
         mp.send("wp list")

@@ -51,11 +51,12 @@ pub fn status_text(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage
     let id = id.max(1);
     let mut out = Vec::new();
     let mut rest = text;
-    // A text ending exactly on a chunk boundary needs no terminator chunk:
-    // the receiver stops at the first chunk shorter than 50 or at the NUL.
-    while !rest.is_empty() && out.len() < 256 {
+    // The last chunk is the one with a NUL (the spec's end mark; MAVSDK
+    // waits for it, MAVProxy for a chunk shorter than 50): a text ending
+    // exactly on a chunk boundary gets an empty chunk after it.
+    while out.len() < 256 {
         let seq = out.len() as u8;
-        if rest.len() <= N {
+        if rest.len() < N {
             out.push(status_chunk(severity, rest.as_bytes(), id, seq));
             break;
         }
@@ -104,6 +105,16 @@ mod tests {
             joined.push_str(&char_array_text(&s.text[..]));
         }
         assert_eq!(joined, text);
+        // A multiple of 50 bytes: full chunks, then an empty one (all NUL)
+        // marking the end.
+        let text: String = "y".repeat(100);
+        let exact = status_text(MavSeverity::MAV_SEVERITY_ERROR, &text, 4);
+        assert_eq!(exact.len(), 3);
+        let MavMessage::STATUSTEXT(last) = &exact[2] else {
+            panic!()
+        };
+        assert_eq!((last.id, last.chunk_seq), (4, 2));
+        assert!(last.text.iter().all(|b| *b == 0));
     }
 
     fn chunks(text: &str) -> Vec<Vec<u8>> {
