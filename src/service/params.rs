@@ -35,9 +35,12 @@ pub fn table() -> Result<ParamTable, ParamError> {
         ParamSpec::new("MPC_ATT_HZ", ParamKind::F32, 250.0)
             .range(1.0, 1000.0)
             .describe("attitude loop rate, Hz (the FC's ATTITUDE rate)"),
-        ParamSpec::new("TEL_RATE_HZ", ParamKind::F32, 50.0)
+        // PX4's "normal" mode on a UDP GCS link streams ATTITUDE at 15 Hz,
+        // positions at 1-5 Hz: about 50 frames/s. At 50 Hz here (~330
+        // frames/s) MAVProxy on a loaded machine fell behind and dropped.
+        ParamSpec::new("TEL_RATE_HZ", ParamKind::F32, 10.0)
             .range(0.1, 250.0)
-            .describe("rate of the fast telemetry to the GCS"),
+            .describe("rate of the fast telemetry to the GCS (and cap per FC stream passed on)"),
         ParamSpec::new("FS_FC_TIMEOUT", ParamKind::F32, 0.3)
             .range(0.01, 10.0)
             .describe(

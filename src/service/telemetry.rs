@@ -29,9 +29,10 @@ pub const ALTITUDE_ID: u32 = 141;
 /// The streams this module adds, with their default intervals.
 pub const STREAMS: [(u32, Duration); 5] = [
     (SYSTEM_TIME_ID, Duration::from_secs(1)),
-    (GPS_RAW_INT_ID, Duration::from_millis(200)),
+    // PX4's "normal" mode rates (mavlink_main.cpp, UDP GCS link).
+    (GPS_RAW_INT_ID, Duration::from_secs(1)),
     (VFR_HUD_ID, Duration::from_millis(250)),
-    (ALTITUDE_ID, Duration::from_millis(200)),
+    (ALTITUDE_ID, Duration::from_secs(1)),
     // HOME_POSITION, once home is known (PX4 streams it too).
     (super::streams::HOME_POSITION_ID, Duration::from_secs(1)),
 ];

@@ -78,7 +78,7 @@ def drain(m):
     """Read and drop everything already queued on `m`'s socket.
 
     A connection not read for a while has a full kernel receive buffer (the
-    service streams telemetry at 50 Hz): a reply arriving then is dropped by
+    service streams telemetry at about 80 frames/s): a reply arriving then is dropped by
     the kernel before the script ever sees it. Drain before a request whose
     single reply matters."""
     while m.recv_msg() is not None:

@@ -6,7 +6,7 @@ back to the last ground-station address it heard. Each direction drops a
 datagram with probability `loss`.
 
 Drops are drawn from one seeded stream per direction and message class
-(mission protocol vs everything else), so the 50 Hz telemetry, whose
+(mission protocol vs everything else), so the telemetry, whose
 number depends on timing, does not shift which mission messages are lost:
 for one seed the mission exchange sees the same losses on every run.
 """

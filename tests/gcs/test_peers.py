@@ -36,12 +36,15 @@ def test_idle_peer_overflows_its_socket_and_is_answered_once_drained(vehicle):
     try:
         b.mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         assert b.wait_heartbeat(timeout=10) is not None
-        # While b talks, a is not read: the service's telemetry (50 Hz
-        # streams to every peer) fills a's kernel buffer and the kernel
-        # drops what comes next — a reply to a included. The service sent it.
+        # While b talks, a is not read: the service's telemetry (about 80
+        # frames/s to every peer at the default TEL_RATE_HZ) fills a's kernel
+        # buffer and the kernel drops what comes next — a reply to a
+        # included. The service sent it.
         before = udp_drops(a)
-        time.sleep(3)
-        assert udp_drops(a) > before, "the idle socket did not overflow"
+        deadline = time.time() + 30
+        while udp_drops(a) == before:
+            assert time.time() < deadline, "the idle socket did not overflow within 30 s"
+            time.sleep(0.1)
         # Drained first, every single request is answered, on both peers.
         for _ in range(5):
             drain(a)

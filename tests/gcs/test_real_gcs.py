@@ -294,6 +294,9 @@ def test_messages_a_gcs_receives_are_the_vehicles_own(vehicle):
             assert rates.get(t, 0) > 0, (t, rates)
         # HEARTBEAT about 1 Hz (one voice), HOME_POSITION at most 1 Hz.
         assert rates["HEARTBEAT"] < 2.5 and rates["HOME_POSITION"] <= 1.7, rates
+        # The default rates (TEL_RATE_HZ 10, PX4 "normal"-like; docs/serve.md):
+        # about 80 frames/s on the ground, as many as MAVProxy keeps up with.
+        assert sum(rates.values()) < 120 and rates["ATTITUDE"] < 13, rates
         assert {a for a, _, _ in obs.heartbeats} == {L.MAV_AUTOPILOT_PX4}
     finally:
         obs.close()
@@ -372,10 +375,11 @@ class MavProxy:
 
 
 def mavproxy_rate(m, hz=10.0):
-    """Fast telemetry at `hz` (TEL_RATE_HZ, default 50) for a MAVProxy test.
+    """Fast telemetry pinned at `hz` (TEL_RATE_HZ; 10 is now the default)
+    for a MAVProxy test, whatever the default becomes.
 
     MAVProxy parses every frame in Python; on a loaded 2-core machine it
-    falls behind the default ~200 frames/s, its 208 KiB receive buffer
+    fell behind the old default (50 Hz, ~330 frames/s), its 208 KiB receive buffer
     fills (`ss -uam`: r = rb, drops climbing) and the kernel drops
     COMMAND_ACKs the service did send, so the test fails on a missing
     "Got COMMAND_ACK" line. What MAVProxy is tested for here (its
