@@ -15,7 +15,7 @@ use mavlink::dialects::common::{
 };
 use thiserror::Error;
 
-use super::{char_array_text, status_text, Output, Remote};
+use super::{char_array_text, next_text_id, status_text, Output, Remote, TextSender};
 
 /// Longest parameter name MAVLink carries.
 pub const MAX_NAME_LEN: usize = 16;
@@ -450,7 +450,7 @@ impl ParamProtocol {
 
     /// A STATUSTEXT warning to `to`.
     fn tell(&mut self, out: &mut Output<ParamEvent>, to: Remote, text: &str) {
-        self.text_id = self.text_id.wrapping_add(1).max(1);
+        self.text_id = next_text_id(self.text_id, TextSender::Params);
         for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
             out.push(to, m);
         }

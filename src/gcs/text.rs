@@ -76,6 +76,39 @@ pub fn status_text(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage
     morphlink_wire::text::status_text(severity, &ascii(text), id)
 }
 
+/// The parts of the service that send STATUSTEXT, each counting its own ids.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TextSender {
+    Commander,
+    Mission,
+    Params,
+    Access,
+}
+
+/// The id after `last` (0: none yet) for a chunked text of `sender`.
+///
+/// All senders speak as one component, and MAVSDK appends the chunks of a
+/// text to the last one it joined when the two share an id (it resets only
+/// on a new id), so two senders counting from 1 each could merge two
+/// texts. Each sender's ids keep to their own residue mod 4 (never 0): no
+/// two senders ever share one, and one sender repeats an id only after
+/// 16384 texts.
+pub fn next_text_id(last: u16, sender: TextSender) -> u16 {
+    let first = match sender {
+        TextSender::Commander => 1,
+        TextSender::Mission => 2,
+        TextSender::Params => 3,
+        TextSender::Access => 4,
+    };
+    match last {
+        0 => first,
+        l => match l.wrapping_add(4) {
+            0 => first,
+            id => id,
+        },
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,6 +158,24 @@ mod tests {
             arm_min: 0.2,
         };
         assert!(sent(&narrow.to_string()).contains("half-width delta = 0.100 m"));
+    }
+
+    #[test]
+    fn senders_never_share_a_text_id() {
+        use TextSender::*;
+        let mut seen = std::collections::HashMap::new();
+        for s in [Commander, Mission, Params, Access] {
+            let mut id = 0;
+            for n in 0..20_000 {
+                id = next_text_id(id, s);
+                assert_ne!(id, 0, "{s:?} {n}");
+                let owner = *seen.entry(id).or_insert(s);
+                assert_eq!(owner, s, "id {id}");
+            }
+        }
+        assert_eq!(next_text_id(0, Access), 4);
+        assert_eq!(next_text_id(65532, Access), 4);
+        assert_eq!(next_text_id(65533, Commander), 1);
     }
 
     #[test]

@@ -18,7 +18,7 @@ use super::params::LIST_SLOTS;
 use super::route::{list_param, route, Inbound, RefusalNotices, Refused, Route, RoutePolicy};
 use super::{Core, Effect};
 use crate::gcs::command::{check_params, ParamRule, RawCommand};
-use crate::gcs::{status_text, Remote};
+use crate::gcs::{next_text_id, status_text, Remote, TextSender};
 use crate::link::{LinkEvent, PeerPolicy};
 
 /// MAV_RESULT_DENIED on the wire.
@@ -135,7 +135,7 @@ impl Core {
             return;
         }
         tracing::warn!(sender = from.system_id, "{text}");
-        self.text_id = self.text_id.wrapping_add(1).max(1);
+        self.text_id = next_text_id(self.text_id, TextSender::Access);
         for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
             self.send_peer(ev.peer, m);
         }

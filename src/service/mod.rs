@@ -66,7 +66,7 @@ use crate::control::OutputMode;
 use crate::gcs::command::CommandDedup;
 use crate::gcs::mission_protocol::{MissionConfig, MissionProtocol};
 use crate::gcs::params::ParamProtocol;
-use crate::gcs::{status_text, Output, Remote};
+use crate::gcs::{next_text_id, status_text, Output, Remote, TextSender};
 use crate::link::{LinkEvent, PeerId, PeerPolicy};
 use crate::mission::GeoPoint;
 use crate::planner::trajectory::Trajectory;
@@ -360,7 +360,7 @@ impl Core {
 
     fn text(&mut self, severity: MavSeverity, text: &str) {
         tracing::info!("STATUSTEXT {text}");
-        self.text_id = self.text_id.wrapping_add(1).max(1);
+        self.text_id = next_text_id(self.text_id, TextSender::Commander);
         for m in status_text(severity, text, self.text_id) {
             self.send_gcs(&m);
         }

@@ -39,7 +39,7 @@ use mavlink::dialects::common::{
 };
 use thiserror::Error;
 
-use super::{status_text, Output, Remote};
+use super::{next_text_id, status_text, Output, Remote, TextSender};
 use crate::mission::MissionItem;
 
 pub use convert::{item_from_int, item_from_legacy, item_to_int, mission_count};
@@ -270,7 +270,7 @@ impl MissionProtocol {
     }
 
     fn text(&mut self, out: &mut Out, to: Remote, severity: MavSeverity, text: &str) {
-        self.text_id = self.text_id.wrapping_add(1).max(1);
+        self.text_id = next_text_id(self.text_id, TextSender::Mission);
         for m in status_text(severity, text, self.text_id) {
             out.push(to, m);
         }
