@@ -64,10 +64,14 @@ def global_waypoints(tmp):
 class Observer:
     """Reads the pymavlink link in a thread: every HEARTBEAT (with the mode
     name pymavlink gives it), MISSION_ITEM_REACHED, STATUSTEXT, and a count
-    per message type for rates."""
+    per message type for rates; `log` keeps every message in arrival order,
+    so a wait on it never drops what a later check looks for. `send` writes
+    on the link from the test's thread."""
 
     def __init__(self, m):
         self.m = m
+        self.log = []  # every message, in arrival order
+        self.send_lock = threading.Lock()
         self.heartbeats = []  # (autopilot, mode name, armed)
         self.modes = []  # pymavlink names, on change
         self.reached = []
@@ -84,13 +88,14 @@ class Observer:
             # A ground station heartbeats: the vehicle forgets a peer silent
             # for 10 s (LNK_PEER_TMO), and a long flight outlasts that.
             if time.time() - beat >= 1:
-                self.m.mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.send(lambda mav: mav.heartbeat_send(L.MAV_TYPE_GCS, L.MAV_AUTOPILOT_INVALID, 0, 0, 0))
                 beat = time.time()
             msg = self.m.recv_match(blocking=True, timeout=0.2)
             if msg is None:
                 continue
             t = msg.get_type()
             with self.cond:
+                self.log.append(msg)
                 self.counts[t] = self.counts.get(t, 0) + 1
                 if t == "HEARTBEAT" and msg.get_srcSystem() == 1 and msg.get_srcComponent() == 1:
                     name = mavutil.interpret_px4_mode(msg.base_mode, msg.custom_mode)
@@ -112,6 +117,11 @@ class Observer:
                     raise AssertionError(f"{what} not within {timeout} s; modes {self.modes}, "
                                          f"reached {self.reached}, texts {self.texts[-8:]}")
                 self.cond.wait(left)
+
+    def send(self, f):
+        """`f(mav)` sends on the link (pymavlink's sender is not thread-safe)."""
+        with self.send_lock:
+            f(self.m.mav)
 
     def mode(self):
         with self.cond:
@@ -284,6 +294,9 @@ def test_messages_a_gcs_receives_are_the_vehicles_own(vehicle):
             assert rates.get(t, 0) > 0, (t, rates)
         # HEARTBEAT about 1 Hz (one voice), HOME_POSITION at most 1 Hz.
         assert rates["HEARTBEAT"] < 2.5 and rates["HOME_POSITION"] <= 1.7, rates
+        # The default rates (TEL_RATE_HZ 10, PX4 "normal"-like; docs/serve.md):
+        # about 80 frames/s on the ground, as many as MAVProxy keeps up with.
+        assert sum(rates.values()) < 120 and rates["ATTITUDE"] < 13, rates
         assert {a for a, _, _ in obs.heartbeats} == {L.MAV_AUTOPILOT_PX4}
     finally:
         obs.close()
@@ -362,10 +375,11 @@ class MavProxy:
 
 
 def mavproxy_rate(m, hz=10.0):
-    """Fast telemetry at `hz` (TEL_RATE_HZ, default 50) for a MAVProxy test.
+    """Fast telemetry pinned at `hz` (TEL_RATE_HZ; 10 is now the default)
+    for a MAVProxy test, whatever the default becomes.
 
     MAVProxy parses every frame in Python; on a loaded 2-core machine it
-    falls behind the default ~200 frames/s, its 208 KiB receive buffer
+    fell behind the old default (50 Hz, ~330 frames/s), its 208 KiB receive buffer
     fills (`ss -uam`: r = rb, drops climbing) and the kernel drops
     COMMAND_ACKs the service did send, so the test fails on a missing
     "Got COMMAND_ACK" line. What MAVProxy is tested for here (its
