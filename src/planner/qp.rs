@@ -227,9 +227,11 @@ pub(crate) fn solve(
                 }
             }
         }
-        for (c, a) in cands.iter().zip(active.iter_mut()) {
-            if c.limit == Limit::ArmRate && rate_legs.contains(&c.leg) {
-                *a = true;
+        if !rate_legs.is_empty() {
+            for (c, a) in cands.iter().zip(active.iter_mut()) {
+                if c.limit == Limit::ArmRate && rate_legs.contains(&c.leg) {
+                    *a = true;
+                }
             }
         }
         if let Some(extra) = grid_refinement(setup, durations, &x, kinematic, &mut sampled) {

@@ -84,10 +84,11 @@ pub(crate) fn allocate(
         // Stretch the legs the breach names and their neighbours (all of
         // them when it names none): stretching every leg for one leg's
         // breach leaves the rest far from their limits.
-        let mut grow = vec![trial.blamed.is_empty(); nl];
-        for &j in &trial.blamed {
-            grow[j.saturating_sub(1)..=(j + 1).min(nl - 1)].fill(true);
-        }
+        let grow = if trial.blamed.is_empty() {
+            vec![true; nl]
+        } else {
+            with_neighbours(&trial.blamed, nl)
+        };
         for ((ti, f), g) in t.iter_mut().zip(&free).zip(&grow) {
             if *f {
                 *ti *= if *g { GROW } else { GROW_OTHERS };
@@ -137,20 +138,17 @@ pub(crate) fn allocate(
             outcome = trial.run(&cand);
         }
         let mut cand = cand;
-        // The legs the breach names, and their neighbours.
-        let mut near = vec![false; nl];
-        for &j in &trial.blamed {
-            near[j.saturating_sub(1)..=(j + 1).min(nl - 1)].fill(true);
-        }
+        let near = with_neighbours(&trial.blamed, nl);
         if outcome.is_none() && !trial.blamed.is_empty() {
             // Repair: the legs the breach names, and their neighbours (a
             // leg's curve depends on theirs), go back to the base; the
             // rest of the step stands.
-            let mut repaired = cand.clone();
-            for &j in &trial.blamed {
-                let near = j.saturating_sub(1)..=(j + 1).min(nl - 1);
-                repaired[near.clone()].copy_from_slice(&base_t[near]);
-            }
+            let repaired: Vec<f64> = cand
+                .iter()
+                .zip(&base_t)
+                .zip(&near)
+                .map(|((c, b), n)| if *n { *b } else { *c })
+                .collect();
             let gain = before - repaired.iter().sum::<f64>();
             if gain >= STOP_GAIN * before {
                 trial.warm.clone_from(&base_warm);
@@ -202,6 +200,16 @@ pub(crate) fn allocate(
     }
     let Trial { mut counts, .. } = trial;
     confirm(fine, &free, base_t, &mut counts, &mut base_warm)
+}
+
+/// Of `nl` legs, the ones in `legs` and their neighbours: a leg's curve
+/// depends on theirs.
+fn with_neighbours(legs: &[usize], nl: usize) -> Vec<bool> {
+    let mut out = vec![false; nl];
+    for &j in legs {
+        out[j.saturating_sub(1)..=(j + 1).min(nl - 1)].fill(true);
+    }
+    out
 }
 
 /// The largest trust region of the legs the mission leaves open.
