@@ -685,6 +685,41 @@ fn fast_timing_keeps_every_limit_on_every_mission_file() {
     }
 }
 
+/// The first timing (what the service answers an upload with before it
+/// improves it) keeps every limit on every mission file, in fewer solves
+/// than the fast timing, and is never shorter than the fast timing's.
+#[test]
+fn first_timing_keeps_every_limit_in_fewer_solves_than_the_fast_one() {
+    let v = Vehicle::paper();
+    for (file, m) in automatically_timed_missions(&v) {
+        let plan_with = |t| {
+            morphlink::cmd::plan::plan_mission(&v, &m, &with_timing(t))
+                .unwrap_or_else(|e| panic!("{file} ({t}): {e}"))
+        };
+        let (first, fast) = (
+            plan_with(TimingMethod::First),
+            plan_with(TimingMethod::Fast),
+        );
+        assert!(
+            first.report.violations.is_empty(),
+            "{file}: {:?}",
+            first.report.violations
+        );
+        assert_every_limit_holds(&v, &first);
+        let start = StartState::hover(m.start, v.arm.nominal);
+        assert_waypoints_and_continuity(&first, &start);
+        println!(
+            "{file}: first {:.3} s ({} solves), fast {:.3} s ({} solves)",
+            first.duration(),
+            first.stats.qp_solves,
+            fast.duration(),
+            fast.stats.qp_solves
+        );
+        assert!(first.stats.qp_solves < fast.stats.qp_solves, "{file}");
+        assert!(first.duration() >= fast.duration() - 1e-9, "{file}");
+    }
+}
+
 /// Issue 13's quality bar on the paper mission as its file gives it: the
 /// default (fast) timing flies it no longer than the search did when it was
 /// the only method, in fewer QP solves.

@@ -48,8 +48,9 @@ pub struct PlanArgs {
     #[arg(long)]
     pub mu_l: Option<f64>,
     /// How durations the mission leaves open are chosen: `fast` (the
-    /// default: sequential convex programming, a few QP solves) or `search`
-    /// (the reference search, hundreds of solves).
+    /// default: sequential convex programming, a few QP solves), `search`
+    /// (the reference search, hundreds of solves) or `first` (the fast
+    /// method's first timing that keeps every limit, without its steps).
     #[arg(long, default_value_t = TimingMethod::Fast)]
     pub timing: TimingMethod,
 }

@@ -36,8 +36,8 @@ const MAX_RADIUS: f64 = 0.3;
 const MIN_RADIUS: f64 = 0.01;
 /// A step that gains less than this fraction of the total ends the search.
 const STOP_GAIN: f64 = 2e-3;
-/// Most proposals checked.
-const MAX_STEPS: usize = 12;
+/// Most proposals checked (0: the first clean timing is the answer).
+pub(super) const MAX_STEPS: usize = 12;
 /// Proposals in a row that break a limit before the search ends: the
 /// linear model no longer sees what binds (motor speeds under the arm's
 /// torque, say). Two stopped the bench's paper legs at 15.07 s (search
@@ -47,6 +47,7 @@ const MAX_MISSES: usize = 3;
 pub(crate) fn allocate(
     fine: &Setup,
     progress: &mut dyn FnMut(PlanProgress),
+    max_steps: usize,
 ) -> Result<Plan, PlanError> {
     let coarse_cfg = coarse_config(fine.cfg);
     let mut setup = with_config(fine, &coarse_cfg);
@@ -104,7 +105,7 @@ pub(crate) fn allocate(
     // leg back with it.
     let mut radius = vec![FIRST_RADIUS; nl];
     let mut misses = 0;
-    for _ in 0..MAX_STEPS {
+    for _ in 0..max_steps {
         let x = control_vector(&setup, &base_plan);
         let base = Base {
             durations: &base_t,

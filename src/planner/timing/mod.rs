@@ -7,7 +7,10 @@
 //!   linearised in the durations ([`step`]), each step checked by the QP
 //!   itself: about ten trial timings, a few QP solves each;
 //! - [`search`] (`--timing search`): the reference search over ~50 trial
-//!   timings, hundreds of QP solves, kept to compare against.
+//!   timings, hundreds of QP solves, kept to compare against;
+//! - `first` (`--timing first`): the fast method's first timing that keeps
+//!   every limit, without its steps: a few QP solves, a plan 20–40 % slower
+//!   to fly. The service answers an upload with it, then improves it.
 //!
 //! Either way the plan returned is the QP's for its durations, verified like
 //! any fixed-timing plan: corridor, arm range and arm rate for every t by
@@ -38,6 +41,9 @@ pub enum TimingMethod {
     Fast,
     /// The reference search: ~50 trial timings, hundreds of QP solves.
     Search,
+    /// The first timing that keeps every limit (the kinematic estimate,
+    /// stretched until it does), no steps: a verified plan in a few solves.
+    First,
 }
 
 impl fmt::Display for TimingMethod {
@@ -45,6 +51,7 @@ impl fmt::Display for TimingMethod {
         f.write_str(match self {
             TimingMethod::Fast => "fast",
             TimingMethod::Search => "search",
+            TimingMethod::First => "first",
         })
     }
 }
@@ -55,8 +62,9 @@ impl FromStr for TimingMethod {
         match s {
             "fast" => Ok(TimingMethod::Fast),
             "search" => Ok(TimingMethod::Search),
+            "first" => Ok(TimingMethod::First),
             other => Err(format!(
-                "unknown timing method {other:?} (expected fast or search)"
+                "unknown timing method {other:?} (expected fast, search or first)"
             )),
         }
     }
@@ -80,7 +88,8 @@ pub(crate) fn allocate(
         quick: setup.quick,
     };
     let mut plan = match setup.cfg.timing {
-        TimingMethod::Fast => fast::allocate(&timed, progress),
+        TimingMethod::Fast => fast::allocate(&timed, progress, fast::MAX_STEPS),
+        TimingMethod::First => fast::allocate(&timed, progress, 0),
         TimingMethod::Search => search::allocate(&timed, progress),
     }?;
     if setup.cfg.mass_margin > 0.0 {
