@@ -80,13 +80,16 @@ fn paper_mission_flown_through_the_service_with_a_report() {
         .map(|t| t.as_str().unwrap())
         .collect();
     assert_eq!(texts.last(), Some(&"Landed: disarmed"), "{texts:?}");
-    // The planning STATUSTEXT arrives in two chunks and is reassembled.
-    assert!(
-        texts
-            .iter()
-            .any(|t| t.starts_with("legs 5, ") && t.ends_with(" ms")),
-        "{texts:?}"
-    );
+    // The planning STATUSTEXTs arrive in chunks and are reassembled: the
+    // first timing's with the ACK, then the improved one's, before the
+    // mission starts (it waits at the start point for it).
+    let at = |p: &dyn Fn(&str) -> bool| texts.iter().position(|t| p(t));
+    let first = at(&|t| t.starts_with("legs 5, ") && t.ends_with("; improving its timing"));
+    let improved =
+        at(&|t| t.starts_with("Timing improved: legs 5, 14.1 s, ") && t.ends_with(" ms"));
+    let started = at(&|t| t == "Mission started");
+    assert!(first < improved && improved < started, "{texts:?}");
+    assert!(first.is_some(), "{texts:?}");
 
     // Judged on the SITL's truth, with the seed's sensor noise.
     let f = &s["figures"];

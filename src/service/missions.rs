@@ -2,16 +2,23 @@
 //! from the reference state at a take-over time: `replan`), answered and
 //! held; a mission start flies to the start point, then the plan; progress
 //! reports the legs reached and ends the mission as it says.
+//!
+//! An upload from hover is answered with the first timing that keeps every
+//! limit (`--timing first`: a few QP solves), so no ground station waits on
+//! the full timing for its MISSION_ACK; the held plan's timing is then
+//! improved off the control path (`improve`), and a mission start waits at
+//! the start point for it, so the plan flown is the full timing's.
 
 use mavlink::dialects::common::{MavMissionResult, MISSION_ITEM_REACHED_DATA};
 use num_traits::FromPrimitive;
 
 use super::commander::Refusal;
+use super::improve::summary;
 use super::*;
 use crate::control::Estimate;
 use crate::gcs::mission_protocol::MissionEvent;
 use crate::mission::{Mission, MissionItem, MissionLimits};
-use crate::planner::{self, Plan, PlanError, StartState};
+use crate::planner::{self, Plan, PlanError, StartState, TimingMethod};
 
 /// A validated and planned mission.
 #[derive(Debug)]
@@ -32,6 +39,9 @@ pub struct Planned {
 pub struct Starting {
     pub id: u64,
     pub plan: Option<Arc<Planned>>,
+    /// The held plan whose improved timing this start waits for (`plan`
+    /// is `None` until it is in).
+    pub awaits: Option<Arc<Planned>>,
 }
 
 pub type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
@@ -57,6 +67,9 @@ pub enum PlanStart {
         leg: usize,
         state: StartState,
     },
+    /// The held plan `of`, answered with its first clean timing: the same
+    /// legs from the same start, with the full automatic timing.
+    Improve { of: Arc<Planned> },
 }
 
 /// One upload being planned.
@@ -67,6 +80,9 @@ pub struct PlanJob {
     /// Planning attempts made for this upload (in-flight ones that came too
     /// late are retried).
     pub attempt: u32,
+    /// Plan with the first timing that keeps every limit (the answer to an
+    /// upload from hover; its timing is improved afterwards).
+    pub first: bool,
 }
 
 /// A finished planning job.
@@ -150,8 +166,16 @@ impl Core {
         // its start: any other start is planned again, from hover there.
         let s0 = replan::state_at(&planned.plan.trajectory, 0.0);
         let at_rest = leg == 0 && s0.vel.norm() < 1e-6 && s0.acc.norm() < 1e-6;
+        // A plan whose timing is still being improved is flown once the
+        // improvement is in (or has failed), so the plan flown never depends
+        // on how fast the machine planned.
+        let improving = self
+            .improving
+            .as_ref()
+            .is_some_and(|b| Arc::ptr_eq(b, &planned));
+        let awaits = (at_rest && improving).then(|| planned.clone());
         let plan = if at_rest {
-            Some(planned.clone())
+            (!improving).then(|| planned.clone())
         } else {
             let job = PlanJob {
                 items: planned.mission.items.clone(),
@@ -161,11 +185,12 @@ impl Core {
                     state: StartState::hover(start, arm),
                 },
                 attempt: 0,
+                first: false,
             };
             self.spawn_plan(job, planned.mission.home, planned.cfg.clone());
             None
         };
-        self.starting = Some(Starting { id, plan });
+        self.starting = Some(Starting { id, plan, awaits });
         let item = lp.map_or(self.mp.current(), |l| l.item);
         if self.mp.set_current(item) {
             let m = self.mission_current();
@@ -270,20 +295,25 @@ impl Core {
             }
             _ => PlanStart::Hover,
         };
+        let first = matches!(start, PlanStart::Hover);
         let job = PlanJob {
             items,
             start,
             attempt,
+            first,
         };
         let home = match self.home.get() {
             Some(h) => h,
             None if home::needs_home(&job.items) => {
-                self.finish(Err((
-                    MavMissionResult::MAV_MISSION_DENIED,
-                    "mission refused: global frames need home, not known yet \
+                self.finish(
+                    Err((
+                        MavMissionResult::MAV_MISSION_DENIED,
+                        "mission refused: global frames need home, not known yet \
                      (no global position from the FC; or give --home)"
-                        .into(),
-                )));
+                            .into(),
+                    )),
+                    false,
+                );
                 return;
             }
             // Local frames only: home is not used.
@@ -308,13 +338,21 @@ impl Core {
 
     pub(super) fn on_planned(&mut self, done: PlanDone) {
         let PlanDone { job, res } = done;
-        if let Ok(p) = &res {
+        // The full timing's wall time (an in-flight plan is made with it).
+        if let (Ok(p), false) = (&res, job.first) {
             self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
         }
         // Not an upload: nothing to acknowledge, no re-planning pending.
-        if let PlanStart::Resume { id, .. } = job.start {
-            self.on_resume_planned(id, res);
-            return;
+        match &job.start {
+            PlanStart::Resume { id, .. } => {
+                self.on_resume_planned(*id, res);
+                return;
+            }
+            PlanStart::Improve { of } => {
+                self.on_improved(of, res);
+                return;
+            }
+            _ => {}
         }
         self.replan_pending = false;
         // Does the result still fit the flight? A hover plan does unless a
@@ -323,7 +361,7 @@ impl Core {
         let in_mission = self.mode == FlightMode::Mission && self.active.is_some();
         let fits = match &job.start {
             PlanStart::Hover => !in_mission,
-            PlanStart::Resume { .. } => false,
+            PlanStart::Resume { .. } | PlanStart::Improve { .. } => false,
             PlanStart::InFlight { traj, at, .. } => {
                 in_mission
                     && self
@@ -347,21 +385,32 @@ impl Core {
                     replan::MAX_ATTEMPTS
                 ),
             ));
-            self.finish(res);
+            self.finish(res, false);
             return;
         }
         let takeover = match (&res, &job.start) {
             (Ok(p), PlanStart::InFlight { at, .. }) => Some((p.clone(), *at)),
             _ => None,
         };
-        self.finish(res);
+        // A first timing of legs the mission leaves open is improved next.
+        let improve = match &res {
+            Ok(p) if job.first && p.mission.legs.iter().any(|l| l.duration.is_none()) => {
+                Some(p.clone())
+            }
+            _ => None,
+        };
+        self.finish(res, improve.is_some());
         if let Some((p, at)) = takeover {
             self.take_over(p, at);
         }
+        if let Some(p) = improve {
+            self.improve(p);
+        }
     }
 
-    /// Answer the upload (MISSION_ACK, STATUSTEXT) and hold its mission.
-    fn finish(&mut self, res: PlanResult) {
+    /// Answer the upload (MISSION_ACK, STATUSTEXT) and hold its mission
+    /// (its timing still being improved, or not).
+    fn finish(&mut self, res: PlanResult, improving: bool) {
         let decision = res.as_ref().map(|_| ()).map_err(|e| e.clone());
         match self.mp.finish_upload(decision) {
             Ok(out) => {
@@ -374,13 +423,10 @@ impl Core {
             }
         }
         if let Ok(p) = res {
-            let text = format!(
-                "legs {}, {:.1} s, min arm {:.3} m, planned in {:.0} ms",
-                p.plan.legs.len(),
-                p.plan.duration(),
-                p.plan.report.arm_range.0,
-                p.plan.stats.plan_time_ms
-            );
+            let mut text = summary(&p);
+            if improving {
+                text.push_str("; improving its timing");
+            }
             self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
             // Items accepted that do nothing here (DO_SET_SERVO …): said once.
             for w in &p.mission.warnings {
@@ -477,12 +523,30 @@ impl Core {
 /// Run a planning request (blocking: the shell calls it on a worker).
 pub(super) fn run_plan(vehicle: &Vehicle, req: PlanRequest) -> PlanDone {
     let PlanRequest { job, home, cfg } = req;
+    let run_cfg = PlannerConfig {
+        timing: if job.first {
+            TimingMethod::First
+        } else {
+            cfg.timing
+        },
+        ..cfg.clone()
+    };
     let (from, first_leg) = match &job.start {
-        PlanStart::Hover => (None, 0),
+        PlanStart::Hover | PlanStart::Improve { .. } => (None, 0),
         PlanStart::InFlight { state, .. } => (Some(*state), 0),
         PlanStart::Resume { state, leg, .. } => (Some(*state), *leg),
     };
-    let res = validate_and_plan(vehicle, &job.items, home, &cfg, from.as_ref(), first_leg);
+    let res = validate_and_plan(
+        vehicle,
+        &job.items,
+        home,
+        &run_cfg,
+        from.as_ref(),
+        first_leg,
+    )
+    // Held with the service's settings: the rest of the mission and
+    // its improvement are planned with them.
+    .map(|p| Arc::new(Planned { cfg, ..p }));
     PlanDone { job, res }
 }
 
@@ -497,7 +561,7 @@ fn validate_and_plan(
     cfg: &PlannerConfig,
     in_flight: Option<&StartState>,
     first_leg: usize,
-) -> PlanResult {
+) -> Result<Planned, (MavMissionResult, String)> {
     crate::gcs::item_check::refuse_infinities(items)?;
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
@@ -546,12 +610,12 @@ fn validate_and_plan(
             Some(_) => plan,
         }
     };
-    Ok(Arc::new(Planned {
+    Ok(Planned {
         mission,
         plan,
         first_leg,
         cfg: cfg.clone(),
-    }))
+    })
 }
 
 #[cfg(test)]

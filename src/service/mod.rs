@@ -17,7 +17,8 @@
 //!   `access` (who may command, parameter checks) and `route`;
 //! - `commander` (flight modes and every transition: take-off, hold, land,
 //!   return, the end of each move), `modes` / `px4_mode` (mode requests);
-//! - `missions` (planned uploads, mission starts, progress) and `replan`;
+//! - `missions` (planned uploads, mission starts, progress), `improve`
+//!   (the full timing of a plan answered with its first) and `replan`;
 //! - `fc_state` (the FC's state, the estimate, FC messages passed on);
 //! - `control_step` (one control period on each FC ATTITUDE);
 //! - `failsafe` (stale FC state, GCS loss, landing and crash detection).
@@ -38,6 +39,7 @@ pub mod fc_forward;
 mod fc_state;
 pub mod flight_log;
 pub mod home;
+mod improve;
 mod missions;
 mod modes;
 pub mod params;
@@ -207,6 +209,8 @@ pub struct Core {
     params: ParamProtocol,
     dedup: CommandDedup,
     planned: Option<Arc<Planned>>,
+    /// The held plan whose timing is being improved, if any.
+    improving: Option<Arc<Planned>>,
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,
@@ -278,6 +282,7 @@ impl Core {
             params,
             dedup: CommandDedup::default(),
             planned: None,
+            improving: None,
             active: None,
             next_leg: 0,
             plan_wall_s: 2.0,

@@ -313,6 +313,27 @@ impl Rig {
         ack.expect("a MISSION_ACK")
     }
 
+    /// Upload `items` answered with its first timing: the MISSION_ACK
+    /// result and the request improving that timing (not run).
+    fn upload_first(&mut self, items: &[MissionItem]) -> (MavMissionResult, PlanRequest) {
+        let req = self.upload_to_plan(items);
+        assert!(req.job.first, "an upload from hover is answered first");
+        let done = plan(req, &self.core.vehicle);
+        let mut ack = None;
+        let mut improve = None;
+        for e in self.input(Input::Planned(done)) {
+            match e {
+                Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => ack = Some(a.mavtype),
+                Effect::Plan(q) => improve = Some(q),
+                e => self.effects.push(e),
+            }
+        }
+        (
+            ack.expect("a MISSION_ACK"),
+            improve.expect("the timing improved next"),
+        )
+    }
+
     fn mode(&self) -> FlightMode {
         self.core.mode()
     }
@@ -807,4 +828,138 @@ fn a_repeated_fc_state_gets_the_same_setpoints_and_moves_no_state_on() {
     b.step();
     assert_eq!(a.to_fc_since(fa), b.to_fc_since(fb));
     assert_eq!(a.core.pilot.estimate(), b.core.pilot.estimate());
+}
+
+/// The plan the full automatic timing gives `items` straight away (what
+/// the service answered with before it answered with the first timing).
+fn full_timing(r: &Rig, items: &[MissionItem]) -> Arc<Planned> {
+    let job = PlanJob {
+        items: items.to_vec(),
+        start: PlanStart::Hover,
+        attempt: 0,
+        first: false,
+    };
+    let req = PlanRequest {
+        job,
+        home: GeoPoint::DEFAULT_HOME,
+        cfg: PlannerConfig::default(),
+    };
+    plan(req, &r.core.vehicle).res.unwrap()
+}
+
+/// The same flown duration, to within what the upload's 0.1 mm rounding of
+/// local positions (MISSION_ITEM_INT) moves it.
+fn same_duration(a: &Planned, b: &Planned) -> bool {
+    (a.plan.duration() - b.plan.duration()).abs() < 1e-4
+}
+
+#[test]
+fn an_upload_is_answered_with_its_first_timing_then_holds_the_full_one() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    let (ack, improve) = r.upload_first(&items);
+    assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert!(r.said("; improving its timing"), "{:?}", r.texts());
+    let first = r.core.planned.clone().unwrap();
+    let PlanStart::Improve { of } = &improve.job.start else {
+        panic!("not an improvement: {:?}", improve.job.start);
+    };
+    assert!(Arc::ptr_eq(of, &first));
+    // The improvement is the full timing of the same legs: it replaces
+    // the held plan and is said.
+    let out = r.input(Input::Planned(plan(improve, &r.core.vehicle)));
+    r.perform(out);
+    let held = r.core.planned.clone().unwrap();
+    let full = full_timing(&r, &items);
+    assert!(same_duration(&held, &full), "{} s", held.plan.duration());
+    assert!(
+        held.plan.duration() < first.plan.duration() - 1.0,
+        "{} s against the first {} s",
+        held.plan.duration(),
+        first.plan.duration()
+    );
+    let said = format!("Timing improved: legs 5, {:.1} s", full.plan.duration());
+    assert!(r.said(&said), "{:?}", r.texts());
+    assert!(r.core.improving.is_none());
+}
+
+#[test]
+fn a_mission_start_during_the_improvement_waits_at_the_start_point_for_it() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    let (_, improve) = r.upload_first(&items);
+    r.airborne(1.0);
+    assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+    // However long the improvement takes, the mission does not start
+    // without it: the vehicle holds the start point.
+    assert!(!r.run_until(15.0, |r| r.mode() == FlightMode::Mission));
+    let start = r
+        .core
+        .planned
+        .as_ref()
+        .unwrap()
+        .plan
+        .trajectory
+        .position(0.0);
+    assert!(
+        (r.pos - start).norm() < 0.1,
+        "{:?} against {start:?}",
+        r.pos
+    );
+    let out = r.input(Input::Planned(plan(improve, &r.core.vehicle)));
+    r.perform(out);
+    assert!(r.run_until(1.0, |r| r.mode() == FlightMode::Mission));
+    let flown = r.core.active.clone().unwrap();
+    assert!(Arc::ptr_eq(&flown, r.core.planned.as_ref().unwrap()));
+    let full = full_timing(&r, &items);
+    assert!(same_duration(&flown, &full), "{} s", flown.plan.duration());
+}
+
+#[test]
+fn a_failed_improvement_flies_the_first_timing_and_says_so() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    let (_, improve) = r.upload_first(&items);
+    let first = r.core.planned.clone().unwrap();
+    r.airborne(1.0);
+    assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+    r.run_for(3.0);
+    let failed = PlanDone {
+        job: improve.job,
+        res: Err((
+            MavMissionResult::MAV_MISSION_ERROR,
+            "no timing kept every limit".into(),
+        )),
+    };
+    let out = r.input(Input::Planned(failed));
+    r.perform(out);
+    let said = format!(
+        "Timing not improved, {:.1} s kept: no timing kept every limit",
+        first.plan.duration()
+    );
+    assert!(r.said(&said), "{:?}", r.texts());
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
+    assert!(Arc::ptr_eq(r.core.planned.as_ref().unwrap(), &first));
+}
+
+#[test]
+fn an_improvement_of_a_replaced_upload_is_dropped() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    let (_, stale) = r.upload_first(&items);
+    // A new upload meanwhile: answered, improved and held.
+    assert_eq!(r.upload(&items), MavMissionResult::MAV_MISSION_ACCEPTED);
+    let held = r.core.planned.clone().unwrap();
+    let improved = |r: &Rig| {
+        r.texts()
+            .iter()
+            .filter(|t| t.starts_with("Timing improved"))
+            .count()
+    };
+    assert_eq!(improved(&r), 1);
+    let out = r.input(Input::Planned(plan(stale, &r.core.vehicle)));
+    r.perform(out);
+    assert!(Arc::ptr_eq(r.core.planned.as_ref().unwrap(), &held));
+    assert_eq!(improved(&r), 1, "{:?}", r.texts());
 }

@@ -38,11 +38,6 @@ REFUSED = {"too_narrow.plan": "corridor 0.08 m <= min arm 0.11 m", "paper_corrid
 BENCH = "bench_500.waypoints"
 # Legs of the bench mission flown before RTL.
 BENCH_LEGS = 3
-# Files whose automatic timing can outlast MAVSDK's ≈ 2.5 s final-ACK wait
-# (issue #13): planning takes seconds, more on a loaded machine.
-SLOW_PLAN = {"long_corridors.plan", "long_corridors.waypoints"}
-
-
 def test_every_shipped_file_is_covered():
     shipped = {f for f in os.listdir(os.path.join(REPO, "mission")) if f.endswith((".plan", ".waypoints"))}
     assert shipped == set(FLOWN) | set(REFUSED) | {BENCH}, shipped
@@ -95,31 +90,6 @@ def mavsdk_items(name):
                                  int(round(r[8] * scale)), int(round(r[9] * scale)), r[10],
                                  L.MAV_MISSION_TYPE_MISSION))
     return items
-
-
-def upload_slow_plan(mr, items):
-    """An upload whose planning may outlast MAVSDK's final-ACK wait: MAVSDK may
-    give up with TIMEOUT (and only that), but the vehicle finishes planning,
-    holds the new mission and flies it; until then a download gives the old
-    one or is refused as busy, never a half-taken mission."""
-    from mavsdk.plugins.mission_raw import MissionRawResult
-    key = lambda i: (i.seq, i.frame, i.command, i.x, i.y, round(i.z, 3))
-    try:
-        mr.upload_mission(items)
-        print("\nMAVSDK upload_mission returned in time")
-    except MissionRawError as e:
-        assert e.result == MissionRawResult.TIMEOUT, e
-        print("\nMAVSDK upload_mission gave up: TIMEOUT (planning slower than its ACK wait, #13)")
-    got = []
-
-    def holds_new():
-        try:
-            got[:] = [key(i) for i in mr.download_mission()]
-        except MissionRawError:
-            return False  # busy while the plan runs
-        assert got in ([], [key(i) for i in items]), got  # the old (empty) one or the new one
-        return bool(got)
-    until("the planned mission held by the vehicle", holds_new, 60)
 
 
 def pymavlink_refusal(m, items):
@@ -179,10 +149,9 @@ def test_mavsdk_uploads_and_flies(vehicle, name):
             sent = pymavlink_refusal(vehicle.m, items)
             assert shown == sent and sent.isascii(), (shown, sent)
             return
-        if name in SLOW_PLAN:
-            upload_slow_plan(mr, items)
-        else:
-            upload_and_download(mr, items)
+        # Every file, long_corridors too: the ACK comes with the first
+        # timing, well inside MAVSDK's 2.5 s wait (the improved one follows).
+        upload_and_download(mr, items)
 
         act.arm()
         until("armed", tel.armed, 5)

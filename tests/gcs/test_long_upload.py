@@ -9,9 +9,11 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT about the SITL's default home, as a ground
 station sends it.
 
 MAVSDK waits 2.5 s for the final MISSION_ACK after its last item (5 × its
-0.5 s timeout; it re-sends nothing meanwhile: docs/serve.md), and the
-service ACKs only once the mission is planned, so this upload passes only
-when 100 auto-timed legs plan well inside that."""
+0.5 s timeout; it re-sends nothing meanwhile: docs/serve.md). The service
+answers with the first timing that keeps every limit (a few QP solves:
+~0.3 s for these 100 legs) and improves it afterwards (~7 s), so the upload
+passes on any machine; the mission, started during the improvement, waits
+at its start point for it and flies the improved plan."""
 import math
 import re
 import time
@@ -24,21 +26,13 @@ from test_real_gcs import HOME, Observer, lat_lon, mavsdk_autopilot, until
 L = mavutil.mavlink
 LEGS = 100
 CORRIDOR = 31010  # morphlink's MAV_CMD: corridor on the next leg
-LEG_DURATION = 31011  # morphlink's MAV_CMD: the next leg's duration, s
-
-# Guard, removed at integration of #13's millisecond planner: until then
-# 100 auto-timed legs plan in ~15 s (`--timing fast`; minutes with the
-# default search), far past MAVSDK's 2.5 s wait, and the upload ends in
-# TIMEOUT. Meanwhile the same mission goes with fixed 2.5 s legs (planned
-# in ~0.1 s), so every later step stays tested.
-AUTO_TIMING_PLANS_IN_TIME = False
+SUMMARY = r"legs (\d+), ([\d.]+) s, min arm ([\d.]+) m, planned in (\d+) ms"
 
 
-def zigzag(legs, leg_s=None):
+def zigzag(legs):
     """MAVSDK mission items: take-off to 3 m at home, `legs` waypoints of
     the bench's zig-zag (a 0.25 m corridor before every fifth, from the
-    third), each after a LEG_DURATION item when `leg_s` is given, then a
-    landing at the last waypoint."""
+    third), no leg durations, then a landing at the last waypoint."""
     lat0, lon0, _ = HOME
     out = []
 
@@ -54,8 +48,6 @@ def zigzag(legs, leg_s=None):
 
     add(L.MAV_FRAME_GLOBAL_RELATIVE_ALT, L.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan), (0.0, 0.0, -3.0))
     for k in range(legs):
-        if leg_s is not None:
-            add(L.MAV_FRAME_MISSION, LEG_DURATION, (leg_s, 0, 0, 0))
         if k % 5 == 2:
             add(L.MAV_FRAME_MISSION, CORRIDOR, (0.25, 0.3, 0, 0))
         to = (3.0 * math.cos(k) + 0.5 * k, 2.5 * math.sin(1.3 * k), -3.0 - math.sin(0.7 * k))
@@ -73,7 +65,7 @@ def test_mavsdk_uploads_100_auto_timed_legs_and_the_vehicle_starts_them(vehicle)
     from mavsdk.plugins.mission_raw import MissionRaw
     from mavsdk.plugins.telemetry import Telemetry
 
-    items = zigzag(LEGS, None if AUTO_TIMING_PLANS_IN_TIME else 2.5)
+    items = zigzag(LEGS)
     waypoints = [i.seq for i in items if i.command == L.MAV_CMD_NAV_WAYPOINT]
     assert len(waypoints) == LEGS and len(items) > LEGS
     obs = Observer(vehicle.m)
@@ -94,25 +86,37 @@ def test_mavsdk_uploads_100_auto_timed_legs_and_the_vehicle_starts_them(vehicle)
                                  f"{time.time() - t0:.1f} s") from None
         print(f"\nupload_mission of {len(items)} items: {time.time() - t0:.2f} s to the ACK")
         assert [key(i) for i in mr.download_mission()] == [key(i) for i in items]
-        # The plan summary every ground station gets.
-        summary = lambda: next((t for t in texts if t.startswith("legs ")), None)
-        until(f"the plan summary (texts {texts})", lambda: summary() is not None, 10)
-        m = re.match(r"legs (\d+), ([\d.]+) s, min arm ([\d.]+) m, planned in (\d+) ms", summary())
-        assert m, summary()
-        print(f"plan summary: {summary()!r}")
-        legs, flown, min_arm = int(m[1]), float(m[2]), float(m[3])
-        assert legs == LEGS, summary()
+        # The plan summary every ground station gets: the first timing's,
+        # then the improved one's.
+        text = lambda start: next((t for t in texts if t.startswith(start)), None)
+        until(f"the plan summary (texts {texts})", lambda: text("legs ") is not None, 10)
+        first = text("legs ")
+        print(f"plan summary: {first!r}")
+        m = re.match(SUMMARY, first)
+        assert m and first.endswith("; improving its timing"), first
+        legs, first_s, min_arm = int(m[1]), float(m[2]), float(m[3])
+        assert legs == LEGS, first
         # The corridors need the arm shorter than the 0.25 m half width.
-        assert min_arm < 0.25, summary()
-        if not AUTO_TIMING_PLANS_IN_TIME:
-            assert flown >= LEGS * 2.5, summary()
+        assert min_arm < 0.25, first
 
-        # Started from the ground: its take-off, the first waypoint, then home.
+        # Started from the ground during the improvement: its take-off,
+        # a wait at the start point until the improved plan is in, the
+        # first waypoint, then home.
         act.arm()
         until("armed", tel.armed, 5)
         mr.start_mission()
         obs.wait("mission mode", lambda: obs.mode() == "MISSION", 20)
+        improved = lambda: text("Timing improved: ")
+        until(f"the improved timing (texts {texts})", lambda: improved() is not None, 300)
+        print(f"improved: {improved()!r}")
+        m = re.match(SUMMARY, improved().removeprefix("Timing improved: "))
+        assert m and int(m[1]) == LEGS, improved()
+        # The bench's 100 legs fly about 110.8 s improved, 155.5 s first.
+        assert float(m[2]) < 0.8 * first_s, (first, improved())
         obs.wait("the first waypoint", lambda: waypoints[0] in obs.reached, 60)
+        # The legs began only once the improved plan was in.
+        at = lambda start: next(i for i, t in enumerate(obs.texts) if t.startswith(start))
+        assert at("Timing improved") < at("Mission started"), obs.texts
         act.return_to_launch()
         obs.wait("return to launch", lambda: obs.mode() == "RTL", 10)
         obs.wait("landing", lambda: obs.mode() == "LAND", 60)
