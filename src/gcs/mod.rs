@@ -84,4 +84,4 @@ impl<E> Output<E> {
 // Char arrays live in the wire layer, shared with the SITL; the service's
 // STATUSTEXT goes through `text` (ASCII only).
 pub use morphlink_wire::text::char_array_text;
-pub use text::{ascii, next_text_id, status_text, TextSender};
+pub use text::{ascii, status_text, TextIds, TextSender};

@@ -15,7 +15,7 @@ use mavlink::dialects::common::{
 };
 use thiserror::Error;
 
-use super::{char_array_text, next_text_id, status_text, Output, Remote, TextSender};
+use super::{char_array_text, Output, Remote, TextIds, TextSender};
 
 /// Longest parameter name MAVLink carries.
 pub const MAX_NAME_LEN: usize = 16;
@@ -393,7 +393,7 @@ pub struct ParamProtocol {
     system_id: u8,
     component_id: u8,
     store: Option<PathBuf>,
-    text_id: u16,
+    texts: TextIds,
 }
 
 impl ParamProtocol {
@@ -403,7 +403,7 @@ impl ParamProtocol {
             system_id,
             component_id,
             store: None,
-            text_id: 0,
+            texts: TextIds::new(TextSender::Params),
         }
     }
 
@@ -450,8 +450,7 @@ impl ParamProtocol {
 
     /// A STATUSTEXT warning to `to`.
     fn tell(&mut self, out: &mut Output<ParamEvent>, to: Remote, text: &str) {
-        self.text_id = next_text_id(self.text_id, TextSender::Params);
-        for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
+        for m in self.texts.text(MavSeverity::MAV_SEVERITY_WARNING, text) {
             out.push(to, m);
         }
     }

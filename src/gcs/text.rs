@@ -76,13 +76,40 @@ pub fn status_text(severity: MavSeverity, text: &str, id: u16) -> Vec<MavMessage
     morphlink_wire::text::status_text(severity, &ascii(text), id)
 }
 
-/// The parts of the service that send STATUSTEXT, each counting its own ids.
+/// The parts of the service that send STATUSTEXT, each counting its own ids:
+/// the core (commander, missions, access notices), the mission protocol
+/// and the parameter protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TextSender {
-    Commander,
+    Core,
     Mission,
     Params,
-    Access,
+}
+
+/// One sender's STATUSTEXT ids: each text it sends gets the next one
+/// ([`next_text_id`]), so its chunks are joined and never merged with
+/// another sender's.
+#[derive(Debug, Clone)]
+pub struct TextIds {
+    sender: TextSender,
+    last: u16,
+}
+
+impl TextIds {
+    pub fn new(sender: TextSender) -> Self {
+        TextIds { sender, last: 0 }
+    }
+
+    /// The STATUSTEXT messages carrying `text`, under the next id.
+    pub fn text(&mut self, severity: MavSeverity, text: &str) -> Vec<MavMessage> {
+        self.last = next_text_id(self.last, self.sender);
+        status_text(severity, text, self.last)
+    }
+
+    /// The id of the last text (0: none yet): a change means a text was sent.
+    pub fn last(&self) -> u16 {
+        self.last
+    }
 }
 
 /// The id after `last` (0: none yet) for a chunked text of `sender`.
@@ -93,12 +120,11 @@ pub enum TextSender {
 /// texts. Each sender's ids keep to their own residue mod 4 (never 0): no
 /// two senders ever share one, and one sender repeats an id only after
 /// 16384 texts.
-pub fn next_text_id(last: u16, sender: TextSender) -> u16 {
+fn next_text_id(last: u16, sender: TextSender) -> u16 {
     let first = match sender {
-        TextSender::Commander => 1,
+        TextSender::Core => 1,
         TextSender::Mission => 2,
         TextSender::Params => 3,
-        TextSender::Access => 4,
     };
     match last {
         0 => first,
@@ -164,18 +190,25 @@ mod tests {
     fn senders_never_share_a_text_id() {
         use TextSender::*;
         let mut seen = std::collections::HashMap::new();
-        for s in [Commander, Mission, Params, Access] {
-            let mut id = 0;
+        // A text in chunks (one that fits a message is sent with id 0).
+        let long = "x".repeat(60);
+        for s in [Core, Mission, Params] {
+            let mut ids = TextIds::new(s);
             for n in 0..20_000 {
-                id = next_text_id(id, s);
-                assert_ne!(id, 0, "{s:?} {n}");
-                let owner = *seen.entry(id).or_insert(s);
-                assert_eq!(owner, s, "id {id}");
+                let sent = ids.text(MavSeverity::MAV_SEVERITY_INFO, &long);
+                assert_eq!(sent.len(), 2);
+                let MavMessage::STATUSTEXT(t) = &sent[0] else {
+                    panic!("{sent:?}")
+                };
+                assert_eq!(t.id, ids.last());
+                assert_ne!(t.id, 0, "{s:?} {n}");
+                let owner = *seen.entry(t.id).or_insert(s);
+                assert_eq!(owner, s, "id {}", t.id);
             }
         }
-        assert_eq!(next_text_id(0, Access), 4);
-        assert_eq!(next_text_id(65532, Access), 4);
-        assert_eq!(next_text_id(65533, Commander), 1);
+        assert_eq!(next_text_id(0, Params), 3);
+        assert_eq!(next_text_id(65535, Params), 3);
+        assert_eq!(next_text_id(65533, Core), 1);
     }
 
     #[test]

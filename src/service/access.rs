@@ -18,7 +18,7 @@ use super::params::LIST_SLOTS;
 use super::route::{list_param, route, Inbound, RefusalNotices, Refused, Route, RoutePolicy};
 use super::{Core, Effect};
 use crate::gcs::command::{check_params, ParamRule, RawCommand};
-use crate::gcs::{next_text_id, status_text, Remote, TextSender};
+use crate::gcs::Remote;
 use crate::link::{LinkEvent, PeerPolicy};
 
 /// MAV_RESULT_DENIED on the wire.
@@ -135,8 +135,7 @@ impl Core {
             return;
         }
         tracing::warn!(sender = from.system_id, "{text}");
-        self.text_id = next_text_id(self.text_id, TextSender::Access);
-        for m in status_text(MavSeverity::MAV_SEVERITY_WARNING, text, self.text_id) {
+        for m in self.texts.text(MavSeverity::MAV_SEVERITY_WARNING, text) {
             self.send_peer(ev.peer, m);
         }
     }
@@ -216,7 +215,7 @@ impl Core {
     /// After `execute`: a refusal that sent no reason of its own gets one,
     /// so every refused command carries a STATUSTEXT.
     pub(super) fn explain(&mut self, cmd: &Cmd, result: MavResult, text_before: u16) {
-        if result == MavResult::MAV_RESULT_ACCEPTED || self.text_id != text_before {
+        if result == MavResult::MAV_RESULT_ACCEPTED || self.texts.last() != text_before {
             return;
         }
         let why = match result {

@@ -149,7 +149,7 @@ impl Core {
             CommandCheck::InProgress => return,
             CommandCheck::Repeat(ack) => ack,
             CommandCheck::Execute => {
-                let texts = self.text_id;
+                let texts = self.texts.last();
                 let result = match self.check_command(&cmd) {
                     Ok(()) => self.execute(from, &cmd),
                     Err(why) => {

@@ -68,7 +68,7 @@ use crate::control::OutputMode;
 use crate::gcs::command::CommandDedup;
 use crate::gcs::mission_protocol::{MissionConfig, MissionProtocol};
 use crate::gcs::params::ParamProtocol;
-use crate::gcs::{next_text_id, status_text, Output, Remote, TextSender};
+use crate::gcs::{Output, Remote, TextIds, TextSender};
 use crate::link::{LinkEvent, PeerId, PeerPolicy};
 use crate::mission::GeoPoint;
 use crate::planner::trajectory::Trajectory;
@@ -243,7 +243,7 @@ pub struct Core {
     gcs_heartbeat: Option<Duration>,
     gcs_lost: bool,
     streams: HashMap<u32, Stream>,
-    text_id: u16,
+    texts: TextIds,
     /// When each FC message id was last passed on to the ground stations.
     forwarded: HashMap<u32, Duration>,
     /// Replies to a command, sent after its COMMAND_ACK.
@@ -299,7 +299,7 @@ impl Core {
             gcs_heartbeat: None,
             gcs_lost: false,
             streams: HashMap::new(),
-            text_id: 0,
+            texts: TextIds::new(TextSender::Core),
             after_ack: Vec::new(),
             forwarded: HashMap::new(),
             flight_log: cfg.flight_log,
@@ -365,8 +365,7 @@ impl Core {
 
     fn text(&mut self, severity: MavSeverity, text: &str) {
         tracing::info!("STATUSTEXT {text}");
-        self.text_id = next_text_id(self.text_id, TextSender::Commander);
-        for m in status_text(severity, text, self.text_id) {
+        for m in self.texts.text(severity, text) {
             self.send_gcs(&m);
         }
     }

@@ -39,7 +39,7 @@ use mavlink::dialects::common::{
 };
 use thiserror::Error;
 
-use super::{next_text_id, status_text, Output, Remote, TextSender};
+use super::{Output, Remote, TextIds, TextSender};
 use crate::mission::MissionItem;
 
 pub use convert::{item_from_int, item_from_legacy, item_to_int, mission_count};
@@ -156,7 +156,7 @@ pub struct MissionProtocol {
     upload: Option<Upload>,
     downloads: HashMap<Remote, Download>,
     last_ack: Option<LastAck>,
-    text_id: u16,
+    texts: TextIds,
 }
 
 type Out = Output<MissionEvent>;
@@ -195,7 +195,7 @@ impl MissionProtocol {
             upload: None,
             downloads: HashMap::new(),
             last_ack: None,
-            text_id: 0,
+            texts: TextIds::new(TextSender::Mission),
         }
     }
 
@@ -270,8 +270,7 @@ impl MissionProtocol {
     }
 
     fn text(&mut self, out: &mut Out, to: Remote, severity: MavSeverity, text: &str) {
-        self.text_id = next_text_id(self.text_id, TextSender::Mission);
-        for m in status_text(severity, text, self.text_id) {
+        for m in self.texts.text(severity, text) {
             out.push(to, m);
         }
     }
