@@ -210,7 +210,7 @@ fn bad_paths_and_files_give_errors_not_panics() {
 }
 
 #[test]
-fn timing_option_selects_the_reference_search_and_refuses_unknown_methods() {
+fn timing_option_selects_the_search_or_the_first_timing_and_refuses_unknown_methods() {
     let run = |timing: &str| {
         let out = out_dir(&format!("timing-{timing}"));
         let o = morphlink()
@@ -239,11 +239,18 @@ fn timing_option_selects_the_reference_search_and_refuses_unknown_methods() {
         fast_solves < search_solves,
         "{fast_solves} vs {search_solves}"
     );
+    // The first clean timing: fewer solves, never shorter to fly.
+    let (first, first_solves) = run("first");
+    assert!(first >= fast, "first {first} s, fast {fast} s");
+    assert!(
+        first_solves < fast_solves,
+        "{first_solves} vs {fast_solves}"
+    );
     let o = morphlink()
         .args(["plan", &mission("paper_corridor.plan"), "--timing", "guess"])
         .output()
         .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("expected fast or search"), "{err}");
+    assert!(err.contains("expected fast, search or first"), "{err}");
 }
