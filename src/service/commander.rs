@@ -332,7 +332,7 @@ impl Core {
             // reference holds the point meanwhile).
             After::Mission { .. } => match ready {
                 Some(Some(p)) => self.start_plan(p, t),
-                Some(None) => {}
+                Some(None) => self.wait_for_plan(),
                 None => self.settle_hold(),
             },
             After::Land => self.land_from(est.pos),

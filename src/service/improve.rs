@@ -6,15 +6,56 @@
 //! docs/serve.md). The full automatic timing of the same legs then runs
 //! off the control path. Its plan replaces the held one, and a mission
 //! start made meanwhile waits at the start point for it, so the plan flown
-//! is always the full timing's, however fast the machine planned. If the
-//! improvement fails, the first plan (verified like any other) is kept.
+//! is always the full timing's, however fast the machine planned — unless
+//! the wait outlasts [`IMPROVE_WAIT_MAX`]: then the first plan is flown
+//! rather than hover on. If the improvement fails, the first plan
+//! (verified like any other) is kept.
 
 use mavlink::dialects::common::MavSeverity;
+use std::time::Duration;
 
 use super::missions::{PlanJob, PlanResult, PlanStart, Planned};
 use super::*;
 
+/// Longest wait at the start point for an improvement, wall time: past it
+/// the first timing (verified like any plan) is flown rather than hover on
+/// (a 100-leg improvement takes ~7 s quiet, ~25 s on a loaded 2-core
+/// machine).
+pub const IMPROVE_WAIT_MAX: Duration = Duration::from_secs(90);
+
 impl Core {
+    /// At the start point without the plan to fly: said once; a wait for an
+    /// improvement ends after [`IMPROVE_WAIT_MAX`] with the first timing.
+    pub(super) fn wait_for_plan(&mut self) {
+        let now = self.clock;
+        let Some(s) = self.starting.as_mut() else {
+            return;
+        };
+        let Some(since) = s.waiting_since else {
+            s.waiting_since = Some(now);
+            let what = if s.awaits.is_some() {
+                "its improved timing"
+            } else {
+                "its plan"
+            };
+            let text = format!("Mission: at the start point, waiting for {what}");
+            self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
+            return;
+        };
+        if now.saturating_sub(since) < IMPROVE_WAIT_MAX {
+            return;
+        }
+        if let Some(first) = s.awaits.take() {
+            let text = format!(
+                "Mission: no improved timing after {} s, flying the first ({:.1} s)",
+                IMPROVE_WAIT_MAX.as_secs(),
+                first.plan.duration()
+            );
+            s.plan = Some(first);
+            self.text(MavSeverity::MAV_SEVERITY_WARNING, &text);
+        }
+    }
+
     /// Improve the timing of `held`, just answered with its first one.
     pub(super) fn improve(&mut self, held: Arc<Planned>) {
         let job = PlanJob {

@@ -42,6 +42,8 @@ pub struct Starting {
     /// The held plan whose improved timing this start waits for (`plan`
     /// is `None` until it is in).
     pub awaits: Option<Arc<Planned>>,
+    /// Since when (wall time) the vehicle has waited at the start point.
+    pub waiting_since: Option<Duration>,
 }
 
 pub type PlanResult = Result<Arc<Planned>, (MavMissionResult, String)>;
@@ -190,7 +192,12 @@ impl Core {
             self.spawn_plan(job, planned.mission.home, planned.cfg.clone());
             None
         };
-        self.starting = Some(Starting { id, plan, awaits });
+        self.starting = Some(Starting {
+            id,
+            plan,
+            awaits,
+            waiting_since: None,
+        });
         let item = lp.map_or(self.mp.current(), |l| l.item);
         if self.mp.set_current(item) {
             let m = self.mission_current();

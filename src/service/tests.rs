@@ -890,9 +890,14 @@ fn a_mission_start_during_the_improvement_waits_at_the_start_point_for_it() {
     let (_, improve) = r.upload_first(&items);
     r.airborne(1.0);
     assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
-    // However long the improvement takes, the mission does not start
-    // without it: the vehicle holds the start point.
+    // The mission does not start without it: the vehicle holds the start
+    // point (up to IMPROVE_WAIT_MAX: the next test).
     assert!(!r.run_until(15.0, |r| r.mode() == FlightMode::Mission));
+    assert!(
+        r.said("Mission: at the start point, waiting for its improved timing"),
+        "{:?}",
+        r.texts()
+    );
     let start = r
         .core
         .planned
@@ -962,4 +967,30 @@ fn an_improvement_of_a_replaced_upload_is_dropped() {
     r.perform(out);
     assert!(Arc::ptr_eq(r.core.planned.as_ref().unwrap(), &held));
     assert_eq!(improved(&r), 1, "{:?}", r.texts());
+}
+
+#[test]
+fn a_start_waits_for_the_improvement_only_so_long_then_flies_the_first_timing() {
+    let mut r = Rig::new();
+    let items = crate::mission::paper_corridor();
+    let (_, improve) = r.upload_first(&items);
+    let first = r.core.planned.clone().unwrap();
+    r.airborne(1.0);
+    assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+    let wait = super::improve::IMPROVE_WAIT_MAX.as_secs_f64();
+    assert!(!r.run_until(wait - 1.0, |r| r.mode() == FlightMode::Mission));
+    assert!(r.run_until(15.0, |r| r.mode() == FlightMode::Mission));
+    let said = format!(
+        "Mission: no improved timing after {wait} s, flying the first ({:.1} s)",
+        first.plan.duration()
+    );
+    assert!(r.said(&said), "{:?}", r.texts());
+    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
+    // Still held when it comes: the next start flies it.
+    let out = r.input(Input::Planned(plan(improve, &r.core.vehicle)));
+    r.perform(out);
+    assert!(r.said("Timing improved: legs 5, "), "{:?}", r.texts());
+    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
+    let held = r.core.planned.clone().unwrap();
+    assert!(held.plan.duration() < first.plan.duration() - 1.0);
 }
