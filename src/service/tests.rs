@@ -364,6 +364,18 @@ impl Rig {
         panic!("no planning request");
     }
 
+    /// The paper mission answered with its first timing (held), started
+    /// from a 1 m hover: the rig, the improvement's request (not run) and
+    /// the first plan.
+    fn started_during_the_improvement() -> (Rig, PlanRequest, Arc<Planned>) {
+        let mut r = Rig::new();
+        let (_, improve) = r.upload_first(&crate::mission::paper_corridor());
+        let first = r.core.planned.clone().unwrap();
+        r.airborne(1.0);
+        assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+        (r, improve, first)
+    }
+
     /// The paper mission uploaded, flown from a 1 m hover to its plan.
     fn in_paper_mission() -> (Rig, Vec<MissionItem>) {
         let mut r = Rig::new();
@@ -922,12 +934,7 @@ fn a_mission_start_during_the_improvement_waits_at_the_start_point_for_it() {
 
 #[test]
 fn a_failed_improvement_flies_the_first_timing_and_says_so() {
-    let mut r = Rig::new();
-    let items = crate::mission::paper_corridor();
-    let (_, improve) = r.upload_first(&items);
-    let first = r.core.planned.clone().unwrap();
-    r.airborne(1.0);
-    assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+    let (mut r, improve, first) = Rig::started_during_the_improvement();
     r.run_for(3.0);
     let failed = PlanDone {
         job: improve.job,
@@ -971,12 +978,7 @@ fn an_improvement_of_a_replaced_upload_is_dropped() {
 
 #[test]
 fn a_start_waits_for_the_improvement_only_so_long_then_flies_the_first_timing() {
-    let mut r = Rig::new();
-    let items = crate::mission::paper_corridor();
-    let (_, improve) = r.upload_first(&items);
-    let first = r.core.planned.clone().unwrap();
-    r.airborne(1.0);
-    assert_eq!(r.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]), ACCEPTED);
+    let (mut r, improve, first) = Rig::started_during_the_improvement();
     let wait = super::improve::IMPROVE_WAIT_MAX.as_secs_f64();
     assert!(!r.run_until(wait - 1.0, |r| r.mode() == FlightMode::Mission));
     assert!(r.run_until(15.0, |r| r.mode() == FlightMode::Mission));
