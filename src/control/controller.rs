@@ -7,7 +7,7 @@ use super::mpc::AugmentedMpc;
 use super::position::{fc_rate_gains, position_model};
 use super::{
     ControlConfig, ControlError, ControlOutput, DisturbanceObserver, Estimate, LoopDiagnostics,
-    OutputMode, PlanClock, StepDiagnostics,
+    ObserverConfig, ObserverModel, OutputMode, PlanClock, StepDiagnostics,
 };
 use crate::planner::trajectory::Trajectory;
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
@@ -220,6 +220,14 @@ impl Controller {
             fc_loop,
             clock: PlanClock::on_time(0.0),
             observer: cfg.disturbance_observer.map(|o| {
+                let model = o.model.unwrap_or(match cfg.mode {
+                    OutputMode::Direct => ObserverModel::Plan,
+                    OutputMode::Attitude => ObserverModel::SmallAngle,
+                });
+                let o = ObserverConfig {
+                    model: Some(model),
+                    ..o
+                };
                 DisturbanceObserver::new(o, vehicle.body.mass, vehicle.body.gravity, lag[1])
             }),
             pos_comp: [0.0; 3],

@@ -104,7 +104,7 @@ pub use config::{ControlConfig, LoopWeights, OutputMode};
 pub use controller::{Controller, Loop};
 pub use estimate::Estimate;
 pub use governor::{GovernorConfig, GovernorError, PlanClock, ReferenceGovernor};
-pub use observer::{DisturbanceObserver, ObserverConfig};
+pub use observer::{DisturbanceObserver, ObserverConfig, ObserverModel};
 pub use output::{ControlOutput, LoopDiagnostics, StepDiagnostics};
 pub use validate::ControlError;
 

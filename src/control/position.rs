@@ -335,8 +335,14 @@ impl Controller {
         ];
         let dt = self.dt_pos;
         let o = self.observer.as_mut().expect("checked above");
-        o.update(dt, &(est.vel - ff0.vel), flown, ff0.yaw);
-        o.compensation(ff0.yaw)
+        o.update(
+            dt,
+            &(est.vel - ff0.vel),
+            flown,
+            [now.roll, now.pitch, now.thrust],
+            ff0.yaw,
+        );
+        o.compensation([ff0.roll, ff0.pitch, ff0.thrust], ff0.yaw)
     }
 
     /// The position disturbance observer's estimate, NED m/s² (`None`
