@@ -234,14 +234,16 @@ def test_mavproxy_loads_and_flies(vehicle, tmp_path, name):
         mp.expect("DISARMED", 120)
         obs.wait("hold on the ground", lambda: obs.mode() == "LOITER", 10)
 
-        prompts = [l.split(">")[0] for l in mp.log if l.split()[0].endswith(">")]
-        prompts += [l[5:] for l in mp.log if l.startswith("Mode ")]
+        # What MAVProxy showed, in the order it showed it: its prompt and
+        # its "Mode X" lines.
+        prompts = [l[5:] if l.startswith("Mode ") else l.split(">")[0] for l in mp.log
+                   if l.startswith("Mode ") or (l.split() and l.split()[0].endswith(">"))]
         shown = [p for i, p in enumerate(prompts) if i == 0 or prompts[i - 1] != p]
         print(f"\n{name}: MAVProxy showed:", " -> ".join(shown))
         print(f"{name}: pymavlink mode names:", " -> ".join(obs.modes))
         print(f"{name}: MISSION_ITEM_REACHED:", obs.reached)
-        assert {"LOITER", "MISSION"} <= set(shown), shown
         middle = ["RTL"] if name == BENCH else []
+        assert is_subsequence(["LOITER", "MISSION", *middle, "LAND"], shown), shown
         assert is_subsequence(["LOITER", "MISSION", *middle, "LAND", "LOITER"], obs.modes), obs.modes
         assert not [t for t in obs.texts if "Failsafe" in t], obs.texts
         assert {a for a, _, _ in obs.heartbeats} == {L.MAV_AUTOPILOT_PX4}
