@@ -25,8 +25,8 @@ from mavsdk.plugins.mission_raw import MissionRawError
 from pymavlink import mavutil
 
 from conftest import REPO, wait as wait_msg
-from test_real_gcs import (MavProxy, Observer, is_subsequence, mavproxy_rate, mavsdk_autopilot, until,
-                           upload_and_download)
+from test_real_gcs import (MavProxy, Observer, is_subsequence, mavproxy_modes, mavproxy_rate, mavsdk_autopilot,
+                           until, upload_and_download)
 
 L = mavutil.mavlink
 
@@ -234,11 +234,7 @@ def test_mavproxy_loads_and_flies(vehicle, tmp_path, name):
         mp.expect("DISARMED", 120)
         obs.wait("hold on the ground", lambda: obs.mode() == "LOITER", 10)
 
-        # What MAVProxy showed, in the order it showed it: its prompt and
-        # its "Mode X" lines.
-        prompts = [l[5:] if l.startswith("Mode ") else l.split(">")[0] for l in mp.log
-                   if l.startswith("Mode ") or (l.split() and l.split()[0].endswith(">"))]
-        shown = [p for i, p in enumerate(prompts) if i == 0 or prompts[i - 1] != p]
+        shown = mavproxy_modes(mp.log)
         print(f"\n{name}: MAVProxy showed:", " -> ".join(shown))
         print(f"{name}: pymavlink mode names:", " -> ".join(obs.modes))
         print(f"{name}: MISSION_ITEM_REACHED:", obs.reached)

@@ -388,6 +388,14 @@ def mavproxy_rate(m, hz=10.0):
     wait_msg(m, "PARAM_VALUE", 5, lambda p: p.param_id == "TEL_RATE_HZ" and p.param_value == hz)
 
 
+def mavproxy_modes(log):
+    """The modes MAVProxy showed, in the order it showed them: its prompt
+    (the mode name) and its "Mode X" lines, repeats dropped."""
+    seen = [l[5:] if l.startswith("Mode ") else l.split(">")[0] for l in log
+            if l.startswith("Mode ") or (l.split() and l.split()[0].endswith(">"))]
+    return [p for i, p in enumerate(seen) if i == 0 or seen[i - 1] != p]
+
+
 def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
     mavproxy_rate(vehicle.m)
     obs = Observer(vehicle.m)
@@ -455,10 +463,10 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         mp.expect_all(["DO_SET_MODE: DENIED", "Mode change refused: not in flight"])
         # MAVProxy's own display: its prompt is the mode name (it also says
         # "Mode X", at most every 2 s).
-        prompts = [l.split(">")[0] for l in mp.log if l.split()[0].endswith(">")]
-        prompts += [l[5:] for l in mp.log if l.startswith("Mode ")]
-        print("\nMAVProxy showed:", " -> ".join(p for i, p in enumerate(prompts) if i == 0 or prompts[i - 1] != p))
-        assert {"LOITER", "TAKEOFF", "MISSION", "LAND"} <= set(prompts), prompts
+        shown = mavproxy_modes(mp.log)
+        print("\nMAVProxy showed:", " -> ".join(shown))
+        assert is_subsequence(["LOITER", "TAKEOFF", "LOITER", "MISSION", "LAND", "LOITER", "MISSION", "LAND"],
+                              shown), shown
         print("pymavlink mode names:", " -> ".join(obs.modes))
         assert is_subsequence(["LOITER", "TAKEOFF", "LOITER", "MISSION", "LOITER", "RTL", "LAND", "LOITER",
                                "MISSION", "LAND", "LOITER"], obs.modes), obs.modes
