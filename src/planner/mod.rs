@@ -331,7 +331,8 @@ pub(crate) fn evaluate(
 }
 
 /// [`evaluate`] starting from the grid rows `warm` (a previous trial's),
-/// which it replaces with this solve's on success.
+/// which it replaces with this solve's (on success, or when the QP has no
+/// solution: the rows its rounds added).
 pub(crate) fn evaluate_warm(
     setup: &Setup,
     durations: &[f64],
@@ -344,11 +345,18 @@ pub(crate) fn evaluate_warm(
         Ok(s) => s,
         Err(e) => {
             if let SolveError::Infeasible {
-                solves, solve_ms, ..
+                solves,
+                solve_ms,
+                grid_rows,
+                ..
             } = &e
             {
                 counts.solves += solves;
                 counts.solve_ms += solve_ms;
+                // The rows its rounds found hold at longer durations too:
+                // the next trial (a stretched timing) starts from them
+                // rather than finding them again a round at a time.
+                warm.clone_from(grid_rows);
             }
             return Err(e);
         }

@@ -59,6 +59,10 @@ pub(crate) enum SolveError {
         implicated: Vec<usize>,
         solves: usize,
         solve_ms: f64,
+        /// Every grid row of the QP that had no solution: where its rounds
+        /// found breaches at these durations, worth starting from at
+        /// longer ones (see [`GridRow`]).
+        grid_rows: Vec<GridRow>,
     },
     Numerical(String),
 }
@@ -209,6 +213,7 @@ pub(crate) fn solve(
                     implicated,
                     solves,
                     solve_ms,
+                    grid_rows: grid_rows.iter().map(|(g, _)| *g).collect(),
                 });
             }
             other => return Err(SolveError::Numerical(format!("{other:?}"))),

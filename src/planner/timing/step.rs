@@ -36,6 +36,8 @@ const SNAP_WEIGHT: f64 = 1e-3;
 /// Fraction of each velocity, acceleration and arm-rate bound the step
 /// keeps in reserve (see `propose`).
 const BACKOFF: f64 = 5e-3;
+/// Rows of the first leg this close to the start (s) stay out of the step.
+const START_WINDOW: f64 = 0.015;
 /// No leg is proposed shorter than this, s.
 const MIN_DURATION: f64 = 0.05;
 
@@ -137,7 +139,15 @@ fn propose_with(
     let mut rows: Vec<Ineq> = candidates(setup, tb);
     // Each grid row with where it samples (to hand on as a first row).
     let mut tags: Vec<Option<GridRow>> = vec![None; rows.len()];
+    // Within a few grid steps of the start the curve is the start state's
+    // (position to jerk pinned): no step moves rows there, and linearised
+    // in T they only distort the first leg's duration (a re-plan that
+    // starts on a velocity bound proposed a longer timing than its base).
+    let pinned = |leg: usize, s: f64| leg == 0 && s * tb[0] < START_WINDOW;
     for w in base.warm {
+        if pinned(w.leg, w.s) {
+            continue;
+        }
         if let Some(r) = grid_row(setup, tb, w.leg, w.channel, w.s, w.sign) {
             rows.push(r);
             tags.push(Some(*w));
@@ -149,6 +159,9 @@ fn propose_with(
             for j in 0..=SAMPLES {
                 for sign in [1.0, -1.0] {
                     let s = j as f64 / SAMPLES as f64;
+                    if pinned(i, s) {
+                        continue;
+                    }
                     if let Some(r) = grid_row(setup, tb, i, channel, s, sign) {
                         if r.row.value(base.x) >= SAMPLE_NEAR * r.row.rhs {
                             rows.push(r);
