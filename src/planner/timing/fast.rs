@@ -67,7 +67,7 @@ pub(crate) fn allocate(
         progress,
     };
 
-    let mut t = initial(&setup);
+    let mut t = initial(&setup, true);
     let (mut base_t, mut base_plan) = loop {
         if let Some(p) = trial.run(&t) {
             break (t, p);

@@ -152,29 +152,62 @@ fn trapezoid(d: f64, v: f64, a: f64) -> f64 {
     }
 }
 
+/// Peak velocity (× d/T) and acceleration (× d/T²) of a smooth stop: a
+/// degree-11 leg with derivatives 1..4 zero at one end (the plan's end, a
+/// hold) reaches 1.47× its average speed at best, and held to 1.5× it
+/// needs 4.96·d/T² (minimax over the polynomials with those end
+/// conditions); at rest at both ends (a hold before and after) 1.77× and
+/// 8.3·d/T². The trapezoid ignores that: the legs into the paper mission's
+/// and long_corridors' final rest, and around the latter's hold, needed
+/// 1.08–1.58× its estimate, so their first trials had no solution
+/// (long_corridors: three in a row, 10 of its 23 solves before the first
+/// plan that kept every limit).
+const REST_ONE_END: (f64, f64) = (1.5, 5.0);
+const REST_BOTH_ENDS: (f64, f64) = (1.8, 8.3);
+
 /// Each leg's given duration, or a kinematic estimate: the slowest axis
 /// flown rest to rest at the velocity and acceleration bounds (never below
-/// 1.2× the average-speed bound).
-fn initial(setup: &Setup) -> Vec<f64> {
+/// 1.2× the average-speed bound), and with `smooth_stops`, for a leg that
+/// comes to rest or starts from it (the end, holds), the time its smooth
+/// stop needs (the reference search keeps the estimate it was measured
+/// with).
+fn initial(setup: &Setup, smooth_stops: bool) -> Vec<f64> {
     let lim = &setup.vehicle.limits;
+    let nl = setup.legs.len();
     setup
         .legs
         .iter()
-        .map(|g| {
+        .enumerate()
+        .map(|(i, g)| {
             g.duration.unwrap_or_else(|| {
                 let delta = g.to - g.from;
+                let stops = smooth_stops && (i + 1 == nl || g.hold > 0.0);
+                let starts = smooth_stops && i > 0 && setup.legs[i - 1].hold > 0.0;
+                let rest = match (stops, starts) {
+                    (true, true) => Some(REST_BOTH_ENDS),
+                    (true, false) | (false, true) => Some(REST_ONE_END),
+                    (false, false) => None,
+                };
                 let t = (0..3)
                     .map(|a| {
                         let v = g
                             .speed
                             .map_or(lim.velocity_max[a], |s| s.min(lim.velocity_max[a]));
-                        trapezoid(delta[a], v, lim.acceleration_max[a])
+                        let d = delta[a].abs();
+                        let acc = lim.acceleration_max[a];
+                        let smooth =
+                            rest.map_or(0.0, |(rv, ra)| (rv * d / v).max((ra * d / acc).sqrt()));
+                        trapezoid(d, v, acc).max(smooth)
                     })
                     .fold(0.0f64, f64::max);
+                let along = match (rest, g.speed) {
+                    (Some((rv, _)), Some(s)) => rv * delta.norm() / s,
+                    _ => 0.0,
+                };
                 let avg = (0..3)
                     .map(|a| delta[a].abs() / lim.velocity_max[a])
                     .fold(0.0f64, f64::max);
-                t.max(1.2 * avg).max(0.2)
+                t.max(along).max(1.2 * avg).max(0.2)
             })
         })
         .collect()

@@ -23,7 +23,7 @@ pub(crate) fn allocate(
     let coarse = with_config(fine, &coarse_cfg);
     let setup = &coarse;
     let free: Vec<bool> = setup.legs.iter().map(|g| g.duration.is_none()).collect();
-    let base = initial(setup);
+    let base = initial(setup, false);
     let mut search = Search {
         setup,
         counts: Counts::default(),
