@@ -11,7 +11,7 @@ station sends it.
 MAVSDK waits 2.5 s for the final MISSION_ACK after its last item (5 × its
 0.5 s timeout; it re-sends nothing meanwhile: docs/serve.md). The service
 answers with the first timing that keeps every limit (a few QP solves:
-~0.3 s for these 100 legs) and improves it afterwards (~7 s), so the upload
+~0.3 s for these 100 legs) and improves it afterwards (~5 s quiet), so the upload
 passes on any machine; the mission, started during the improvement, waits
 at its start point for it and flies the improved plan."""
 import math
