@@ -861,7 +861,10 @@ proptest! {
         }
         match Mission::from_items(&v, &limits()) {
             Ok(m) => {
-                prop_assert!(!m.legs.is_empty());
+                // Something to fly: a leg, or a take-off (a take-off-only
+                // mission is a hover at its start).
+                prop_assert!(!m.legs.is_empty() || m.takeoff.is_some());
+                prop_assert!(m.start.iter().all(|c| c.is_finite()));
                 for l in &m.legs {
                     prop_assert!(l.to.iter().all(|c| c.is_finite()));
                 }
