@@ -720,6 +720,39 @@ fn first_timing_keeps_every_limit_in_fewer_solves_than_the_fast_one() {
     }
 }
 
+/// A progress callback that says stop ends every automatic timing after
+/// that trial, with `Cancelled` (the service stops an improvement whose
+/// plan was replaced).
+#[test]
+fn a_progress_that_says_stop_cancels_the_automatic_timing() {
+    use std::ops::ControlFlow;
+    let v = Vehicle::paper();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
+    let m = morphlink::cmd::plan::load_mission(std::path::Path::new(path), &v).unwrap();
+    for timing in [
+        TimingMethod::Fast,
+        TimingMethod::Search,
+        TimingMethod::First,
+    ] {
+        let mut calls = 0;
+        let res = morphlink::cmd::plan::plan_mission_with_progress(
+            &v,
+            &m,
+            &with_timing(timing),
+            &mut |_| {
+                calls += 1;
+                ControlFlow::Break(())
+            },
+        );
+        assert!(
+            matches!(res, Err(morphlink::planner::PlanError::Cancelled)),
+            "{timing}: {:?}",
+            res.map(|p| p.duration())
+        );
+        assert_eq!(calls, 1, "{timing}");
+    }
+}
+
 /// Issue 13's quality bar on the paper mission as its file gives it: the
 /// default (fast) timing flies it no longer than the search did when it was
 /// the only method, in fewer QP solves.

@@ -11,6 +11,7 @@ use crate::report::CsvTable;
 use crate::vehicle::{FlatState, Vehicle};
 use nalgebra::Vector3;
 use serde_json::json;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 /// Options of `morphlink plan`.
@@ -119,7 +120,7 @@ pub fn plan_mission(
     mission: &Mission,
     cfg: &PlannerConfig,
 ) -> Result<Plan, planner::PlanError> {
-    plan_mission_with_progress(vehicle, mission, cfg, &mut |_| {})
+    plan_mission_with_progress(vehicle, mission, cfg, &mut |_| ControlFlow::Continue(()))
 }
 
 /// [`plan_mission`], reporting the automatic timing's trials to `progress`.
@@ -127,7 +128,7 @@ pub fn plan_mission_with_progress(
     vehicle: &Vehicle,
     mission: &Mission,
     cfg: &PlannerConfig,
-    progress: &mut dyn FnMut(PlanProgress),
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
 ) -> Result<Plan, planner::PlanError> {
     let start = StartState::hover(mission.start, vehicle.arm.nominal);
     planner::plan_with_progress(vehicle, &start, &mission.legs, cfg, progress)
@@ -312,7 +313,10 @@ pub fn run(args: &PlanArgs) -> Result<(), PlanCmdError> {
     let mission = load_mission(&args.mission, &vehicle)?;
     let cfg = planner_config(args);
     let bar = PlanBar::start();
-    let plan = plan_mission_with_progress(&vehicle, &mission, &cfg, &mut |p| bar.update(p));
+    let plan = plan_mission_with_progress(&vehicle, &mission, &cfg, &mut |p| {
+        bar.update(p);
+        ControlFlow::Continue(())
+    });
     bar.finish();
     let plan = plan?;
     tracing::info!(

@@ -126,6 +126,9 @@ impl fmt::Display for Violation {
 pub enum PlanError {
     #[error("the mission has no legs to plan")]
     NoLegs,
+    /// The caller stopped the automatic timing (its progress said so).
+    #[error("planning cancelled")]
+    Cancelled,
     #[error("start state: {0}")]
     BadStart(String),
     #[error("planner settings: {0}")]

@@ -42,6 +42,7 @@ use nalgebra::Vector3;
 use problem::{validate, Setup};
 use qp::SolveError;
 use serde::{Deserialize, Serialize};
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 /// How corridor constraints are imposed.
@@ -248,17 +249,24 @@ pub fn plan(
     legs: &[Leg],
     cfg: &PlannerConfig,
 ) -> Result<Plan, PlanError> {
-    plan_with_progress(vehicle, start, legs, cfg, &mut |_| {})
+    plan_with_progress(
+        vehicle,
+        start,
+        legs,
+        cfg,
+        &mut |_| ControlFlow::Continue(()),
+    )
 }
 
 /// [`plan`], calling `progress` after each trial timing of the automatic
-/// timing (fixed timing has none).
+/// timing (fixed timing has none). `progress` returning `Break` stops the
+/// timing before its next solve: the result is [`PlanError::Cancelled`].
 pub fn plan_with_progress(
     vehicle: &Vehicle,
     start: &StartState,
     legs: &[Leg],
     cfg: &PlannerConfig,
-    progress: &mut dyn FnMut(PlanProgress),
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
 ) -> Result<Plan, PlanError> {
     let t0 = Instant::now();
     let setup = validate(vehicle, start, legs, cfg)?;

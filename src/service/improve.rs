@@ -16,6 +16,15 @@ use std::time::Duration;
 
 use super::missions::{PlanJob, PlanResult, PlanStart, Planned};
 use super::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The held plan whose timing is being improved, and the flag that stops
+/// that improvement.
+#[derive(Debug)]
+pub struct Improving {
+    pub of: Arc<Planned>,
+    cancel: Arc<AtomicBool>,
+}
 
 /// Longest wait at the start point for an improvement, wall time: past it
 /// the first timing (verified like any plan) is flown rather than hover on
@@ -56,23 +65,48 @@ impl Core {
         }
     }
 
+    /// The held plan is replaced (or cleared): its improvement, if one is
+    /// running, is stopped at its next trial (on a 2-core companion it
+    /// would hold a core for seconds), unless a start waits for it.
+    pub(super) fn drop_improvement(&mut self) {
+        let Some(i) = self.improving.take() else {
+            return;
+        };
+        let awaited = self
+            .starting
+            .as_ref()
+            .and_then(|s| s.awaits.as_ref())
+            .is_some_and(|a| Arc::ptr_eq(a, &i.of));
+        if !awaited {
+            i.cancel.store(true, Ordering::Relaxed);
+        }
+    }
+
     /// Improve the timing of `held`, just answered with its first one.
     pub(super) fn improve(&mut self, held: Arc<Planned>) {
+        let cancel = Arc::new(AtomicBool::new(false));
         let job = PlanJob {
             items: held.mission.items.clone(),
-            start: PlanStart::Improve { of: held.clone() },
+            start: PlanStart::Improve {
+                of: held.clone(),
+                cancel: cancel.clone(),
+            },
             attempt: 0,
             first: false,
         };
         let (home, cfg) = (held.mission.home, held.cfg.clone());
-        self.improving = Some(held);
+        self.improving = Some(Improving { of: held, cancel });
         self.out.push(Effect::Plan(PlanRequest { job, home, cfg }));
     }
 
     /// The improvement of `of` is in: it replaces `of` where `of` is still
     /// held or awaited; on failure a start waiting for it flies `of`.
     pub(super) fn on_improved(&mut self, of: &Arc<Planned>, res: PlanResult) {
-        if self.improving.as_ref().is_some_and(|b| Arc::ptr_eq(b, of)) {
+        if self
+            .improving
+            .as_ref()
+            .is_some_and(|i| Arc::ptr_eq(&i.of, of))
+        {
             self.improving = None;
         }
         let held = self.planned.as_ref().is_some_and(|h| Arc::ptr_eq(h, of));

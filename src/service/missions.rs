@@ -18,7 +18,9 @@ use super::*;
 use crate::control::Estimate;
 use crate::gcs::mission_protocol::MissionEvent;
 use crate::mission::{Mission, MissionItem, MissionLimits};
-use crate::planner::{self, Plan, PlanError, StartState, TimingMethod};
+use crate::planner::{self, Plan, PlanError, PlanProgress, StartState, TimingMethod};
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A validated and planned mission.
 #[derive(Debug)]
@@ -70,8 +72,12 @@ pub enum PlanStart {
         state: StartState,
     },
     /// The held plan `of`, answered with its first clean timing: the same
-    /// legs from the same start, with the full automatic timing.
-    Improve { of: Arc<Planned> },
+    /// legs from the same start, with the full automatic timing (stopped
+    /// once `cancel` is set: `of` was replaced).
+    Improve {
+        of: Arc<Planned>,
+        cancel: Arc<AtomicBool>,
+    },
 }
 
 /// One upload being planned.
@@ -174,7 +180,7 @@ impl Core {
         let improving = self
             .improving
             .as_ref()
-            .is_some_and(|b| Arc::ptr_eq(b, &planned));
+            .is_some_and(|i| Arc::ptr_eq(&i.of, &planned));
         let awaits = (at_rest && improving).then(|| planned.clone());
         let plan = if at_rest {
             (!improving).then(|| planned.clone())
@@ -273,6 +279,7 @@ impl Core {
             match e {
                 MissionEvent::UploadComplete { items, .. } => self.plan_upload(items, 0),
                 MissionEvent::MissionCleared { .. } => {
+                    self.drop_improvement();
                     self.planned = None;
                     self.text(MavSeverity::MAV_SEVERITY_INFO, "Mission cleared");
                 }
@@ -355,7 +362,7 @@ impl Core {
                 self.on_resume_planned(*id, res);
                 return;
             }
-            PlanStart::Improve { of } => {
+            PlanStart::Improve { of, .. } => {
                 self.on_improved(of, res);
                 return;
             }
@@ -440,6 +447,7 @@ impl Core {
                 tracing::warn!("mission {w}");
                 self.text(MavSeverity::MAV_SEVERITY_WARNING, &w.to_string());
             }
+            self.drop_improvement();
             self.planned = Some(p);
         }
     }
@@ -543,6 +551,15 @@ pub(super) fn run_plan(vehicle: &Vehicle, req: PlanRequest) -> PlanDone {
         PlanStart::InFlight { state, .. } => (Some(*state), 0),
         PlanStart::Resume { state, leg, .. } => (Some(*state), *leg),
     };
+    // An improvement stops at its next trial once its plan is replaced.
+    let cancel = match &job.start {
+        PlanStart::Improve { cancel, .. } => Some(cancel.clone()),
+        _ => None,
+    };
+    let mut progress = |_| match &cancel {
+        Some(c) if c.load(Ordering::Relaxed) => ControlFlow::Break(()),
+        _ => ControlFlow::Continue(()),
+    };
     let res = validate_and_plan(
         vehicle,
         &job.items,
@@ -550,6 +567,7 @@ pub(super) fn run_plan(vehicle: &Vehicle, req: PlanRequest) -> PlanDone {
         &run_cfg,
         from.as_ref(),
         first_leg,
+        &mut progress,
     )
     // Held with the service's settings: the rest of the mission and
     // its improvement are planned with them.
@@ -568,6 +586,7 @@ fn validate_and_plan(
     cfg: &PlannerConfig,
     in_flight: Option<&StartState>,
     first_leg: usize,
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
 ) -> Result<Planned, (MavMissionResult, String)> {
     crate::gcs::item_check::refuse_infinities(items)?;
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
@@ -605,13 +624,16 @@ fn validate_and_plan(
     let plan = if mission.legs.is_empty() {
         rest::hover_plan(vehicle, &start, mission.start_hold)
     } else {
-        let plan = planner::plan(vehicle, &start, &mission.legs, cfg).map_err(|e| {
-            let code = match e {
-                PlanError::CorridorTooNarrow { .. } => MavMissionResult::MAV_MISSION_INVALID_PARAM1,
-                _ => MavMissionResult::MAV_MISSION_INVALID,
-            };
-            (code, format!("mission refused: {e}"))
-        })?;
+        let plan = planner::plan_with_progress(vehicle, &start, &mission.legs, cfg, progress)
+            .map_err(|e| {
+                let code = match e {
+                    PlanError::CorridorTooNarrow { .. } => {
+                        MavMissionResult::MAV_MISSION_INVALID_PARAM1
+                    }
+                    _ => MavMissionResult::MAV_MISSION_INVALID,
+                };
+                (code, format!("mission refused: {e}"))
+            })?;
         match in_flight {
             None => rest::rest_first(plan, mission.start_hold),
             Some(_) => plan,
@@ -636,14 +658,16 @@ mod tests {
         let items = crate::mission::load_mission_file(std::path::Path::new(path)).unwrap();
         let cfg = PlannerConfig::default();
         let home = GeoPoint::DEFAULT_HOME;
-        let full = validate_and_plan(&vehicle, &items, home, &cfg, None, 0).unwrap();
+        let mut go = |_| ControlFlow::Continue(());
+        let full = validate_and_plan(&vehicle, &items, home, &cfg, None, 0, &mut go).unwrap();
         // The corridor leg (to item 5): its start needs a short arm.
         let k = full.plan.legs.iter().position(|l| l.item == 5).unwrap();
         let lp = full.plan.legs[k];
         let arm = full.plan.trajectory.arm(lp.t_start);
         assert!(arm < vehicle.arm.nominal - 0.01, "arm {arm}");
         let from = StartState::hover(lp.from, arm);
-        let rest = validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), k).unwrap();
+        let rest =
+            validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), k, &mut go).unwrap();
         assert_eq!(rest.first_leg, k);
         let items_of = |p: &Planned| p.plan.legs.iter().map(|l| l.item).collect::<Vec<_>>();
         assert_eq!(items_of(&rest)[..], items_of(&full)[k..]);
@@ -653,6 +677,6 @@ mod tests {
         assert!((s0.arm - arm).abs() < 1e-9);
         // Past the last leg there is nothing to plan.
         let n = full.plan.legs.len();
-        assert!(validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), n).is_err());
+        assert!(validate_and_plan(&vehicle, &items, home, &cfg, Some(&from), n, &mut go).is_err());
     }
 }

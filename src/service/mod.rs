@@ -210,7 +210,7 @@ pub struct Core {
     dedup: CommandDedup,
     planned: Option<Arc<Planned>>,
     /// The held plan whose timing is being improved, if any.
-    improving: Option<Arc<Planned>>,
+    improving: Option<improve::Improving>,
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,

@@ -873,7 +873,7 @@ fn an_upload_is_answered_with_its_first_timing_then_holds_the_full_one() {
     assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED);
     assert!(r.said("; improving its timing"), "{:?}", r.texts());
     let first = r.core.planned.clone().unwrap();
-    let PlanStart::Improve { of } = &improve.job.start else {
+    let PlanStart::Improve { of, .. } = &improve.job.start else {
         panic!("not an improvement: {:?}", improve.job.start);
     };
     assert!(Arc::ptr_eq(of, &first));
@@ -970,7 +970,17 @@ fn an_improvement_of_a_replaced_upload_is_dropped() {
             .count()
     };
     assert_eq!(improved(&r), 1);
-    let out = r.input(Input::Planned(plan(stale, &r.core.vehicle)));
+    // The stale improvement was told to stop: it ends at its first trial.
+    let PlanStart::Improve { cancel, .. } = &stale.job.start else {
+        panic!("not an improvement");
+    };
+    assert!(cancel.load(std::sync::atomic::Ordering::Relaxed));
+    let done = plan(stale, &r.core.vehicle);
+    let Err((_, why)) = &done.res else {
+        panic!("a stopped improvement planned: {:?}", done.res.map(|_| ()));
+    };
+    assert_eq!(why, "mission refused: planning cancelled");
+    let out = r.input(Input::Planned(done));
     r.perform(out);
     assert!(Arc::ptr_eq(r.core.planned.as_ref().unwrap(), &held));
     assert_eq!(improved(&r), 1, "{:?}", r.texts());
@@ -995,4 +1005,26 @@ fn a_start_waits_for_the_improvement_only_so_long_then_flies_the_first_timing() 
     assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
     let held = r.core.planned.clone().unwrap();
     assert!(held.plan.duration() < first.plan.duration() - 1.0);
+}
+
+#[test]
+fn an_improvement_a_start_waits_for_is_not_stopped_by_a_new_upload() {
+    let (mut r, improve, _) = Rig::started_during_the_improvement();
+    r.run_for(3.0);
+    assert_eq!(
+        r.upload(&crate::mission::paper_corridor()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    let PlanStart::Improve { of, cancel } = &improve.job.start else {
+        panic!("not an improvement");
+    };
+    assert!(!cancel.load(std::sync::atomic::Ordering::Relaxed));
+    let of = of.clone();
+    // The start flies what it waited for: the old plan, improved.
+    let out = r.input(Input::Planned(plan(improve, &r.core.vehicle)));
+    r.perform(out);
+    assert!(r.run_until(10.0, |r| r.mode() == FlightMode::Mission));
+    let flown = r.core.active.clone().unwrap();
+    assert!(!Arc::ptr_eq(&flown, r.core.planned.as_ref().unwrap()));
+    assert!(flown.plan.duration() < of.plan.duration() - 1.0);
 }

@@ -23,6 +23,7 @@ use crate::planner::problem::Setup;
 use crate::planner::qp::SolveError;
 use crate::planner::rows::GridRow;
 use crate::planner::{evaluate_warm, to_plan_error, Counts, Plan, PlanProgress};
+use std::ops::ControlFlow;
 
 /// Whole-timing stretches tried before giving up on a first clean plan.
 const MAX_GROWTH: usize = 12;
@@ -46,7 +47,7 @@ const MAX_MISSES: usize = 3;
 
 pub(crate) fn allocate(
     fine: &Setup,
-    progress: &mut dyn FnMut(PlanProgress),
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
     max_steps: usize,
 ) -> Result<Plan, PlanError> {
     let coarse_cfg = coarse_config(fine.cfg);
@@ -65,12 +66,16 @@ pub(crate) fn allocate(
         numerical: false,
         blamed: Vec::new(),
         progress,
+        stopped: false,
     };
 
     let mut t = initial(&setup, true);
     let (mut base_t, mut base_plan) = loop {
         if let Some(p) = trial.run(&t) {
             break (t, p);
+        }
+        if trial.stopped {
+            return Err(PlanError::Cancelled);
         }
         if trial.trials >= MAX_GROWTH || !free.iter().any(|f| *f) {
             let Trial {
@@ -106,6 +111,9 @@ pub(crate) fn allocate(
     let mut radius = vec![FIRST_RADIUS; nl];
     let mut misses = 0;
     for _ in 0..max_steps {
+        if trial.stopped {
+            return Err(PlanError::Cancelled);
+        }
         let x = control_vector(&setup, &base_plan);
         let base = Base {
             durations: &base_t,
@@ -199,7 +207,14 @@ pub(crate) fn allocate(
             }
         }
     }
-    let Trial { mut counts, .. } = trial;
+    let Trial {
+        mut counts,
+        stopped,
+        ..
+    } = trial;
+    if stopped {
+        return Err(PlanError::Cancelled);
+    }
     confirm(fine, &free, base_t, &mut counts, &mut base_warm)
 }
 
@@ -257,12 +272,17 @@ struct Trial<'a, 'b, 'p> {
     /// The legs the last trial's breaches (or its QP's infeasibility
     /// certificate) name.
     blamed: Vec<usize>,
-    progress: &'p mut dyn FnMut(PlanProgress),
+    progress: &'p mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
+    /// The caller stopped the timing: no trial is solved any more.
+    stopped: bool,
 }
 
 impl Trial<'_, '_, '_> {
     /// The plan for `t` if it keeps every limit.
     fn run(&mut self, t: &[f64]) -> Option<Plan> {
+        if self.stopped {
+            return None;
+        }
         self.trials += 1;
         self.numerical = false;
         self.blamed.clear();
@@ -300,11 +320,12 @@ impl Trial<'_, '_, '_> {
             why = %self.reason,
             "fast timing trial"
         );
-        (self.progress)(PlanProgress {
+        self.stopped = (self.progress)(PlanProgress {
             trials: self.trials,
             max_trials: MAX_GROWTH + MAX_STEPS,
             best_total_s: self.best,
-        });
+        })
+        .is_break();
         out
     }
 }

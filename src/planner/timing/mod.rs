@@ -29,6 +29,7 @@ use super::{
 };
 use serde::{Deserialize, Serialize};
 use std::fmt;
+use std::ops::ControlFlow;
 use std::str::FromStr;
 
 /// How leg durations the mission leaves open are chosen.
@@ -73,7 +74,7 @@ impl FromStr for TimingMethod {
 /// Durations for the legs that have none, by the configured method.
 pub(crate) fn allocate(
     setup: &Setup,
-    progress: &mut dyn FnMut(PlanProgress),
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
 ) -> Result<Plan, PlanError> {
     // Timed for the vehicle with the mass margin (thrust and motor speeds
     // for a heavier one), then reported for the vehicle itself.

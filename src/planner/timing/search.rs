@@ -12,10 +12,11 @@ use super::{coarse_config, confirm, give_up, initial, with_config};
 use crate::planner::error::PlanError;
 use crate::planner::problem::Setup;
 use crate::planner::{evaluate, to_plan_error, Counts, Plan, PlanProgress};
+use std::ops::ControlFlow;
 
 pub(crate) fn allocate(
     fine: &Setup,
-    progress: &mut dyn FnMut(PlanProgress),
+    progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
 ) -> Result<Plan, PlanError> {
     // Search on a coarser grid (cheaper verification, fewer sampled rows),
     // then confirm the result on the configured one.
@@ -32,6 +33,7 @@ pub(crate) fn allocate(
         last: None,
         progress,
         best_total: None,
+        stopped: false,
     };
     let scaled = |lambda: f64| -> Vec<f64> {
         base.iter()
@@ -47,11 +49,14 @@ pub(crate) fn allocate(
         if let Some(p) = search.feasible(&scaled(hi)) {
             break Some(p);
         }
-        if search.evaluations >= PHASE1_GROWTH || !free.iter().any(|f| *f) {
+        if search.stopped || search.evaluations >= PHASE1_GROWTH || !free.iter().any(|f| *f) {
             break None;
         }
         hi *= 1.2;
     };
+    if search.stopped {
+        return Err(PlanError::Cancelled);
+    }
     let Some((_, mut best_factor)) = best.take() else {
         return search.fail(fine, hi);
     };
@@ -95,6 +100,9 @@ pub(crate) fn allocate(
             }
         }
     }
+    if search.stopped {
+        return Err(PlanError::Cancelled);
+    }
     confirm(fine, &free, best_t, &mut search.counts, &mut Vec::new())
 }
 
@@ -107,7 +115,9 @@ const MAX_EVALUATIONS: usize = 48;
 
 struct Search<'a, 'b, 'p> {
     setup: &'a Setup<'b>,
-    progress: &'p mut dyn FnMut(PlanProgress),
+    progress: &'p mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
+    /// The caller stopped the search: no timing is tried any more.
+    stopped: bool,
     /// Shortest total of a timing that kept every limit so far, s.
     best_total: Option<f64>,
     counts: Counts,
@@ -120,13 +130,17 @@ struct Search<'a, 'b, 'p> {
 impl Search<'_, '_, '_> {
     /// A plan for `t` that breaks no limit at all, if there is one.
     fn feasible(&mut self, t: &[f64]) -> Option<(Plan, Vec<f64>)> {
+        if self.stopped {
+            return None;
+        }
         self.evaluations += 1;
         let result = self.try_timing(t);
-        (self.progress)(PlanProgress {
+        self.stopped = (self.progress)(PlanProgress {
             trials: self.evaluations,
             max_trials: MAX_EVALUATIONS,
             best_total_s: self.best_total,
-        });
+        })
+        .is_break();
         result
     }
 
