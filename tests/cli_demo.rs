@@ -85,11 +85,19 @@ fn paper_mission_flown_through_the_service_with_a_report() {
     // mission starts (it waits at the start point for it).
     let at = |p: &dyn Fn(&str) -> bool| texts.iter().position(|t| p(t));
     let first = at(&|t| t.starts_with("legs 5, ") && t.ends_with("; improving its timing"));
-    let improved =
-        at(&|t| t.starts_with("Timing improved: legs 5, 14.1 s, ") && t.ends_with(" ms"));
+    let improved = at(&|t| t.starts_with("Timing improved: legs 5, ") && t.ends_with(" ms"));
     let started = at(&|t| t == "Mission started");
     assert!(first < improved && improved < started, "{texts:?}");
     assert!(first.is_some(), "{texts:?}");
+    // The improved plan is the full timing's: no longer than issue 13's
+    // 14.843 s, shorter than the first.
+    let secs = |i: Option<usize>| -> f64 {
+        let t = texts[i.unwrap()];
+        let after = &t[t.find("legs 5, ").unwrap() + "legs 5, ".len()..];
+        after[..after.find(" s,").unwrap()].parse().unwrap()
+    };
+    assert!(secs(improved) <= 14.843, "{texts:?}");
+    assert!(secs(improved) < secs(first) - 1.0, "{texts:?}");
 
     // Judged on the SITL's truth, with the seed's sensor noise.
     let f = &s["figures"];
