@@ -160,9 +160,12 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
 /// Issue 10 item 7: a crash into the ground is a failure, said on the
 /// terminal, in summary.json, and in the exit status; the plant keeps the
 /// crashed vehicle down (the flight ends at the impact, not "completed").
-/// The case: ten times the seed's noise as process noise (the true state
-/// displaced by up to ±5 cm and ±0.05 rad every 4 ms), which no controller
-/// flies through. The cases before it, a 1.0 m and then a 2.0 m sideways
+/// The case: twelve times the seed's noise as process noise (the true
+/// state displaced by up to ±6 cm and ±0.06 rad every 4 ms), which no
+/// controller flies through: it strikes the ground at 2.9 m/s in 0.9 s.
+/// Ten times was the case until the plan of issue 13's timing (14.03 s)
+/// and the observer about the plan (issue 10): then it tumbled at 19.8 s
+/// instead, a failure still, but no ground contact. The cases before it, a 1.0 m and then a 2.0 m sideways
 /// burst at 3 s without the governor, now complete (the tilt bounded by
 /// the thrust attitude priority leaves; then, branch settle, the jumps kept
 /// out of the position increments and the error clamp); if this one ever
@@ -171,7 +174,7 @@ fn the_governor_holds_the_plan_before_the_corridor_after_a_burst() {
 fn a_crash_into_the_ground_is_reported_as_a_failure() {
     let (ok, text, s) = sim_outcome(
         &out_dir("crash"),
-        &["--noise", "0.1", "--noise-model", "state"],
+        &["--noise", "0.12", "--noise-model", "state"],
     );
     let f = &s["flight"];
     assert!(!ok, "{text}");
