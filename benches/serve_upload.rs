@@ -14,9 +14,11 @@
 //!   planner runs (and is timed) as the shell's worker would run it while
 //!   the control loop flies on for as long, and the core picks the
 //!   take-over time itself (`service::replan::margin`, from the last plan's
-//!   measured time; a plan too late is made again). The per-run split is
-//!   printed at the end: planning (final item → MISSION_ACK) and the wait
-//!   for the take-over time.
+//!   measured first-timing time; a plan too late is made again). The
+//!   per-run split is printed at the end: planning (final item →
+//!   MISSION_ACK), the wait for the take-over time, and when the rest of
+//!   the mission, re-timed with the full timing, was spliced in
+//!   (`service::refine`).
 //!
 //! `cargo build --release --workspace && cargo bench --bench serve_upload`
 
@@ -255,7 +257,15 @@ impl Flight {
     /// flying on meanwhile for as long as each took (wall time); until
     /// no plan is asked for again.
     fn plan_in_background(&mut self) {
-        while let Some(req) = self.plans.pop() {
+        self.plan_in_background_until(|_| false);
+    }
+
+    /// [`Self::plan_in_background`] until `done` (the rest left pending).
+    fn plan_in_background_until(&mut self, done: impl Fn(&Flight) -> bool) {
+        while !done(self) {
+            let Some(req) = self.plans.pop() else {
+                return;
+            };
             let t0 = Instant::now();
             let done = req.run(&self.vehicle);
             let end = self.t_ms + t0.elapsed().as_millis() as u32;
@@ -289,12 +299,14 @@ impl Flight {
 }
 
 /// One in-flight re-upload of the paper mission: FC time from its final
-/// MISSION_ITEM to its MISSION_ACK and to the first step on the new plan.
-fn replan_once(items: &[MissionItem]) -> (Duration, Duration) {
+/// MISSION_ITEM to its MISSION_ACK, to the first step on the new plan (its
+/// first timing) and to the rest of it re-timed (`None`: not improved).
+fn replan_once(items: &[MissionItem]) -> (Duration, Duration, Option<Duration>) {
     let mut f = Flight::in_paper_mission(items);
     let t0 = f.t_ms;
     f.upload(items);
-    f.plan_in_background();
+    // The re-timing of its rest, asked for at the take-over, runs after.
+    f.plan_in_background_until(|f| f.ack.is_some());
     let acked = Duration::from_millis((f.t_ms - t0).into());
     assert_eq!(
         f.ack,
@@ -312,12 +324,19 @@ fn replan_once(items: &[MissionItem]) -> (Duration, Duration) {
         f.texts
     );
     assert_eq!(f.core.mode(), FlightMode::Mission);
-    (acked, Duration::from_millis((f.t_ms - t0).into()))
+    let took_over = Duration::from_millis((f.t_ms - t0).into());
+    let n = f.texts.len();
+    f.plan_in_background();
+    let improved = f.texts[n..]
+        .iter()
+        .any(|t| t.starts_with("Timing improved"))
+        .then(|| Duration::from_millis((f.t_ms - t0).into()));
+    (acked, took_over, improved)
 }
 
 fn replan(c: &mut Criterion) {
     let items = paper_corridor();
-    let mut runs: Vec<(Duration, Duration)> = Vec::new();
+    let mut runs: Vec<(Duration, Duration, Option<Duration>)> = Vec::new();
     let mut g = c.benchmark_group("replan_paper_in_flight");
     g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
@@ -334,15 +353,18 @@ fn replan(c: &mut Criterion) {
     });
     g.finish();
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    let mean = |f: fn(&(Duration, Duration)) -> Duration| {
+    let mean = |f: fn(&(Duration, Duration, Option<Duration>)) -> Duration| {
         runs.iter().map(|r| ms(f(r))).sum::<f64>() / runs.len().max(1) as f64
     };
+    let improved: Vec<f64> = runs.iter().filter_map(|r| r.2.map(ms)).collect();
     eprintln!(
-        "replan_paper_in_flight: {} runs, mean final item → MISSION_ACK {:.0} ms (planning), \
-         → first step on the new plan {:.0} ms",
+        "replan_paper_in_flight: {} runs, mean final item → MISSION_ACK {:.1} ms (planning), \
+         → first step on the new plan {:.1} ms; rest re-timed in {} runs, mean {:.0} ms",
         runs.len(),
         mean(|r| r.0),
-        mean(|r| r.1)
+        mean(|r| r.1),
+        improved.len(),
+        improved.iter().sum::<f64>() / improved.len().max(1) as f64
     );
 }
 

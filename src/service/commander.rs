@@ -193,6 +193,8 @@ impl Core {
     /// Fly `traj` (its time = FC time − `offset`) in `mode`, then `after`.
     /// The governor starts on time with no corridor to guard.
     pub(super) fn fly(&mut self, mode: FlightMode, traj: Trajectory, offset: f64, after: After) {
+        // A re-timing of the plan flown is of no use once it is left.
+        self.drop_refinement();
         self.set_entrances(&[]);
         self.mode = mode;
         self.reference = Some(Reference {

@@ -78,6 +78,18 @@ pub enum PlanStart {
         of: Arc<Planned>,
         cancel: Arc<AtomicBool>,
     },
+    /// In mission: the rest of the flown plan `of` (taken over in flight
+    /// with its first timing), its legs from `leg` on with the full
+    /// timing, from the reference `traj` at its time `at` (where that leg
+    /// starts: `refine`); stopped once `cancel` is set.
+    Refine {
+        of: Arc<Planned>,
+        traj: Arc<Trajectory>,
+        at: f64,
+        state: StartState,
+        leg: usize,
+        cancel: Arc<AtomicBool>,
+    },
 }
 
 /// One upload being planned.
@@ -89,7 +101,7 @@ pub struct PlanJob {
     /// late are retried).
     pub attempt: u32,
     /// Plan with the first timing that keeps every limit (the answer to an
-    /// upload from hover; its timing is improved afterwards).
+    /// upload; its timing is improved afterwards: `improve`, `refine`).
     pub first: bool,
 }
 
@@ -98,6 +110,28 @@ pub struct PlanJob {
 pub struct PlanDone {
     pub job: PlanJob,
     pub res: PlanResult,
+    /// The planner refused it from its start state (the mission itself is
+    /// valid): in flight, another take-over instant may plan.
+    pub planner_refused: bool,
+}
+
+/// An upload refused: the MISSION_ACK code, the STATUSTEXT, and whether the
+/// planner refused it (see [`PlanDone::planner_refused`]).
+#[derive(Debug)]
+struct Refused {
+    code: MavMissionResult,
+    reason: String,
+    planner: bool,
+}
+
+impl From<(MavMissionResult, String)> for Refused {
+    fn from((code, reason): (MavMissionResult, String)) -> Self {
+        Refused {
+            code,
+            reason,
+            planner: false,
+        }
+    }
 }
 
 impl Core {
@@ -299,7 +333,7 @@ impl Core {
             (Some(r), FlightMode::Mission) if self.active.is_some() => {
                 // In the reference's time: a governor hold meanwhile only
                 // moves the take-over later.
-                let margin = replan::margin(self.plan_wall_s, self.fc_rate, attempt);
+                let margin = replan::margin(self.first_wall_s, self.fc_rate, attempt);
                 let at = self.ref_time(r) + margin;
                 PlanStart::InFlight {
                     traj: r.traj.clone(),
@@ -309,12 +343,13 @@ impl Core {
             }
             _ => PlanStart::Hover,
         };
-        let first = matches!(start, PlanStart::Hover);
+        // Answered with the first timing, in flight as from hover: in
+        // flight it takes over within a few control periods.
         let job = PlanJob {
             items,
             start,
             attempt,
-            first,
+            first: true,
         };
         let home = match self.home.get() {
             Some(h) => h,
@@ -351,10 +386,20 @@ impl Core {
     }
 
     pub(super) fn on_planned(&mut self, done: PlanDone) {
-        let PlanDone { job, res } = done;
-        // The full timing's wall time (an in-flight plan is made with it).
-        if let (Ok(p), false) = (&res, job.first) {
-            self.plan_wall_s = p.plan.stats.plan_time_ms / 1000.0;
+        let PlanDone {
+            job,
+            res,
+            planner_refused,
+        } = done;
+        // Wall times, first and full timing: the take-over margin of the
+        // next upload in flight, and the lead of its re-timing.
+        if let Ok(p) = &res {
+            let wall = p.plan.stats.plan_time_ms / 1000.0;
+            if job.first {
+                self.first_wall_s = wall;
+            } else {
+                self.plan_wall_s = wall;
+            }
         }
         // Not an upload: nothing to acknowledge, no re-planning pending.
         match &job.start {
@@ -366,6 +411,10 @@ impl Core {
                 self.on_improved(of, res);
                 return;
             }
+            PlanStart::Refine { .. } => {
+                self.on_refined(job, res);
+                return;
+            }
             _ => {}
         }
         self.replan_pending = false;
@@ -375,7 +424,9 @@ impl Core {
         let in_mission = self.mode == FlightMode::Mission && self.active.is_some();
         let fits = match &job.start {
             PlanStart::Hover => !in_mission,
-            PlanStart::Resume { .. } | PlanStart::Improve { .. } => false,
+            PlanStart::Resume { .. } | PlanStart::Improve { .. } | PlanStart::Refine { .. } => {
+                false
+            }
             PlanStart::InFlight { traj, at, .. } => {
                 in_mission
                     && self
@@ -384,8 +435,21 @@ impl Core {
                         .is_some_and(|r| Arc::ptr_eq(&r.traj, traj) && self.ref_time(r) < *at)
             }
         };
-        // A refusal stands whatever the flight does; a plan that no longer
-        // fits is made again for the flight as it is now.
+        // The planner found no plan from this take-over state (the first
+        // leg of a plan from a moving start is the hardest to time: braking
+        // from speed, an arm still moving): a later take-over instant is
+        // tried before the upload is refused. A mission refused for itself
+        // stands whatever the flight does.
+        let in_flight = matches!(job.start, PlanStart::InFlight { .. });
+        if planner_refused && in_flight && in_mission && job.attempt + 1 < replan::MAX_ATTEMPTS {
+            if let Err((_, reason)) = &res {
+                tracing::info!("not planned from this take-over ({reason}), trying a later one");
+            }
+            self.plan_upload(job.items, job.attempt + 1);
+            return;
+        }
+        // A plan that no longer fits is made again for the flight as it is
+        // now.
         if res.is_ok() && !fits {
             if job.attempt + 1 < replan::MAX_ATTEMPTS {
                 tracing::info!("plan result too late for the flight, planning again");
@@ -406,16 +470,24 @@ impl Core {
             (Ok(p), PlanStart::InFlight { at, .. }) => Some((p.clone(), *at)),
             _ => None,
         };
-        // A first timing of legs the mission leaves open is improved next.
-        let improve = match &res {
-            Ok(p) if job.first && p.mission.legs.iter().any(|l| l.duration.is_none()) => {
-                Some(p.clone())
-            }
+        // A first timing of legs the mission leaves open is improved next:
+        // held, the whole plan; taken over in flight, the rest from a leg
+        // far enough ahead.
+        let open = |p: &Planned| p.mission.legs.iter().any(|l| l.duration.is_none());
+        let improve = match (&res, &job.start) {
+            (Ok(p), PlanStart::Hover) if job.first && open(p) => Some(p.clone()),
             _ => None,
         };
-        self.finish(res, improve.is_some());
+        let refine = match &takeover {
+            Some((p, at)) if job.first => self.refine_leg(p, *at),
+            _ => None,
+        };
+        self.finish(res, improve.is_some() || refine.is_some());
         if let Some((p, at)) = takeover {
-            self.take_over(p, at);
+            self.take_over(p.clone(), at);
+            if let Some(k) = refine {
+                self.refine(p, k, 0);
+            }
         }
         if let Some(p) = improve {
             self.improve(p);
@@ -456,18 +528,10 @@ impl Core {
     /// reference state there) takes over the mission being flown: the
     /// reference becomes the old one up to `at`, then `p`'s.
     fn take_over(&mut self, p: Arc<Planned>, at: f64) {
-        let Some(old) = self.reference.clone() else {
+        let Some(now) = self.splice_in(&p, at) else {
             return;
         };
-        // Now in the new plan's time (< 0: before the take-over).
-        let now = self.ref_time(&old) - at;
-        let traj = replan::splice(&old.traj, at, now, &p.plan.trajectory);
-        self.reference = Some(Reference {
-            traj: Arc::new(traj),
-            offset: self.fc_time() - now,
-            after: After::Hold,
-        });
-        self.guard_corridors(&p);
+        self.drop_refinement();
         if let Some(first) = p.plan.legs.first() {
             if self.mp.set_current(first.item) {
                 let m = self.mission_current();
@@ -478,8 +542,24 @@ impl Core {
         self.next_leg = 0;
         self.text(
             MavSeverity::MAV_SEVERITY_INFO,
-            &format!("New mission takes over in {:.1} s", -now),
+            &format!("New mission takes over in {:.2} s", -now),
         );
+    }
+
+    /// The reference becomes the one flown up to its time `at`, then `p`'s
+    /// trajectory (whose t = 0 is there), in `p`'s time; the governor
+    /// guards `p`'s entrances. Now in `p`'s time (< 0: before `at`).
+    pub(super) fn splice_in(&mut self, p: &Planned, at: f64) -> Option<f64> {
+        let old = self.reference.clone()?;
+        let now = self.ref_time(&old) - at;
+        let traj = replan::splice(&old.traj, at, now, &p.plan.trajectory);
+        self.reference = Some(Reference {
+            traj: Arc::new(traj),
+            offset: self.fc_time() - now,
+            after: After::Hold,
+        });
+        self.guard_corridors(p);
+        Some(now)
     }
 
     /// In a mission: legs reached, and its end once the plan has settled
@@ -550,10 +630,13 @@ pub(super) fn run_plan(vehicle: &Vehicle, req: PlanRequest) -> PlanDone {
         PlanStart::Hover | PlanStart::Improve { .. } => (None, 0),
         PlanStart::InFlight { state, .. } => (Some(*state), 0),
         PlanStart::Resume { state, leg, .. } => (Some(*state), *leg),
+        PlanStart::Refine { state, leg, of, .. } => (Some(*state), of.first_leg + *leg),
     };
     // An improvement stops at its next trial once its plan is replaced.
     let cancel = match &job.start {
-        PlanStart::Improve { cancel, .. } => Some(cancel.clone()),
+        PlanStart::Improve { cancel, .. } | PlanStart::Refine { cancel, .. } => {
+            Some(cancel.clone())
+        }
         _ => None,
     };
     let mut progress = |_| match &cancel {
@@ -568,11 +651,18 @@ pub(super) fn run_plan(vehicle: &Vehicle, req: PlanRequest) -> PlanDone {
         from.as_ref(),
         first_leg,
         &mut progress,
-    )
-    // Held with the service's settings: the rest of the mission and
-    // its improvement are planned with them.
-    .map(|p| Arc::new(Planned { cfg, ..p }));
-    PlanDone { job, res }
+    );
+    let (res, planner_refused) = match res {
+        // Held with the service's settings: the rest of the mission and
+        // its improvement are planned with them.
+        Ok(p) => (Ok(Arc::new(Planned { cfg, ..p })), false),
+        Err(r) => (Err((r.code, r.reason)), r.planner),
+    };
+    PlanDone {
+        job,
+        res,
+        planner_refused,
+    }
 }
 
 /// Validate an upload and plan it: `Ok` is the mission to hold, `Err` the
@@ -587,7 +677,7 @@ fn validate_and_plan(
     in_flight: Option<&StartState>,
     first_leg: usize,
     progress: &mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
-) -> Result<Planned, (MavMissionResult, String)> {
+) -> Result<Planned, Refused> {
     crate::gcs::item_check::refuse_infinities(items)?;
     let mission = Mission::from_items_with_home(items, home, &MissionLimits::for_vehicle(vehicle))
         .map_err(|e| {
@@ -603,7 +693,8 @@ fn validate_and_plan(
         return Err((
             MavMissionResult::MAV_MISSION_ERROR,
             format!("mission has no leg {first_leg}"),
-        ));
+        )
+            .into());
     }
     mission.legs.drain(..first_leg);
     let start = match in_flight {
@@ -617,7 +708,8 @@ fn validate_and_plan(
         return Err((
             MavMissionResult::MAV_MISSION_INVALID,
             "mission refused: no leg to fly from here (in flight)".into(),
-        ));
+        )
+            .into());
     }
     // A take-off-only mission is a hover at its start; a rest after the
     // take-off comes first when flown from the start (rest.rs).
@@ -626,13 +718,18 @@ fn validate_and_plan(
     } else {
         let plan = planner::plan_with_progress(vehicle, &start, &mission.legs, cfg, progress)
             .map_err(|e| {
-                let code = match e {
-                    PlanError::CorridorTooNarrow { .. } => {
+                // A corridor narrower than the arms is refused from any
+                // start; anything else the planner finds may be the start's.
+                let narrow = matches!(e, PlanError::CorridorTooNarrow { .. });
+                Refused {
+                    code: if narrow {
                         MavMissionResult::MAV_MISSION_INVALID_PARAM1
-                    }
-                    _ => MavMissionResult::MAV_MISSION_INVALID,
-                };
-                (code, format!("mission refused: {e}"))
+                    } else {
+                        MavMissionResult::MAV_MISSION_INVALID
+                    },
+                    reason: format!("mission refused: {e}"),
+                    planner: !narrow,
+                }
             })?;
         match in_flight {
             None => rest::rest_first(plan, mission.start_hold),

@@ -18,7 +18,9 @@
 //! - `commander` (flight modes and every transition: take-off, hold, land,
 //!   return, the end of each move), `modes` / `px4_mode` (mode requests);
 //! - `missions` (planned uploads, mission starts, progress), `improve`
-//!   (the full timing of a plan answered with its first) and `replan`;
+//!   (the full timing of a plan answered with its first), `replan` (an
+//!   upload taking over in flight) and `refine` (the full timing of the
+//!   rest of a mission taken over in flight);
 //! - `fc_state` (the FC's state, the estimate, FC messages passed on);
 //! - `control_step` (one control period on each FC ATTITUDE);
 //! - `failsafe` (stale FC state, GCS loss, landing and crash detection).
@@ -44,6 +46,7 @@ mod missions;
 mod modes;
 pub mod params;
 pub mod px4_mode;
+mod refine;
 pub mod replan;
 pub mod rest;
 pub mod route;
@@ -214,9 +217,14 @@ pub struct Core {
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,
-    /// Wall time of the last plan, s: the take-over margin of the next
-    /// in-flight plan is sized from it.
+    /// Wall time of the last full-timing plan, s: the lead of the next
+    /// re-timing in flight is sized from it.
     plan_wall_s: f64,
+    /// Wall time of the last first-timing plan (an upload's answer), s:
+    /// the take-over margin of the next upload in flight.
+    first_wall_s: f64,
+    /// The rest of the plan flown being re-timed, if any.
+    refining: Option<refine::Refining>,
     /// FC time against wall time (a lockstep SITL runs faster than real
     /// time), from `fc_clock`, an (FC s, wall) anchor renewed each second.
     fc_rate: f64,
@@ -286,6 +294,8 @@ impl Core {
             active: None,
             next_leg: 0,
             plan_wall_s: 2.0,
+            first_wall_s: 0.2,
+            refining: None,
             fc_rate: 1.0,
             fc_clock: None,
             replan_pending: false,

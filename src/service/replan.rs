@@ -8,11 +8,18 @@ use nalgebra::Vector3;
 use crate::planner::trajectory::{Segment, Trajectory, DIMS};
 use crate::planner::StartState;
 
-/// Shortest take-over margin, s of FC time.
-pub const MIN_MARGIN_S: f64 = 0.5;
+/// Shortest take-over margin, s of FC time: five control periods (4 ms).
+/// Nothing needs more: the new plan starts from the reference's own state
+/// there (position to jerk, arm), so the MPC's preview changes only
+/// beyond the take-over, smoothly.
+pub const MIN_MARGIN_S: f64 = 0.02;
+/// Added to the expected planning time, wall s: the result's way back from
+/// the planning worker to the core.
+const PAD_S: f64 = 0.01;
 /// Planning attempts for one upload before it is refused (each one that
-/// finishes after its take-over time is retried with twice the margin).
-pub const MAX_ATTEMPTS: u32 = 3;
+/// finishes after its take-over time is retried with a 4× margin, sized
+/// from that attempt's own measured time).
+pub const MAX_ATTEMPTS: u32 = 4;
 
 /// The state of `traj` at its time `t`: what a plan taking over there must
 /// start from (beyond the end: hover at the end point).
@@ -31,20 +38,31 @@ pub fn state_at(traj: &Trajectory, t: f64) -> StartState {
 }
 
 /// FC-time margin before a new plan takes over: the planning time expected
-/// (wall s, from the last plan, padded) at the rate FC time runs against
-/// the wall clock (a lockstep SITL runs faster than real time), four times
-/// longer for each attempt that came too late: the automatic timing's
-/// planning time varies several-fold with the state it starts from (4 ms
-/// to 0.5 s along the paper mission), so doubling could be late again at
-/// every try.
+/// (wall s, from the last first-timing plan, padded) at the rate FC time
+/// runs against the wall clock (a lockstep SITL runs faster than real
+/// time), four times longer for each attempt that came too late (planning
+/// time varies several-fold with the state it starts from and the load).
 pub fn margin(expected_plan_wall_s: f64, fc_rate: f64, attempt: u32) -> f64 {
-    let rate = if fc_rate.is_finite() && fc_rate > 0.0 {
+    let wall = expected_plan_wall_s.max(0.0) * 1.5 + PAD_S;
+    (wall * rate_or_real(fc_rate)).max(MIN_MARGIN_S) * 4f64.powi(attempt.min(8) as i32)
+}
+
+/// FC time ahead at which the full timing of the rest of a mission taken
+/// over in flight can take over (`refine`): the full timing's expected
+/// wall time, padded as the old single-plan margin was. Late only costs
+/// the re-timing, never the flight.
+pub fn refine_lead(expected_full_wall_s: f64, fc_rate: f64) -> f64 {
+    let wall = expected_full_wall_s.max(0.0) * 1.5 + 0.3;
+    (wall * rate_or_real(fc_rate)).max(0.5)
+}
+
+/// FC time per wall second; real time when the estimate is unusable.
+fn rate_or_real(fc_rate: f64) -> f64 {
+    if fc_rate.is_finite() && fc_rate > 0.0 {
         fc_rate
     } else {
         1.0
-    };
-    let wall = expected_plan_wall_s.max(0.0) * 1.5 + 0.3;
-    (wall * rate).max(MIN_MARGIN_S) * 4f64.powi(attempt.min(8) as i32)
+    }
 }
 
 /// The left part of `seg`, from its start to absolute time `t` (inside it),
@@ -225,11 +243,16 @@ mod tests {
     #[test]
     fn margin_scales_with_the_fc_clock_and_attempts() {
         assert_eq!(margin(0.0, 1.0, 0), MIN_MARGIN_S);
+        // A 20 ms first timing takes over 40 ms after its upload.
+        assert!(close(margin(0.02, 1.0, 0), 0.04));
         let m = margin(1.0, 4.0, 0);
-        assert!(close(m, (1.5 + 0.3) * 4.0), "{m}");
+        assert!(close(m, (1.5 + 0.01) * 4.0), "{m}");
         assert!(close(margin(1.0, 4.0, 2), 16.0 * m));
         // A bad rate estimate falls back to real time.
-        assert!(close(margin(1.0, f64::NAN, 0), 1.8));
-        assert!(close(margin(1.0, 0.0, 0), 1.8));
+        assert!(close(margin(1.0, f64::NAN, 0), 1.51));
+        assert!(close(margin(1.0, 0.0, 0), 1.51));
+        // The re-timing's lead: the old single-plan margin.
+        assert!(close(refine_lead(0.0, 1.0), 0.5));
+        assert!(close(refine_lead(1.0, 4.0), 1.8 * 4.0));
     }
 }

@@ -186,6 +186,19 @@ impl Rig {
         }
     }
 
+    /// Keep the effects but the planning request, which is returned (not
+    /// run).
+    fn keep_but_plan(&mut self, out: Vec<Effect>) -> Option<PlanRequest> {
+        let mut req = None;
+        for e in out {
+            match e {
+                Effect::Plan(q) => req = Some(q),
+                e => self.effects.push(e),
+            }
+        }
+        req
+    }
+
     /// Keep the effects; run the plans asked for.
     fn perform(&mut self, out: Vec<Effect>) {
         for e in out {
@@ -747,10 +760,200 @@ fn an_upload_during_a_governor_hold_takes_over_at_a_time_of_the_held_clock() {
     }
     assert!(tau(&r) < at, "the held clock has not reached the take-over");
     let out = r.input(Input::Planned(done));
-    assert!(!out.iter().any(|e| matches!(e, Effect::Plan(_))));
+    // Not planned again (only its rest re-timed, from a later leg).
+    assert!(!out.iter().any(|e| matches!(
+        e,
+        Effect::Plan(q) if !matches!(q.job.start, PlanStart::Refine { .. })
+    )));
     r.perform(out);
     assert!(r.said("New mission takes over in"), "{:?}", r.texts());
     assert_eq!(r.mode(), FlightMode::Mission);
+}
+
+/// The MISSION_ITEM_REACHED sequence numbers sent so far.
+fn reached(r: &Rig) -> Vec<u16> {
+    r.effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::ToGcs(MavMessage::MISSION_ITEM_REACHED(m)) => Some(m.seq),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn an_upload_in_flight_takes_over_with_its_first_timing_then_its_rest_is_re_timed() {
+    let (mut r, items) = Rig::in_paper_mission();
+    r.run_for(1.0);
+    let tau = |r: &Rig| r.core.ref_time(r.core.reference.as_ref().unwrap());
+    let before = reached(&r);
+    let n = r.texts().len();
+    let said = |r: &Rig, text: &str| r.texts()[n..].iter().any(|t| t.contains(text));
+    // Answered with the first timing, taking over the margin its expected
+    // planning time needs (the rig's plans all take 400 ms), not the old
+    // 1.5 × 0.4 + 0.3 s.
+    let req = r.upload_to_plan(&items);
+    assert!(req.job.first);
+    let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
+        panic!("planned from the reference");
+    };
+    let lead = at - tau(&r);
+    assert!(
+        (lead - replan::margin(0.4, r.core.fc_rate, 0)).abs() < 0.02,
+        "{lead}"
+    );
+    assert!(lead < 0.65, "{lead}");
+    let done = plan(req, &r.core.vehicle);
+    let first = done.res.as_ref().unwrap().clone();
+    let out = r.input(Input::Planned(done));
+    let ack = out.iter().find_map(|e| match e {
+        Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => Some(a.mavtype),
+        _ => None,
+    });
+    assert_eq!(ack, Some(MavMissionResult::MAV_MISSION_ACCEPTED));
+    let refine = r.keep_but_plan(out);
+    assert!(said(&r, "New mission takes over in"), "{:?}", r.texts());
+    assert!(said(&r, "; improving its timing"), "{:?}", r.texts());
+    // The rest is re-timed from a whole leg far enough ahead.
+    let q = refine.expect("the rest re-timed");
+    let PlanStart::Refine { leg, at: at2, .. } = q.job.start.clone() else {
+        panic!("a re-timing: {:?}", q.job.start);
+    };
+    assert!(leg >= 1);
+    assert_eq!(at2, first.plan.legs[leg].t_start);
+    assert!(at2 - tau(&r) >= replan::refine_lead(r.core.plan_wall_s, r.core.fc_rate) - 1e-9);
+    let done = plan(q, &r.core.vehicle);
+    let rest = done.res.as_ref().unwrap().clone();
+    assert_eq!(rest.first_leg, leg);
+    let target = r.core.target.unwrap();
+    let out = r.input(Input::Planned(done));
+    r.perform(out);
+    assert!(said(&r, "Timing improved"), "{:?}", r.texts());
+    r.step();
+    assert!((r.core.target.unwrap().pos - target.pos).norm() < 0.05);
+    // Shorter than the first timing, the same legs in order, each reached
+    // once, the mission flown to its end.
+    let flown = r.core.active.clone().unwrap();
+    let end = |p: &Planned| p.plan.legs.last().unwrap().t_end;
+    assert!(
+        end(&flown) + at2 < end(&first) - 0.1,
+        "{} {}",
+        end(&flown) + at2,
+        end(&first)
+    );
+    let items_of = |p: &Planned| p.plan.legs.iter().map(|l| l.item).collect::<Vec<_>>();
+    assert_eq!(items_of(&flown), items_of(&first));
+    assert!(r.run_until(60.0, |r| r.mode() != FlightMode::Mission));
+    let after = &reached(&r)[before.len()..];
+    assert_eq!(after, &items_of(&first)[..], "{:?}", r.texts());
+    assert!(r.said("Mission complete"));
+}
+
+#[test]
+fn an_upload_the_planner_refuses_from_one_take_over_is_tried_from_a_later_one() {
+    let (mut r, items) = Rig::in_paper_mission();
+    r.run_for(1.0);
+    let refused = |req: PlanRequest, planner_refused| PlanDone {
+        job: req.job,
+        res: Err((
+            MavMissionResult::MAV_MISSION_INVALID,
+            "mission refused: no trajectory keeps the arm length limit".into(),
+        )),
+        planner_refused,
+    };
+    let mut req = r.upload_to_plan(&items);
+    let mut last_at = f64::NEG_INFINITY;
+    // The planner's refusal from a take-over state: tried again from a
+    // later one, the upload not answered meanwhile.
+    for attempt in 1..replan::MAX_ATTEMPTS {
+        let PlanStart::InFlight { at, .. } = req.job.start.clone() else {
+            panic!("planned from the reference");
+        };
+        assert!(at > last_at);
+        last_at = at;
+        let out = r.input(Input::Planned(refused(req, true)));
+        assert!(!out
+            .iter()
+            .any(|e| matches!(e, Effect::ToPeer(_, MavMessage::MISSION_ACK(_)))));
+        req = r.keep_but_plan(out).expect("planned again");
+        assert_eq!(req.job.attempt, attempt);
+    }
+    // Refused from every one: the refusal is the answer, the flight goes on.
+    let out = r.input(Input::Planned(refused(req, true)));
+    let ack = out.iter().find_map(|e| match e {
+        Effect::ToPeer(_, MavMessage::MISSION_ACK(a)) => Some(a.mavtype),
+        _ => None,
+    });
+    assert_eq!(ack, Some(MavMissionResult::MAV_MISSION_INVALID));
+    assert!(r.keep_but_plan(out).is_none());
+    assert_eq!(r.mode(), FlightMode::Mission);
+    // A refusal of the mission itself is answered at once.
+    let req = r.upload_to_plan(&items);
+    let out = r.input(Input::Planned(refused(req, false)));
+    assert!(out
+        .iter()
+        .any(|e| matches!(e, Effect::ToPeer(_, MavMessage::MISSION_ACK(_)))));
+    assert!(r.keep_but_plan(out).is_none());
+}
+
+#[test]
+fn a_re_timing_too_late_for_its_leg_leaves_the_first_timing_flying() {
+    let (mut r, items) = Rig::in_paper_mission();
+    r.run_for(1.0);
+    let tau = |r: &Rig| r.core.ref_time(r.core.reference.as_ref().unwrap());
+    let n = r.texts().len();
+    let req = r.upload_to_plan(&items);
+    let done = plan(req, &r.core.vehicle);
+    let out = r.input(Input::Planned(done));
+    let q = r.keep_but_plan(out).expect("the rest re-timed");
+    let PlanStart::Refine { at, .. } = q.job.start.clone() else {
+        panic!("a re-timing");
+    };
+    let first = r.core.active.clone().unwrap();
+    let done = plan(q, &r.core.vehicle);
+    while tau(&r) < at + 0.01 {
+        r.step();
+    }
+    let out = r.input(Input::Planned(done));
+    // Tried once more from a later leg if one is far enough ahead; the
+    // first plan is flown meanwhile, whatever comes of it.
+    assert!(out.iter().all(|e| match e {
+        Effect::Plan(q) => matches!(q.job.start, PlanStart::Refine { .. }) && q.job.attempt == 1,
+        _ => true,
+    }));
+    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
+    r.keep_but_plan(out);
+    assert!(!r.texts()[n..].iter().any(|t| t.contains("Timing improved")));
+    assert_eq!(r.mode(), FlightMode::Mission);
+}
+
+#[test]
+fn a_new_upload_in_flight_stops_the_re_timing_of_the_one_it_replaces() {
+    let (mut r, items) = Rig::in_paper_mission();
+    r.run_for(1.0);
+    let req = r.upload_to_plan(&items);
+    let done = plan(req, &r.core.vehicle);
+    let out = r.input(Input::Planned(done));
+    let q = r.keep_but_plan(out).expect("the rest re-timed");
+    let PlanStart::Refine { cancel, .. } = q.job.start.clone() else {
+        panic!("a re-timing");
+    };
+    r.run_for(0.3);
+    let n = r.texts().len();
+    assert!(!cancel.load(std::sync::atomic::Ordering::Relaxed));
+    // A second upload takes over before the re-timing is in: that
+    // re-timing is stopped, and its late result changes nothing.
+    let req = r.upload_to_plan(&items);
+    let done2 = plan(req, &r.core.vehicle);
+    let out = r.input(Input::Planned(done2));
+    assert!(cancel.load(std::sync::atomic::Ordering::Relaxed));
+    r.keep_but_plan(out);
+    let second = r.core.active.clone().unwrap();
+    let stale = plan(q, &r.core.vehicle);
+    let out = r.input(Input::Planned(stale));
+    r.perform(out);
+    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &second));
+    assert!(!r.texts()[n..].iter().any(|t| t.contains("Timing improved")));
 }
 
 #[test]
@@ -942,6 +1145,7 @@ fn a_failed_improvement_flies_the_first_timing_and_says_so() {
             MavMissionResult::MAV_MISSION_ERROR,
             "no timing kept every limit".into(),
         )),
+        planner_refused: true,
     };
     let out = r.input(Input::Planned(failed));
     r.perform(out);
