@@ -202,6 +202,21 @@ pub(crate) fn grid_row(
     }
 }
 
+/// Opening stretch of the first leg (s) on which a start inside the rows'
+/// tightening is bounded by the limit itself (`kinematic_row`): about as
+/// long as a plan at its limit takes to turn away from it.
+const START_RELAX_S: f64 = 0.3;
+
+/// The start state's derivative `order` (1 velocity, 2 acceleration) on
+/// axis `dim`.
+fn start_derivative(setup: &Setup, dim: usize, order: usize) -> f64 {
+    match order {
+        1 => setup.start.vel[dim],
+        2 => setup.start.acc[dim],
+        _ => 0.0,
+    }
+}
+
 /// sign·Σ_dims w·x_dim^{(order)}(s) ≤ bound at one instant, written on the
 /// differenced control points (scaled by T^order/(n!/(n−order)!)).
 #[allow(clippy::too_many_arguments)]
@@ -238,11 +253,25 @@ fn kinematic_row(
             }
         }
     }
+    // A start already within the tightening (a re-plan from a reference
+    // flying at its velocity limit) cannot keep it at first: on the first
+    // leg's opening stretch the row holds at the limit itself, which the
+    // verification checks as always. Tightened, the QP had no solution for
+    // any timing (8 % of take-over instants on the paper mission).
+    let start: f64 = dims
+        .iter()
+        .map(|&(dim, w)| sign * w * start_derivative(setup, dim, order))
+        .sum();
+    let tight = if leg == 0 && s * t < START_RELAX_S && start > bound * (1.0 - GRID_ROW_MARGIN) {
+        0.0
+    } else {
+        GRID_ROW_MARGIN
+    };
     let bound = bound * scale;
     Ineq {
         row: Row {
             entries: e,
-            rhs: bound * (1.0 - GRID_ROW_MARGIN),
+            rhs: bound * (1.0 - tight),
         },
         bound,
         leg,
