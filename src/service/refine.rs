@@ -124,13 +124,17 @@ impl Core {
                     tracing::info!("re-timed rest too late for leg {leg}, from leg {k}");
                     self.refine(of.clone(), k, job.attempt + 1);
                 }
-                _ => tracing::info!("re-timed rest too late, the first timing flies on"),
+                _ => self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Timing not improved in time, the first flies on",
+                ),
             }
             return;
         }
         let first_rest = of.plan.trajectory.end_time() - at;
         if p.plan.trajectory.end_time() >= first_rest - 1e-3 {
-            tracing::info!("re-timed rest no shorter ({first_rest:.3} s), the first flies on");
+            let text = format!("Timing kept: the first is as short ({first_rest:.1} s left)");
+            self.text(MavSeverity::MAV_SEVERITY_INFO, &text);
             return;
         }
         let text = format!(

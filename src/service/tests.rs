@@ -905,26 +905,41 @@ fn a_re_timing_too_late_for_its_leg_leaves_the_first_timing_flying() {
     let req = r.upload_to_plan(&items);
     let done = plan(req, &r.core.vehicle);
     let out = r.input(Input::Planned(done));
-    let q = r.keep_but_plan(out).expect("the rest re-timed");
-    let PlanStart::Refine { at, .. } = q.job.start.clone() else {
-        panic!("a re-timing");
-    };
+    let mut q = r.keep_but_plan(out).expect("the rest re-timed");
     let first = r.core.active.clone().unwrap();
-    let done = plan(q, &r.core.vehicle);
-    while tau(&r) < at + 0.01 {
-        r.step();
+    // Every re-timing delivered after its leg's start: each is tried again
+    // from a later leg while one is far enough ahead, the first plan flown
+    // meanwhile, until none is left or the attempts run out.
+    let mut tries = 0;
+    loop {
+        let PlanStart::Refine { at, leg, .. } = q.job.start.clone() else {
+            panic!("a re-timing");
+        };
+        assert_eq!(q.job.attempt, tries);
+        tries += 1;
+        let done = plan(q, &r.core.vehicle);
+        while tau(&r) < at + 0.01 {
+            r.step();
+        }
+        let out = r.input(Input::Planned(done));
+        assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
+        match r.keep_but_plan(out) {
+            Some(next) => {
+                let PlanStart::Refine { leg: later, .. } = next.job.start else {
+                    panic!("a re-timing");
+                };
+                assert!(later > leg);
+                q = next;
+            }
+            None => break,
+        }
     }
-    let out = r.input(Input::Planned(done));
-    // Tried once more from a later leg if one is far enough ahead; the
-    // first plan is flown meanwhile, whatever comes of it.
-    assert!(out.iter().all(|e| match e {
-        Effect::Plan(q) => matches!(q.job.start, PlanStart::Refine { .. }) && q.job.attempt == 1,
-        _ => true,
-    }));
-    assert!(Arc::ptr_eq(r.core.active.as_ref().unwrap(), &first));
-    r.keep_but_plan(out);
+    assert!(tries >= 2 && tries <= replan::MAX_ATTEMPTS, "{tries}");
     assert!(!r.texts()[n..].iter().any(|t| t.contains("Timing improved")));
+    assert!(r.said("Timing not improved in time"), "{:?}", r.texts());
     assert_eq!(r.mode(), FlightMode::Mission);
+    assert!(r.run_until(60.0, |r| r.mode() != FlightMode::Mission));
+    assert!(r.said("Mission complete"));
 }
 
 #[test]
