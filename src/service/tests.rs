@@ -934,7 +934,7 @@ fn a_re_timing_too_late_for_its_leg_leaves_the_first_timing_flying() {
             None => break,
         }
     }
-    assert!(tries >= 2 && tries <= replan::MAX_ATTEMPTS, "{tries}");
+    assert!((2..=replan::MAX_ATTEMPTS).contains(&tries), "{tries}");
     assert!(!r.texts()[n..].iter().any(|t| t.contains("Timing improved")));
     assert!(r.said("Timing not improved in time"), "{:?}", r.texts());
     assert_eq!(r.mode(), FlightMode::Mission);
