@@ -79,26 +79,28 @@ fn a_replan_from_an_arm_still_closing_on_its_minimum_plans() {
 #[test]
 fn a_replan_from_a_reference_at_its_velocity_limit_plans() {
     // 2.25 s in, the plan flies east at 2.997 m/s against a 3 m/s limit:
-    // inside the grid rows' 0.1 % tightening from its first instant.
+    // inside the grid rows' 0.1 % tightening from its first instant. (At
+    // 3.35 s it flies at 2.99698 m/s, still rising: just outside, and
+    // inside 4 ms later.)
     let v = Vehicle::paper();
     let first = paper_plan(&v);
-    let s = state_at(&first.trajectory, 2.25);
-    let over = (0..3).any(|a| s.vel[a].abs() > v.limits.velocity_max[a] * (1.0 - 1e-3));
-    assert!(over, "{s:?}");
-    for method in [TimingMethod::First, TimingMethod::Fast] {
-        let p = plan(&v, &s, &turn_back(), &timing(method)).unwrap();
-        assert!(p.report.violations.is_empty(), "{:?}", p.report.violations);
-        keeps_arm_and_velocity(&v, &p);
+    for at in [2.25, 3.35] {
+        let s = state_at(&first.trajectory, at);
+        let near = (0..3).any(|a| s.vel[a].abs() > v.limits.velocity_max[a] * (1.0 - 2e-3));
+        assert!(near, "{s:?}");
+        for method in [TimingMethod::First, TimingMethod::Fast] {
+            let p = plan(&v, &s, &turn_back(), &timing(method)).unwrap();
+            assert!(p.report.violations.is_empty(), "{:?}", p.report.violations);
+            keeps_arm_and_velocity(&v, &p);
+        }
     }
 }
 
 #[test]
-fn a_replan_is_planned_from_nearly_every_instant_of_the_paper_plan() {
+fn a_replan_is_planned_from_every_instant_of_the_paper_plan() {
     // Every 0.1 s along the paper plan, the first timing (what an upload in
     // flight is answered with). Before the two fixes above, 22 of 281
-    // instants (every 0.05 s) were refused; now 1 is (3.35 s: braking from
-    // 4 m/s at the y limit back to a waypoint behind, left to the service's
-    // retry from a later take-over).
+    // instants (every 0.05 s) were refused; now none is.
     let v = Vehicle::paper();
     let first = paper_plan(&v);
     let cfg = timing(TimingMethod::First);

@@ -253,20 +253,22 @@ fn kinematic_row(
             }
         }
     }
-    // A start already within the tightening (a re-plan from a reference
-    // flying at its velocity limit) cannot keep it at first: on the first
-    // leg's opening stretch the row holds at the limit itself, which the
+    // A start within (twice) the tightening of a bound (a re-plan from a
+    // reference flying at its velocity limit, still rising by 1e-4 before
+    // it turns) cannot keep the tightened row at first: on the first leg's
+    // opening stretch the row holds at the limit itself, which the
     // verification checks as always. Tightened, the QP had no solution for
-    // any timing (8 % of take-over instants on the paper mission).
+    // any timing.
     let start: f64 = dims
         .iter()
         .map(|&(dim, w)| sign * w * start_derivative(setup, dim, order))
         .sum();
-    let tight = if leg == 0 && s * t < START_RELAX_S && start > bound * (1.0 - GRID_ROW_MARGIN) {
-        0.0
-    } else {
-        GRID_ROW_MARGIN
-    };
+    let tight =
+        if leg == 0 && s * t < START_RELAX_S && start > bound * (1.0 - 2.0 * GRID_ROW_MARGIN) {
+            0.0
+        } else {
+            GRID_ROW_MARGIN
+        };
     let bound = bound * scale;
     Ineq {
         row: Row {
