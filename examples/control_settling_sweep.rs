@@ -11,7 +11,8 @@
 //! (MODES: `direct`, `attitude` or `direct,attitude`, the default; CELLS:
 //! burst times and directions as `TIME:DIR,…` with TIME `3`, `pre` (entrance
 //! − 0.2 s) or `entrance` and DIR `up` or `side`, default all six; e.g.
-//! `-- 20 0.1,0.3,0.6,1.0 attitude pre:side` flies only that row)
+//! `-- 20 0.1,0.3,0.6,1.0 attitude pre:side` flies only that row; a fifth
+//! argument `per-amp` adds a row per amplitude before each cell's)
 //! (`CONTROL_JSON='{"thrust_headroom": 0.25}'` flies other controller
 //! settings)
 //! (default 2 seeds, amplitudes 0.1,0.3,0.6,1.0 m; the full sweep of
@@ -22,7 +23,8 @@ mod common;
 use morphlink::cmd::sim::ModeArg;
 use morphlink::flight::fly;
 use morphlink::flight::outcome::Failure;
-use morphlink::flight::settling::settling;
+use morphlink::flight::settling::{settling, Settling};
+use morphlink::flight::FlightSummary;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -46,6 +48,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cells: Option<Vec<String>> = args
         .get(4)
         .map(|c| c.split(',').map(str::to_string).collect());
+    let per_amp = args.get(5).is_some_and(|a| a == "per-amp");
     let control = common::control_override()?;
     let common::PaperMission {
         vehicle: v,
@@ -71,11 +74,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if cells.as_ref().is_some_and(|c| !c.contains(&key)) {
                     continue;
                 }
-                let (mut n, mut tumbles, mut cycles, mut settled) = (0, 0, 0, 0);
-                let mut times_s = Vec::new();
-                let mut min_clear = f64::INFINITY;
-                let mut lost = [0usize; 3];
+                let mut cell = Stats::default();
                 for &amp in &amps {
+                    let mut one = Stats::default();
                     for seed in 1..=seeds {
                         let cfg = common::sim_config(
                             &path,
@@ -87,49 +88,98 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                             control.as_ref(),
                         )?;
                         let log = fly(&v, &plan.trajectory, &cfg)?;
-                        let s = &log.summary;
-                        n += 1;
-                        let st = settling(&log.rows, t0, time);
-                        let tumble = s
-                            .failures
-                            .iter()
-                            .any(|f| matches!(f, Failure::Tumble { .. }));
-                        tumbles += tumble as usize;
-                        for f in &s.failures {
-                            match f {
-                                Failure::GroundContact { .. } => lost[0] += 1,
-                                Failure::WallStrike { .. } => lost[1] += 1,
-                                Failure::NotCompleted { .. } => lost[2] += 1,
-                                Failure::Tumble { .. } => {}
-                            }
-                        }
-                        // A lost vehicle is counted as lost; one that ran
-                        // out the governor's hold while swinging is both
-                        // incomplete and a limit cycle.
-                        let lost = s.failures.iter().any(|f| {
-                            matches!(f, Failure::Tumble { .. } | Failure::GroundContact { .. })
-                        });
-                        if !lost && st.limit_cycle() {
-                            cycles += 1;
-                        }
-                        if let Some(ts) = st.settled_after_s {
-                            times_s.push(ts);
-                            settled += (ts <= 3.0) as usize;
-                        }
-                        if let Some(c) = s.min_clearance_m {
-                            min_clear = min_clear.min(c);
-                        }
+                        one.add(&log.summary, &settling(&log.rows, t0, time));
                     }
+                    if per_amp {
+                        one.print(&format!("{mode:?} | {tname} | {dir} {amp} m"));
+                    }
+                    cell.merge(one);
                 }
-                times_s.sort_by(f64::total_cmp);
-                let med = times_s.get(times_s.len() / 2).copied().unwrap_or(f64::NAN);
-                let max = times_s.last().copied().unwrap_or(f64::NAN);
-                println!(
-                    "| {mode:?} | {tname} | {dir} | {n} | {tumbles} | {}/{}/{} | {cycles} | {settled} | {med:.2} / {max:.2} | {min_clear:.3} |",
-                    lost[0], lost[1], lost[2]
-                );
+                cell.print(&format!("{mode:?} | {tname} | {dir}"));
             }
         }
     }
     Ok(())
+}
+
+/// One cell's (or one amplitude's) flights.
+#[derive(Default)]
+struct Stats {
+    n: usize,
+    tumbles: usize,
+    /// Ground contacts, wall strikes, not completed.
+    lost: [usize; 3],
+    cycles: usize,
+    settled: usize,
+    times_s: Vec<f64>,
+    min_clear: Option<f64>,
+}
+
+impl Stats {
+    fn add(&mut self, s: &FlightSummary, st: &Settling) {
+        self.n += 1;
+        let tumble = s
+            .failures
+            .iter()
+            .any(|f| matches!(f, Failure::Tumble { .. }));
+        self.tumbles += tumble as usize;
+        for f in &s.failures {
+            match f {
+                Failure::GroundContact { .. } => self.lost[0] += 1,
+                Failure::WallStrike { .. } => self.lost[1] += 1,
+                Failure::NotCompleted { .. } => self.lost[2] += 1,
+                Failure::Tumble { .. } => {}
+            }
+        }
+        // A lost vehicle is counted as lost; one that ran out the
+        // governor's hold while swinging is both incomplete and a limit
+        // cycle.
+        let lost = s
+            .failures
+            .iter()
+            .any(|f| matches!(f, Failure::Tumble { .. } | Failure::GroundContact { .. }));
+        if !lost && st.limit_cycle() {
+            self.cycles += 1;
+        }
+        if let Some(ts) = st.settled_after_s {
+            self.times_s.push(ts);
+            self.settled += (ts <= 3.0) as usize;
+        }
+        if let Some(c) = s.min_clearance_m {
+            self.min_clear = Some(self.min_clear.map_or(c, |m| m.min(c)));
+        }
+    }
+
+    fn merge(&mut self, o: Stats) {
+        self.n += o.n;
+        self.tumbles += o.tumbles;
+        for k in 0..3 {
+            self.lost[k] += o.lost[k];
+        }
+        self.cycles += o.cycles;
+        self.settled += o.settled;
+        self.times_s.extend(o.times_s);
+        if let Some(c) = o.min_clear {
+            self.min_clear = Some(self.min_clear.map_or(c, |m| m.min(c)));
+        }
+    }
+
+    /// The table row, `what` its first three columns.
+    fn print(&mut self, what: &str) {
+        self.times_s.sort_by(f64::total_cmp);
+        let t = &self.times_s;
+        let med = t.get(t.len() / 2).copied().unwrap_or(f64::NAN);
+        let max = t.last().copied().unwrap_or(f64::NAN);
+        let clear = self.min_clear.unwrap_or(f64::INFINITY);
+        println!(
+            "| {what} | {} | {} | {}/{}/{} | {} | {} | {med:.2} / {max:.2} | {clear:.3} |",
+            self.n,
+            self.tumbles,
+            self.lost[0],
+            self.lost[1],
+            self.lost[2],
+            self.cycles,
+            self.settled
+        );
+    }
 }
