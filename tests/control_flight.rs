@@ -569,8 +569,9 @@ fn motor_lag_x2_in_attitude_mode_stays_on_the_paper_mission() {
 
 /// Issue 10 item 2: large sideways bursts low in the flight (1.7 m up)
 /// ended on the ground while attitude priority held the thrust mid-range
-/// and the position loop kept asking full tilt; the tilt is now bounded by
-/// what that thrust carries (`Controller::tilt_limit`). Direct mode,
+/// and the position loop kept asking full tilt; the tilt was then bounded by
+/// what that thrust carries (`Controller::tilt_limit`; since the error clamp
+/// below, by what the thrust bound carries). Direct mode,
 /// 0.6 and 1.0 m at 3 s: no tumble, no ground contact, completed.
 ///
 /// They then swung through the plan for about 20 s (±4 m, the tilt from
@@ -704,5 +705,72 @@ fn motor_jitter_stays_under_1_percent_and_yaw_carries_no_tone() {
         let (j, f, ratio) = chatter(&v, &log, t0, w);
         assert!(j <= 1.0, "{name}: jitter {j} %");
         assert!(ratio < 50.0, "{name}: a {f} Hz line at {ratio}× the median");
+    }
+}
+
+/// Issue 10: sideways bursts between the sweep's 0.1/0.3/0.6/1.0 m in Direct
+/// mode, flown as `morphlink sim mission/paper_corridor.plan --mode direct
+/// --disturbance AMP@T:side` (`control_settling_sweep -- 20 AMP direct
+/// CELL`), seeds 1 and 2; on main both settled 0 of 20 within 3 s.
+///
+/// 0.7 m at the corridor entrance (the burst puts the vehicle through the
+/// wall: a wall strike, expected; what is judged is the recovery).
+/// Attitude priority holds the thrust while the tilt swings 0.6 rad off the
+/// plan and the vehicle sinks 0.44 m; the vertical recovery's thrust swing
+/// (+5 N, then −4 N) on a plan still pitched 0.05–0.07 rad pushed x by
+/// ±0.018 m that hover's model of the thrust (straight up) could not
+/// foresee: 3.04 / 3.05 s. With the thrust along the plan's thrust axis in
+/// the position model (`position_thrust_axis`): 20 of 20, at most 2.95 s.
+///
+/// 0.4 m at 3 s: the tilt bound was what the band attitude priority leaves
+/// carries (≈ 0.4 rad), no more than the plan's own pitch there, so there
+/// was no tilt left to brake with: a 0.26 m overshoot, 3.44 / 3.46 s. With
+/// the thrust bound's tilt (`Controller::tilt_limit`): at most 2.70 s.
+#[test]
+fn direct_mode_sideways_bursts_between_the_sweeps_amplitudes_settle_within_3s() {
+    use morphlink::cmd::plan::{load_mission, plan_mission};
+    use morphlink::cmd::sim::{flight_config, ModeArg, NoiseModelArg, SimArgs};
+    use morphlink::flight::outcome::Failure;
+    use morphlink::flight::settling::settling;
+    use morphlink::planner::PlannerConfig;
+    let v = Vehicle::paper();
+    let path = std::path::PathBuf::from("mission/paper_corridor.plan");
+    let mission = load_mission(&path, &v).expect("mission loads");
+    let plan = plan_mission(&v, &mission, &PlannerConfig::default()).expect("mission plans");
+    let t0 = plan.trajectory.start_time();
+    let entrance = CorridorLeg::of_plan(&plan)[0].t_start - t0;
+    for (amp, at) in [(0.7, entrance), (0.4, 3.0)] {
+        for seed in [1, 2] {
+            let args = SimArgs {
+                mission: path.clone(),
+                vehicle: None,
+                out: std::path::PathBuf::new(),
+                seed,
+                noise: 0.01,
+                noise_bias: false,
+                noise_model: NoiseModelArg::Measurement,
+                no_governor: false,
+                disturbance: Some(format!("{amp}@{at}:side")),
+                plant_vehicle: None,
+                mode: ModeArg::Direct,
+                export_mpc_qp: None,
+            };
+            let case = format!("{amp} m at {at:.2} s, seed {seed}");
+            let cfg = flight_config(&args, &plan).expect("sim's flight config");
+            let log = fly(&v, &plan.trajectory, &cfg).expect("flight starts");
+            let s = &log.summary;
+            assert!(
+                s.failures
+                    .iter()
+                    .all(|f| matches!(f, Failure::WallStrike { .. })),
+                "{case}: {:?}",
+                s.failures
+            );
+            let st = settling(&log.rows, t0, at);
+            let t = st.settled_after_s.unwrap_or(f64::INFINITY);
+            eprintln!("{case}: settled after {t:.3} s");
+            assert!(t <= 3.0, "{case}: settled after {t} s");
+            assert!(!st.limit_cycle(), "{case}: {st:?}");
+        }
     }
 }

@@ -172,6 +172,26 @@ pub struct ControlConfig {
     /// full tilt, building up the real speed that then swung through the
     /// plan. `None`: off.
     pub position_jump_m: Option<f64>,
+    /// Direct mode: the position MPC's thrust correction accelerates the
+    /// vehicle along the plan's thrust axis, `−δT·(cφ·sθ, −sφ, cφ·cθ)/m`
+    /// (heading frame, the plan's roll φ and pitch θ; the thrust column of
+    /// the observer's [`ObserverModel::Plan`](super::ObserverModel::Plan)
+    /// Jacobian), instead of straight up; the model is rebuilt every
+    /// position step. The tilt columns stay hover's `g`. Ignored in
+    /// Attitude mode.
+    ///
+    /// Why (issue 10): after a 0.7 m sideways burst at the corridor
+    /// entrance (plan at 0.42 rad) the vehicle sinks 0.44 m while attitude
+    /// priority holds the thrust; the vertical recovery's ±4–5 N thrust
+    /// swing, on a plan still pitched 0.05–0.07 rad, pushed x by ±0.018 m
+    /// the small-angle model could not foresee, and Direct settled 0 of 20
+    /// within 3 s (3.04 s). With the thrust's horizontal share in the model
+    /// the MPC tilts against it as it commands it: 20 of 20. The tilt
+    /// columns at the plan (`T/m` for `g`, and the tilt's vertical share)
+    /// were tried and dropped: with the thrust pinned (mass +15 %) the
+    /// model then trades lateral error for height by un-tilting (xy
+    /// 0.0108 m against 0.0035; docs/reliability.md).
+    pub position_thrust_axis: bool,
 }
 
 impl Default for ControlConfig {
@@ -219,6 +239,7 @@ impl Default for ControlConfig {
             // the clamp made the swing worse (the phantom velocity stayed).
             position_error_max: Some(0.3),
             position_jump_m: Some(0.01),
+            position_thrust_axis: true,
         }
     }
 }

@@ -11,7 +11,7 @@ use super::{
 };
 use crate::planner::trajectory::Trajectory;
 use morphlink_vehicle::{frames, ArmServo, Vehicle};
-use nalgebra::{UnitQuaternion, Vector3, Vector4};
+use nalgebra::{DMatrix, UnitQuaternion, Vector3, Vector4};
 
 /// Which loop's QP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -76,8 +76,11 @@ pub struct Controller {
     pub(super) pos_comp: [f64; 3],
     /// The thrust headroom in force (`thrust_headroom_tracking` … `thrust_headroom`).
     pub(super) headroom: f64,
-    /// Top of the thrust band attitude priority left on the last step, N.
-    pub(super) priority_top: f64,
+    /// Direct mode with `position_thrust_axis`: the position model's
+    /// continuous (A, B) at hover, whose thrust column `position_step`
+    /// turns onto the plan's thrust axis every step; `None` otherwise (the
+    /// model stays hover's).
+    pub(super) pos_model: Option<(DMatrix<f64>, DMatrix<f64>)>,
 }
 
 /// Grid points of the position model's arm-length schedule (Attitude mode
@@ -156,6 +159,10 @@ impl Controller {
             let f = (vehicle.arm.nominal - lo) / (hi - lo) * (POSITION_SCHEDULE - 1) as f64;
             pos_active = (f.round().max(0.0) as usize).min(POSITION_SCHEDULE - 1);
         }
+        let pos_model = (cfg.mode == OutputMode::Direct && cfg.position_thrust_axis).then(|| {
+            let (a, b, _) = position_model(vehicle, lag, None);
+            (a, b)
+        });
         let pos_mpc = match pos_schedule.get_mut(pos_active).and_then(Option::take) {
             Some(m) => m,
             None => position_mpc(vehicle.arm.nominal)?,
@@ -232,7 +239,7 @@ impl Controller {
             }),
             pos_comp: [0.0; 3],
             headroom: cfg.thrust_headroom,
-            priority_top: f64::INFINITY,
+            pos_model,
             cfg,
         })
     }
@@ -321,8 +328,7 @@ impl Controller {
         let thrust = match self.cfg.mode {
             OutputMode::Direct => {
                 let rate_error = (est.body_rate - ff.body_rate).norm();
-                let (t, top) = self.attitude_priority_thrust(attitude_error, rate_error, thrust);
-                self.priority_top = top;
+                let t = self.attitude_priority_thrust(attitude_error, rate_error, thrust);
                 self.torque_feasible_thrust(est, t)
             }
             OutputMode::Attitude => thrust,

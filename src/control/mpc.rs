@@ -222,24 +222,6 @@ impl AugmentedMpc {
             return Err(MpcError::Weights("move weights"));
         }
         let (a_d, gamma) = discretize(&a, dt);
-        let na = nx + qo;
-        // A_a and C_a, then C_a·A_aⁱ.
-        let mut a_a = DMatrix::zeros(na, na);
-        a_a.view_mut((0, 0), (nx, nx)).copy_from(&a_d);
-        a_a.view_mut((nx, 0), (qo, nx)).copy_from(&(&c * &a_d));
-        a_a.view_mut((nx, nx), (qo, qo)).fill_with_identity();
-        let mut c_a = DMatrix::zeros(qo, na);
-        c_a.view_mut((0, nx), (qo, qo)).fill_with_identity();
-        let mut ca_pow = Vec::with_capacity(ny + 1);
-        ca_pow.push(c_a.clone());
-        for i in 0..ny {
-            let next = &ca_pow[i] * &a_a;
-            ca_pow.push(next);
-        }
-        let mut p = DMatrix::zeros(ny * qo, na);
-        for i in 0..ny {
-            p.view_mut((i * qo, 0), (qo, na)).copy_from(&ca_pow[i + 1]);
-        }
         let nvar = nu * m;
         // Constraint matrix rows: −C2, C2, −I, I.
         let mut a_ineq = vec![0.0; 4 * nvar * nvar];
@@ -268,23 +250,64 @@ impl AugmentedMpc {
             gamma,
             a_d,
             b_d: DMatrix::zeros(nx, m),
-            ca_pow,
-            p,
+            ca_pow: Vec::new(),
+            p: DMatrix::zeros(ny * qo, nx + qo),
             h: DMatrix::zeros(ny * qo, nvar),
             q_w: q.to_vec(),
             out_ny: vec![ny; qo],
             w_w: w.to_vec(),
             hessian: vec![0.0; nvar * nvar],
             g: DMatrix::zeros(nvar, ny * qo),
-            gp: DMatrix::zeros(nvar, na),
+            gp: DMatrix::zeros(nvar, nx + qo),
             a_ineq,
             qp: DenseQp::new(nvar),
             last_f: vec![0.0; nvar],
             last_b: vec![0.0; 4 * nvar],
             last_x: vec![0.0; nvar],
         };
+        mpc.rebuild_powers();
         mpc.set_input_matrix(b)?;
         Ok(mpc)
+    }
+
+    /// Rebuild from a new continuous model `(A, B)` (C, the horizons and
+    /// the weights stay): the LPV step of a model whose A varies, as the
+    /// position loop's thrust-vector Jacobian about the plan does.
+    pub fn set_model(&mut self, a: DMatrix<f64>, b: &DMatrix<f64>) -> Result<(), MpcError> {
+        if a.nrows() != self.nx || a.ncols() != self.nx {
+            return Err(MpcError::Dimensions("A must be n×n"));
+        }
+        let (a_d, gamma) = discretize(&a, self.dt);
+        self.a_c = a;
+        self.a_d = a_d;
+        self.gamma = gamma;
+        self.rebuild_powers();
+        self.set_input_matrix(b)
+    }
+
+    /// C_a·A_aⁱ (i = 0..=ny) and P from A_d and C.
+    fn rebuild_powers(&mut self) {
+        let (nx, qo, ny) = (self.nx, self.ny_out, self.ny);
+        let na = nx + qo;
+        // A_a and C_a, then C_a·A_aⁱ.
+        let mut a_a = DMatrix::zeros(na, na);
+        a_a.view_mut((0, 0), (nx, nx)).copy_from(&self.a_d);
+        a_a.view_mut((nx, 0), (qo, nx))
+            .copy_from(&(&self.c * &self.a_d));
+        a_a.view_mut((nx, nx), (qo, qo)).fill_with_identity();
+        let mut c_a = DMatrix::zeros(qo, na);
+        c_a.view_mut((0, nx), (qo, qo)).fill_with_identity();
+        self.ca_pow.clear();
+        self.ca_pow.push(c_a);
+        for i in 0..ny {
+            let next = &self.ca_pow[i] * &a_a;
+            self.ca_pow.push(next);
+        }
+        for i in 0..ny {
+            self.p
+                .view_mut((i * qo, 0), (qo, na))
+                .copy_from(&self.ca_pow[i + 1]);
+        }
     }
 
     /// Weight output `j` over its first `horizons[j]` predicted steps only
@@ -585,6 +608,45 @@ mod tests {
         assert!((m.a_d()[(0, 3)] - dt).abs() < 1e-15);
         assert!((m.b_d()[(0, 0)] - 2.0 * dt * dt / 2.0).abs() < 1e-15);
         assert!((m.b_d()[(4, 1)] + 3.0 * dt).abs() < 1e-15);
+    }
+
+    /// A model set after construction (the position loop's thrust axis
+    /// about the plan) gives the MPC a fresh build of that model would, and
+    /// is not the old one.
+    #[test]
+    fn a_new_model_rebuilds_what_a_fresh_mpc_has() {
+        let (a0, b, c) = double_integrators([1.5, -9.81, -0.625]);
+        let mut a = a0.clone();
+        // Couple the velocities: ẍ also follows ẏ.
+        a[(3, 4)] = 0.7;
+        let mut m = AugmentedMpc::new(
+            a0,
+            &b,
+            c.clone(),
+            0.02,
+            20,
+            3,
+            &[1.0, 2.0, 0.5],
+            &[0.1, 0.2, 0.05],
+        )
+        .unwrap();
+        let before = m.p().clone();
+        m.set_model(a.clone(), &b).unwrap();
+        let fresh =
+            AugmentedMpc::new(a, &b, c, 0.02, 20, 3, &[1.0, 2.0, 0.5], &[0.1, 0.2, 0.05]).unwrap();
+        assert!((m.p() - fresh.p()).amax() < 1e-15);
+        assert!((m.h() - fresh.h()).amax() < 1e-15);
+        assert!((m.a_d() - fresh.a_d()).amax() < 1e-15);
+        assert!((m.b_d() - fresh.b_d()).amax() < 1e-15);
+        let d = m
+            .hessian()
+            .iter()
+            .zip(fresh.hessian())
+            .map(|(x, y)| (x - y).abs());
+        assert!(d.fold(0.0, f64::max) < 1e-12);
+        assert!((m.p() - before).amax() > 1e-3, "the model did change");
+        let bad = DMatrix::zeros(5, 5);
+        assert!(m.set_model(bad, &b).is_err());
     }
 
     /// P and H against stepping the augmented model (eq. 27) by brute force.

@@ -104,6 +104,30 @@ impl ObserverConfig {
     }
 }
 
+/// The heading-frame acceleration (fwd, right, down) per unit roll, pitch
+/// and thrust (columns) flown off `plan` = (roll, pitch, thrust) by a
+/// vehicle of `mass`: the Jacobian of `−(T/m)·(cφ·sθ, −sφ, cφ·cθ)`. The
+/// thrust in the tilt columns is kept ≥ half the weight (a plan in free
+/// fall would make the tilt columns vanish). At hover's plan it is the
+/// small-angle model `(−g·s_θ, g·s_φ, −s_T/m)`.
+pub fn thrust_jacobian(mass: f64, gravity: f64, plan: [f64; 3]) -> Matrix3<f64> {
+    let m = mass;
+    let (sr, cr) = plan[0].sin_cos();
+    let (sp, cp) = plan[1].sin_cos();
+    let f = plan[2].max(0.5 * m * gravity) / m;
+    Matrix3::new(
+        f * sr * sp,
+        -f * cr * cp,
+        -cr * sp / m,
+        f * cr,
+        0.0,
+        sr / m,
+        f * sr * cp,
+        f * cr * sp,
+        -cr * cp / m,
+    )
+}
+
 /// The observer's state.
 #[derive(Debug, Clone)]
 pub struct DisturbanceObserver {
@@ -142,28 +166,9 @@ impl DisturbanceObserver {
         }
     }
 
-    /// The heading-frame acceleration (fwd, right, down) per unit roll,
-    /// pitch and thrust (columns) flown off `plan` = (roll, pitch, thrust):
-    /// the Jacobian of `−(T/m)·(cφ·sθ, −sφ, cφ·cθ)`. The thrust in the tilt
-    /// columns is kept ≥ half the weight (a plan in free fall would make
-    /// the tilt columns vanish). At hover's plan it is the small-angle
-    /// model.
+    /// [`thrust_jacobian`] of the observer's vehicle at `plan`.
     pub fn jacobian(&self, plan: [f64; 3]) -> Matrix3<f64> {
-        let m = self.mass;
-        let (sr, cr) = plan[0].sin_cos();
-        let (sp, cp) = plan[1].sin_cos();
-        let f = plan[2].max(0.5 * m * self.gravity) / m;
-        Matrix3::new(
-            f * sr * sp,
-            -f * cr * cp,
-            -cr * sp / m,
-            f * cr,
-            0.0,
-            sr / m,
-            f * sr * cp,
-            f * cr * sp,
-            -cr * cp / m,
-        )
+        thrust_jacobian(self.mass, self.gravity, plan)
     }
 
     /// The basis `d` is held on with [`ObserverModel::Plan`] (heading

@@ -4,6 +4,8 @@
 
 use super::feedforward::Feedforward;
 use super::mpc::MoveBounds;
+use super::observer::thrust_jacobian;
+use super::qp::QpStatus;
 use super::{Controller, DisturbanceObserver, Estimate, LoopDiagnostics};
 use crate::planner::trajectory::Trajectory;
 use morphlink_vehicle::{frames, Vehicle};
@@ -94,14 +96,22 @@ pub(super) fn clamp_error(e: &Vector3<f64>, max: f64) -> Vector3<f64> {
 }
 
 impl Controller {
-    /// The tilt at which the thrust the vehicle may use now (the bound, or
-    /// the band attitude priority leaves) still carries its weight (as the
-    /// observer sees it): tilting further while the thrust is held for the
-    /// attitude trades height for speed, and a large sideways burst then
-    /// sank the vehicle into the ground. Never below a fifth of `tilt_max`.
+    /// The tilt at which the thrust bound in force still carries the
+    /// weight (as the observer sees it). Never below a fifth of `tilt_max`.
+    ///
+    /// Not the top of the band attitude priority leaves (it was, from
+    /// before the error clamp `position_error_max`, when a large sideways
+    /// burst at 3 s tilted on while the band held the thrust and sank into
+    /// the ground): the band lasts only while the attitude is off its
+    /// target, and its 17.6 N carries the weight only up to ≈ 0.4 rad, as
+    /// far as the plan itself pitches at 3–4 s. The bound then left no tilt
+    /// to brake with: 0.4 and 0.5 m sideways bursts at 3 s overshot by
+    /// 0.26 m and settled 0 of 20 within 3 s (3.44 / 3.32 s), and 20 of 20
+    /// with the thrust bound's tilt (2.70 / 2.28 s, 0 ground contacts in
+    /// the Direct sweep; docs/reliability.md).
     pub(super) fn tilt_limit(&self) -> f64 {
         let tilt_max = self.vehicle.limits.tilt_max;
-        let top = self.thrust_bounds().1.min(self.priority_top);
+        let top = self.thrust_bounds().1;
         let weight = self.vehicle.weight() + self.pos_comp[2].max(0.0);
         let c = (weight / top).clamp(0.0, 1.0);
         c.acos().clamp(0.2 * tilt_max, tilt_max)
@@ -222,8 +232,26 @@ impl Controller {
             }
         });
         let bounds = MoveBounds::around_feedforward(lo, hi, dmax, prev_ff, inputs);
+        let mut rebuild_ok = true;
+        if let Some((a0, b)) = &self.pos_model {
+            // The thrust correction acts along the plan's thrust axis (the
+            // observer's Jacobian's thrust column), not straight down: see
+            // `ControlConfig::position_thrust_axis`.
+            let j = thrust_jacobian(
+                self.vehicle.body.mass,
+                self.vehicle.body.gravity,
+                [ff0.roll, ff0.pitch, ff0.thrust],
+            );
+            let mut a = a0.clone();
+            a.view_mut((3, 8), (3, 1)).copy_from(&j.column(2));
+            rebuild_ok = self.pos_mpc.set_model(a, b).is_ok();
+        }
         let start = Instant::now();
-        let step = self.pos_mpc.solve(&xa, None, &self.pos_correction, &bounds);
+        let mut step = self.pos_mpc.solve(&xa, None, &self.pos_correction, &bounds);
+        if !rebuild_ok {
+            step.fallback = true;
+            step.status = QpStatus::NumericalError;
+        }
         let solve_time = start.elapsed().as_secs_f64();
         if step.fallback {
             self.fallbacks[0] += 1;

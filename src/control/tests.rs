@@ -188,9 +188,8 @@ fn position_errors_command_the_right_tilt_and_thrust() {
     assert!(pitch < 0.0, "must pitch nose down to go north, got {pitch}");
     assert!(roll > 0.0, "must roll right to go east, got {roll}");
     assert!(out.thrust > v.weight(), "must climb");
-    // A 10 m error saturates the tilt at its bound (tilt_max, or less while
-    // attitude priority holds the thrust: `tilt_limit`) and the moves at
-    // theirs.
+    // A 10 m error saturates the tilt at its bound (what the thrust bound
+    // carries the weight at: `tilt_limit`) and the moves at theirs.
     let mut c = Controller::new(&v, ControlConfig::default()).unwrap();
     let est = estimate_at(Vector3::new(-10.0, 0.0, -1.0), 0.18);
     // The tilt moves at most tilt_rate_max per second (3 rad/s: 0.06 rad per

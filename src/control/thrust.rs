@@ -54,15 +54,14 @@ impl Controller {
     /// narrowed about mid-range so the torque bounds grow from the
     /// headroom's to `attitude_priority` of their mid-range value; the
     /// position loop's thrust waits until the attitude is back.
-    /// Returns the thrust and the band's top.
     pub(super) fn attitude_priority_thrust(
         &self,
         attitude_error: f64,
         rate_error: f64,
         want: f64,
-    ) -> (f64, f64) {
+    ) -> f64 {
         let Some(keep) = self.cfg.attitude_priority else {
-            return (want, f64::INFINITY);
+            return want;
         };
         let (lo, hi) = self.vehicle.thrust_range();
         let (mid, half) = (0.5 * (lo + hi), 0.5 * (hi - lo));
@@ -71,6 +70,6 @@ impl Controller {
         let w = ((e - 0.05) / 0.15).clamp(0.0, 1.0);
         let reserve = base + (keep - base).max(0.0) * w;
         let band = (1.0 - reserve) * half;
-        (want.clamp(mid - band, mid + band), mid + band)
+        want.clamp(mid - band, mid + band)
     }
 }
