@@ -14,11 +14,13 @@
 
 use crate::planner::cost::hessian;
 use crate::planner::eliminate::csc_from_triplets;
+use crate::planner::eliminate::Elimination;
 use crate::planner::error::Limit;
 use crate::planner::problem::Setup;
-use crate::planner::rows::{candidates, equalities_with_orders, grid_row, GridRow, Ineq};
-use crate::planner::solver::clarabel_solve;
+use crate::planner::rows::{candidates, equalities_with_orders, grid_row, GridRow, Ineq, Row};
+use crate::planner::solver::{clarabel_solve, to_csc};
 use crate::planner::Counts;
+use clarabel::algebra::CscMatrix;
 use clarabel::solver::{NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT};
 use std::time::Instant;
 
@@ -38,6 +40,8 @@ const SNAP_WEIGHT: f64 = 1e-3;
 const BACKOFF: f64 = 5e-3;
 /// Rows of the first leg this close to the start (s) stay out of the step.
 const START_WINDOW: f64 = 0.015;
+/// A row on pinned points alone counts as broken below −this (relative).
+const PINNED_TOL: f64 = 1e-10;
 /// No leg is proposed shorter than this, s.
 const MIN_DURATION: f64 = 0.05;
 
@@ -96,16 +100,13 @@ fn propose_with(
     let nl = setup.legs.len();
     let tb = base.durations;
     let seg_of = |var: usize| var / (4 * setup.np1());
-    let mut trip: Vec<(usize, usize, f64)> = Vec::new();
-    let mut b: Vec<f64> = Vec::new();
-    let mut push_row = |entries: &[(usize, f64)], rhs: f64, b: &mut Vec<f64>| {
-        let i = b.len();
-        for &(j, v) in entries {
-            if v != 0.0 {
-                trip.push((j, i, v));
-            }
-        }
-        b.push(rhs);
+    // Every row of the step, in order: equalities, bounds, trust region.
+    let mut b: Vec<Row> = Vec::new();
+    let push_row = |entries: &[(usize, f64)], rhs: f64, b: &mut Vec<Row>| {
+        b.push(Row {
+            entries: entries.iter().copied().filter(|e| e.1 != 0.0).collect(),
+            rhs,
+        });
     };
 
     // Equalities, linearised in T at the base: the derivative of row
@@ -157,21 +158,33 @@ fn propose_with(
         let channels = 0..if g.speed.is_some() { 7 } else { 6 };
         for channel in channels {
             for j in 0..=SAMPLES {
-                for sign in [1.0, -1.0] {
-                    let s = j as f64 / SAMPLES as f64;
-                    if pinned(i, s) {
-                        continue;
-                    }
-                    if let Some(r) = grid_row(setup, tb, i, channel, s, sign) {
-                        if r.row.value(base.x) >= SAMPLE_NEAR * r.row.rhs {
-                            rows.push(r);
-                            tags.push(Some(GridRow {
-                                leg: i,
-                                channel,
-                                s,
-                                sign,
-                            }));
-                        }
+                let s = j as f64 / SAMPLES as f64;
+                if pinned(i, s) {
+                    continue;
+                }
+                // One row for both signs: the bound is the same, the
+                // coefficients change sign.
+                let Some(up) = grid_row(setup, tb, i, channel, s, 1.0) else {
+                    continue;
+                };
+                let value = up.row.value(base.x);
+                let near = SAMPLE_NEAR * up.row.rhs;
+                let down = (-value >= near).then(|| Ineq {
+                    row: Row {
+                        entries: up.row.entries.iter().map(|&(k, a)| (k, -a)).collect(),
+                        rhs: up.row.rhs,
+                    },
+                    ..up.clone()
+                });
+                for (r, sign) in [((value >= near).then_some(up), 1.0), (down, -1.0)] {
+                    if let Some(r) = r {
+                        rows.push(r);
+                        tags.push(Some(GridRow {
+                            leg: i,
+                            channel,
+                            s,
+                            sign,
+                        }));
                     }
                 }
             }
@@ -183,7 +196,6 @@ fn propose_with(
     // iterations. One β for the row and for its slack below.
     let beta = |r: &Ineq| r.row.rhs * (1.0 - backoff);
     let first_bound = b.len();
-    let mut n_ineq = 0;
     for r in &rows {
         let m = time_power(r.limit);
         let mut entries = r.row.entries.clone();
@@ -194,20 +206,14 @@ fn propose_with(
             rhs = (1 - m) as f64 * beta;
         }
         push_row(&entries, rhs, &mut b);
-        n_ineq += 1;
     }
     // The trust region, for the legs the mission leaves open.
+    let shortest = |i: usize| (tb[i] * (1.0 - radius[i])).max(MIN_DURATION);
     for i in (0..nl).filter(|&i| free[i]) {
         push_row(&[(nv + i, 1.0)], tb[i] * (1.0 + radius[i]), &mut b);
-        push_row(
-            &[(nv + i, -1.0)],
-            -(tb[i] * (1.0 - radius[i])).max(MIN_DURATION),
-            &mut b,
-        );
-        n_ineq += 2;
+        push_row(&[(nv + i, -1.0)], -shortest(i), &mut b);
     }
     let n = nv + nl;
-    let a = csc_from_triplets(b.len(), n, trip);
 
     // Cost: total duration, plus the snap relative to the base's as a
     // tie-break.
@@ -232,47 +238,77 @@ fn propose_with(
     for (i, qi) in q[nv..].iter_mut().enumerate() {
         *qi = if free[i] { 1.0 } else { 0.0 };
     }
-    let cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(n_eq), NonnegativeConeT(n_ineq)];
     let t0 = Instant::now();
-    let solved = clarabel_solve(&p, &q, &a, &b, &cones, true);
+    let solved = solve_step(&p, &q, &b, n_eq, setup.np1());
     counts.solves += 1;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     counts.solve_ms += ms;
     tracing::debug!(rows = b.len(), vars = n, ms, "timing step solved");
-    let (status, sol) = solved?;
+    let (status, x) = solved?;
     if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
         tracing::debug!(?status, "timing step has no solution");
         return None;
     }
     // Rows whose slack at the step's solution is small: they bind.
-    let value = |k: usize| -> f64 {
-        // Row k of A (CSC by column): recomputed from the row list.
-        let r = &rows[k];
-        let m = time_power(r.limit);
-        let mut v = r.row.value(&sol.x[..nv]);
-        if m > 0 {
-            v -= m as f64 * beta(r) / tb[r.leg] * sol.x[nv + r.leg];
-        }
-        v
-    };
     let binding: Vec<GridRow> = (0..rows.len())
         .filter_map(|k| {
             let tag = tags[k]?;
-            let slack = b[first_bound + k] - value(k);
+            let row = &b[first_bound + k];
+            let slack = row.rhs - row.value(&x);
             (slack <= BINDING_NEAR * rows[k].row.rhs.abs()).then_some(tag)
         })
         .collect();
     let durations = (0..nl)
         .map(|i| {
             if free[i] {
-                sol.x[nv + i].clamp(
-                    (tb[i] * (1.0 - radius[i])).max(MIN_DURATION),
-                    tb[i] * (1.0 + radius[i]),
-                )
+                x[nv + i].clamp(shortest(i), tb[i] * (1.0 + radius[i]))
             } else {
                 tb[i]
             }
         })
         .collect();
     Some(Proposal { durations, binding })
+}
+
+/// The step solved with the points its equalities pin (start state,
+/// waypoints, rest, the durations the mission gives) eliminated, as the QP
+/// itself does (`Elimination::pinned`): the same sparse rows, fewer of
+/// them, on fewer columns (paper: 245 → 189 variables, 56 fewer rows).
+/// When the elimination declines, the step as written. `rows` are the
+/// `n_eq` equalities, then the inequalities; the solution is in the step's
+/// own variables (control points, then durations).
+fn solve_step(
+    p: &CscMatrix<f64>,
+    q: &[f64],
+    rows: &[Row],
+    n_eq: usize,
+    block: usize,
+) -> Option<(SolverStatus, Vec<f64>)> {
+    let cones = |n_eq: usize, n_ineq: usize| -> Vec<SupportedConeT<f64>> {
+        [ZeroConeT(n_eq), NonnegativeConeT(n_ineq)]
+            .into_iter()
+            .zip([n_eq, n_ineq])
+            .filter_map(|(c, k)| (k > 0).then_some(c))
+            .collect()
+    };
+    let Some((e, kept)) = Elimination::pinned(p.n, &rows[..n_eq]) else {
+        let (a, b) = to_csc(p.n, rows.iter());
+        let (status, sol) = clarabel_solve(p, q, &a, &b, &cones(n_eq, rows.len() - n_eq), true)?;
+        return Some((status, sol.x));
+    };
+    let (pz, qz) = e.project_cost(p, q, block);
+    let eqs: Vec<Row> = kept.iter().map(|&i| e.project_row(&rows[i])).collect();
+    let mut ineqs: Vec<Row> = Vec::with_capacity(rows.len() - n_eq);
+    for r in &rows[n_eq..] {
+        let r = e.project_row(r);
+        if !r.entries.is_empty() {
+            ineqs.push(r);
+        } else if r.rhs < -PINNED_TOL * r.rhs.abs().max(1.0) {
+            // A row on pinned points alone that they break: no step.
+            return Some((SolverStatus::PrimalInfeasible, vec![]));
+        }
+    }
+    let (a, b) = to_csc(e.n_free, eqs.iter().chain(&ineqs));
+    let (status, sol) = clarabel_solve(&pz, &qz, &a, &b, &cones(eqs.len(), ineqs.len()), true)?;
+    Some((status, e.expand(&sol.x)))
 }
