@@ -140,13 +140,22 @@ pub(crate) fn allocate(
         trial.warm.clone_from(&base_warm);
         trial.warm.extend(binding);
         let mut outcome = trial.run(&cand);
+        let mut cand = cand;
         if outcome.is_none() && trial.numerical {
-            // The step's rows made the QP hard to settle in a trial's
-            // iterations: once more from the base's rows alone.
+            // The QP at the proposal did not settle in a trial's
+            // iterations: at 100–200 legs that is a proposal just past
+            // feasible somewhere, and the same durations from the base's
+            // rows alone failed the same way every time (200 legs: three
+            // such misses in a row ended the timing at 250.7 s). Half the
+            // step instead, from the base's rows.
+            cand = cand
+                .iter()
+                .zip(&base_t)
+                .map(|(c, b)| 0.5 * (c + b))
+                .collect();
             trial.warm.clone_from(&base_warm);
             outcome = trial.run(&cand);
         }
-        let mut cand = cand;
         let near = with_neighbours(&trial.blamed, nl);
         if outcome.is_none() && !trial.blamed.is_empty() {
             // Repair: the legs the breach names, and their neighbours (a
