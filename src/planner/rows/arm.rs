@@ -2,7 +2,7 @@
 //! control points (and their first differences), so for every t.
 
 use super::{Ineq, Row, LENGTH_MARGIN, RATE_MARGIN};
-use crate::planner::bernstein::binom;
+use crate::planner::bernstein::basis;
 use crate::planner::error::Limit;
 use crate::planner::problem::Setup;
 
@@ -44,7 +44,7 @@ pub(crate) fn rows(setup: &Setup, i: usize, t: f64) -> Vec<Ineq> {
     };
     // The range on control points: the leg's own, or, for a first leg
     // from a moving arm that the pinned start rate would carry out of the
-    // range over the leg, those of its two halves split at `s`.
+    // range over the leg, those of its two parts split at `s`.
     let hulls = match start_split(setup, i, t) {
         Some(s) => split_points(n, s),
         None => (0..=n).map(|k| vec![(k, 1.0)]).collect(),
@@ -100,23 +100,13 @@ fn start_split(setup: &Setup, i: usize, t: f64) -> Option<f64> {
 /// (de Casteljau), as weights on its own control points: the curve on
 /// [0, s] lies in the hull of the first n + 1, on [s, 1] of the rest.
 fn split_points(n: usize, s: f64) -> Vec<Vec<(usize, f64)>> {
-    let left = (0..=n).map(|k| {
-        (0..=k)
-            .map(|j| {
-                (
-                    j,
-                    binom(k, j) * s.powi(j as i32) * (1.0 - s).powi((k - j) as i32),
-                )
-            })
-            .collect()
-    });
+    // Left point k: Σ_j B_{j,k}(s)·c_j; right point k: Σ_j B_{j−k,n−k}(s)·c_j.
+    let left = (0..=n).map(|k| basis(k, s).into_iter().enumerate().collect());
     let right = (0..=n).map(|k| {
-        (k..=n)
-            .map(|j| {
-                let w =
-                    binom(n - k, j - k) * s.powi((j - k) as i32) * (1.0 - s).powi((n - j) as i32);
-                (j, w)
-            })
+        basis(n - k, s)
+            .into_iter()
+            .enumerate()
+            .map(|(r, w)| (k + r, w))
             .collect()
     });
     left.chain(right).collect()
@@ -134,7 +124,6 @@ pub(crate) fn is_constant(setup: &Setup) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planner::bernstein::basis;
 
     fn eval(c: &[f64], s: f64) -> f64 {
         basis(c.len() - 1, s)
