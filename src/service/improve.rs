@@ -18,12 +18,32 @@ use super::missions::{PlanJob, PlanResult, PlanStart, Planned};
 use super::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// The held plan whose timing is being improved, and the flag that stops
-/// that improvement.
+/// A plan whose timing is being improved off the control path (held:
+/// here; flown: `refine`), and the flag that stops that planning at its
+/// next trial.
 #[derive(Debug)]
-pub struct Improving {
+pub struct Retiming {
     pub of: Arc<Planned>,
     cancel: Arc<AtomicBool>,
+}
+
+impl Retiming {
+    /// The re-timing of `of`, and the flag its planning job watches.
+    pub fn start(of: Arc<Planned>) -> (Retiming, Arc<AtomicBool>) {
+        let cancel = Arc::new(AtomicBool::new(false));
+        (
+            Retiming {
+                of,
+                cancel: cancel.clone(),
+            },
+            cancel,
+        )
+    }
+
+    /// Stop its planning at the next trial.
+    pub fn stop(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
 }
 
 /// Longest wait at the start point for an improvement, wall time: past it
@@ -78,24 +98,24 @@ impl Core {
             .and_then(|s| s.awaits.as_ref())
             .is_some_and(|a| Arc::ptr_eq(a, &i.of));
         if !awaited {
-            i.cancel.store(true, Ordering::Relaxed);
+            i.stop();
         }
     }
 
     /// Improve the timing of `held`, just answered with its first one.
     pub(super) fn improve(&mut self, held: Arc<Planned>) {
-        let cancel = Arc::new(AtomicBool::new(false));
+        let (retiming, cancel) = Retiming::start(held.clone());
         let job = PlanJob {
             items: held.mission.items.clone(),
             start: PlanStart::Improve {
                 of: held.clone(),
-                cancel: cancel.clone(),
+                cancel,
             },
             attempt: 0,
             first: false,
         };
         let (home, cfg) = (held.mission.home, held.cfg.clone());
-        self.improving = Some(Improving { of: held, cancel });
+        self.improving = Some(retiming);
         self.out.push(Effect::Plan(PlanRequest { job, home, cfg }));
     }
 

@@ -213,7 +213,7 @@ pub struct Core {
     dedup: CommandDedup,
     planned: Option<Arc<Planned>>,
     /// The held plan whose timing is being improved, if any.
-    improving: Option<improve::Improving>,
+    improving: Option<improve::Retiming>,
     /// The plan being flown (kept when a new upload replaces `planned`).
     active: Option<Arc<Planned>>,
     next_leg: usize,
@@ -224,7 +224,7 @@ pub struct Core {
     /// the take-over margin of the next upload in flight.
     first_wall_s: f64,
     /// The rest of the plan flown being re-timed, if any.
-    refining: Option<refine::Refining>,
+    refining: Option<improve::Retiming>,
     /// FC time against wall time (a lockstep SITL runs faster than real
     /// time), from `fc_clock`, an (FC s, wall) anchor renewed each second.
     fc_rate: f64,

@@ -17,18 +17,10 @@
 use mavlink::dialects::common::MavSeverity;
 
 use super::improve::summary;
+use super::improve::Retiming;
 use super::missions::{PlanJob, PlanResult, PlanStart, Planned};
 use super::*;
 use crate::planner::Plan;
-use std::sync::atomic::{AtomicBool, Ordering};
-
-/// The plan flown whose rest is being re-timed, and the flag that stops
-/// that planning.
-#[derive(Debug)]
-pub struct Refining {
-    of: Arc<Planned>,
-    cancel: Arc<AtomicBool>,
-}
 
 impl Core {
     /// The leg of `p` (taking over at reference time `at`) from which its
@@ -53,7 +45,7 @@ impl Core {
         };
         let at = of.plan.legs[leg].t_start;
         let traj = r.traj.clone();
-        let cancel = Arc::new(AtomicBool::new(false));
+        let (retiming, cancel) = Retiming::start(of.clone());
         let job = PlanJob {
             items: of.mission.items.clone(),
             start: PlanStart::Refine {
@@ -62,14 +54,14 @@ impl Core {
                 traj,
                 at,
                 leg,
-                cancel: cancel.clone(),
+                cancel,
             },
             attempt,
             first: false,
         };
         let (home, cfg) = (of.mission.home, of.cfg.clone());
         self.drop_refinement();
-        self.refining = Some(Refining { of, cancel });
+        self.refining = Some(retiming);
         self.out.push(Effect::Plan(PlanRequest { job, home, cfg }));
     }
 
@@ -77,7 +69,7 @@ impl Core {
     /// left): a refinement of the old one is stopped at its next trial.
     pub(super) fn drop_refinement(&mut self) {
         if let Some(r) = self.refining.take() {
-            r.cancel.store(true, Ordering::Relaxed);
+            r.stop();
         }
     }
 
