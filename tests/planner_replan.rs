@@ -59,6 +59,16 @@ fn keeps_arm_and_velocity(v: &Vehicle, p: &Plan) {
     }
 }
 
+/// The turn-back mission from `s`, first and fast timing: planned,
+/// verified, and within the arm range and velocity limits on the 1 ms grid.
+fn replans_within_limits(v: &Vehicle, s: &StartState) {
+    for method in [TimingMethod::First, TimingMethod::Fast] {
+        let p = plan(v, s, &turn_back(), &timing(method)).unwrap();
+        assert!(p.report.violations.is_empty(), "{:?}", p.report.violations);
+        keeps_arm_and_velocity(v, &p);
+    }
+}
+
 #[test]
 fn a_replan_from_an_arm_still_closing_on_its_minimum_plans() {
     // 6.3 s in: leaving the corridor, the arm 1.7 mm above its minimum and
@@ -69,11 +79,7 @@ fn a_replan_from_an_arm_still_closing_on_its_minimum_plans() {
     let first = paper_plan(&v);
     let s = state_at(&first.trajectory, 6.3);
     assert!(s.arm - v.arm.min < 0.002 && s.arm_rate < -0.005, "{s:?}");
-    for method in [TimingMethod::First, TimingMethod::Fast] {
-        let p = plan(&v, &s, &turn_back(), &timing(method)).unwrap();
-        assert!(p.report.violations.is_empty(), "{:?}", p.report.violations);
-        keeps_arm_and_velocity(&v, &p);
-    }
+    replans_within_limits(&v, &s);
 }
 
 #[test]
@@ -88,11 +94,7 @@ fn a_replan_from_a_reference_at_its_velocity_limit_plans() {
         let s = state_at(&first.trajectory, at);
         let near = (0..3).any(|a| s.vel[a].abs() > v.limits.velocity_max[a] * (1.0 - 2e-3));
         assert!(near, "{s:?}");
-        for method in [TimingMethod::First, TimingMethod::Fast] {
-            let p = plan(&v, &s, &turn_back(), &timing(method)).unwrap();
-            assert!(p.report.violations.is_empty(), "{:?}", p.report.violations);
-            keeps_arm_and_velocity(&v, &p);
-        }
+        replans_within_limits(&v, &s);
     }
 }
 
