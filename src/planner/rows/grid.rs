@@ -259,16 +259,17 @@ fn kinematic_row(
     // opening stretch the row holds at the limit itself, which the
     // verification checks as always. Tightened, the QP had no solution for
     // any timing.
-    let start: f64 = dims
-        .iter()
-        .map(|&(dim, w)| sign * w * start_derivative(setup, dim, order))
-        .sum();
-    let tight =
-        if leg == 0 && s * t < START_RELAX_S && start > bound * (1.0 - 2.0 * GRID_ROW_MARGIN) {
-            0.0
-        } else {
-            GRID_ROW_MARGIN
-        };
+    let opening = leg == 0 && s * t < START_RELAX_S;
+    let start = || -> f64 {
+        dims.iter()
+            .map(|&(dim, w)| sign * w * start_derivative(setup, dim, order))
+            .sum()
+    };
+    let tight = if opening && start() > bound * (1.0 - 2.0 * GRID_ROW_MARGIN) {
+        0.0
+    } else {
+        GRID_ROW_MARGIN
+    };
     let bound = bound * scale;
     Ineq {
         row: Row {
