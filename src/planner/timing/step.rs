@@ -25,8 +25,12 @@ use clarabel::solver::{NonnegativeConeT, SolverStatus, SupportedConeT, ZeroConeT
 use std::time::Instant;
 
 /// Samples per leg (and channel) of the velocity and acceleration rows the
-/// step imposes besides the base plan's own grid rows.
-const SAMPLES: usize = 48;
+/// step imposes besides the base plan's own grid rows. 24, not 48: the
+/// paper's step has 753–922 rows instead of 1,017–1,313 and solves in 4
+/// instead of 7 ms, for one or two more trial solves and plans as short or
+/// shorter; 12–16 let proposals break the bounds between samples (paper
+/// 45–52 solves instead of 13–15).
+const SAMPLES: usize = 24;
 /// A sampled row enters the step when the base plan already uses this
 /// fraction of its bound there: elsewhere a step within the trust region
 /// cannot reach it.
