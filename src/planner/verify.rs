@@ -18,9 +18,18 @@ pub(crate) struct Verification {
     pub leg_factor: Vec<f64>,
 }
 
+/// Grid points from which the grid is checked in two halves on two
+/// threads: below it a thread costs more than it saves (a spawn is tens of
+/// µs; a point about 0.13 µs).
+const PARALLEL_FROM: usize = 2_000;
+
 /// Verify `traj`, whose segment `k` belongs to leg `leg_of_segment[k]`.
 /// The slow-down factors are only worked out with `factors` (the time
 /// allocation needs them; fixed timing does not): zeros otherwise.
+///
+/// A long grid is checked in two halves at once and the halves' findings
+/// merged: the same report, to the bit, as one pass (every figure is a
+/// minimum, maximum, count or first worst point).
 pub(crate) fn verify(
     setup: &Setup,
     traj: &Trajectory,
@@ -33,44 +42,25 @@ pub(crate) fn verify(
         .iter()
         .map(|s| PolySeg::new(s.t0, s.duration, &s.control, 4))
         .collect();
-    let mut check = Checker::new(setup, factors);
-    let mut seg = 0;
-    for t in grid_times(traj, step) {
-        while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
-            seg += 1;
-        }
-        let p = &polys[seg];
-        let leg = leg_of_segment[seg];
-        let g = &setup.legs[leg];
-        let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
-        // The position only where a corridor is checked: nothing else
-        // reads it (the flatness map starts from the acceleration).
-        let buf: [f64; GRID_STRIDE] = if g.corridor.is_some() {
-            p.grid_values(s)
-        } else {
-            let b: [f64; GRID_NO_POS] = p.grid_values(s);
-            std::array::from_fn(|c| if c < GRID_NO_POS { b[c] } else { 0.0 })
-        };
-        let v3 = |c: usize| Vector3::new(buf[c], buf[c + 1], buf[c + 2]);
-        let pt = Point {
-            t,
-            leg,
-            pos: [v3(GRID_POS), v3(0), v3(3), v3(6), v3(9)],
-            // l̈ is not needed: FlatInputs reads l and l̇ only.
-            arm: [buf[12], buf[13], 0.0],
-        };
-        let mut slow = Slowdown::default();
-        check.kinematics(&pt, &mut slow);
-        check.arm(&pt, &mut slow);
-        check.flatness(&pt, traj.yaw, &mut slow);
-        // The corridor only while flying the leg itself, not its hold.
-        if !is_hold(leg_of_segment, seg) {
-            check.corridor(&pt);
-        }
-        if factors {
-            check.factor[leg] = check.factor[leg].max(slow.f).max(slow.f2.sqrt());
-        }
-    }
+    let times: Vec<f64> = grid_times(traj, step).collect();
+    let pass = |times: &[f64]| {
+        let mut check = Checker::new(setup, factors);
+        check.points(&polys, leg_of_segment, traj.yaw, times);
+        check
+    };
+    let check = if times.len() >= PARALLEL_FROM {
+        let (early, late) = times.split_at(times.len() / 2);
+        std::thread::scope(|scope| {
+            let second = scope.spawn(|| pass(late));
+            let first = pass(early);
+            let second = second
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            first.merge(second)
+        })
+    } else {
+        pass(&times)
+    };
     check.finish()
 }
 
@@ -173,6 +163,95 @@ impl<'a> Checker<'a> {
             w_max_sq_near: w_max * w_max * (1.0 - 1e-9),
             w_min_sq_near: w_min * w_min * (1.0 + 1e-9),
         }
+    }
+
+    /// Check the grid points `times` (increasing).
+    fn points(&mut self, polys: &[PolySeg], leg_of_segment: &[usize], yaw: f64, times: &[f64]) {
+        let setup = self.setup;
+        let mut seg = 0;
+        for &t in times {
+            while seg + 1 < polys.len() && t > polys[seg].t0 + polys[seg].duration {
+                seg += 1;
+            }
+            let p = &polys[seg];
+            let leg = leg_of_segment[seg];
+            let g = &setup.legs[leg];
+            let s = ((t - p.t0) / p.duration).clamp(0.0, 1.0);
+            // The position only where a corridor is checked: nothing else
+            // reads it (the flatness map starts from the acceleration).
+            let buf: [f64; GRID_STRIDE] = if g.corridor.is_some() {
+                p.grid_values(s)
+            } else {
+                let b: [f64; GRID_NO_POS] = p.grid_values(s);
+                std::array::from_fn(|c| if c < GRID_NO_POS { b[c] } else { 0.0 })
+            };
+            let v3 = |c: usize| Vector3::new(buf[c], buf[c + 1], buf[c + 2]);
+            let pt = Point {
+                t,
+                leg,
+                pos: [v3(GRID_POS), v3(0), v3(3), v3(6), v3(9)],
+                // l̈ is not needed: FlatInputs reads l and l̇ only.
+                arm: [buf[12], buf[13], 0.0],
+            };
+            let mut slow = Slowdown::default();
+            self.kinematics(&pt, &mut slow);
+            self.arm(&pt, &mut slow);
+            self.flatness(&pt, yaw, &mut slow);
+            // The corridor only while flying the leg itself, not its hold.
+            if !is_hold(leg_of_segment, seg) {
+                self.corridor(&pt);
+            }
+            if self.factors {
+                self.factor[leg] = self.factor[leg].max(slow.f).max(slow.f2.sqrt());
+            }
+        }
+    }
+
+    /// What this pass found merged with a pass over later grid points:
+    /// ranges and factors combined, counts added, and of two worst points
+    /// the later only when strictly worse (as one pass keeps the first).
+    fn merge(mut self, later: Checker) -> Self {
+        let (a, b) = (&mut self.rep, &later.rep);
+        for k in 0..3 {
+            a.max_speed[k] = a.max_speed[k].max(b.max_speed[k]);
+            a.max_accel[k] = a.max_accel[k].max(b.max_accel[k]);
+        }
+        a.max_tilt = a.max_tilt.max(b.max_tilt);
+        a.thrust_range = (
+            a.thrust_range.0.min(b.thrust_range.0),
+            a.thrust_range.1.max(b.thrust_range.1),
+        );
+        a.arm_range = (
+            a.arm_range.0.min(b.arm_range.0),
+            a.arm_range.1.max(b.arm_range.1),
+        );
+        a.max_arm_rate = a.max_arm_rate.max(b.max_arm_rate);
+        for (x, y) in a.corridors.iter_mut().zip(&b.corridors) {
+            x.min_clearance = x.min_clearance.min(y.min_clearance);
+            x.min_margin = x.min_margin.min(y.min_margin);
+            x.violations += y.violations;
+        }
+        for (mine, theirs) in self.worst.iter_mut().zip(later.worst) {
+            for (x, y) in mine.iter_mut().zip(theirs) {
+                if let Some((e, v)) = y {
+                    if x.as_ref().is_none_or(|(ex, _)| e > *ex) {
+                        *x = Some((e, v));
+                    }
+                }
+            }
+        }
+        for (x, y) in self.factor.iter_mut().zip(&later.factor) {
+            *x = x.max(*y);
+        }
+        self.min_cos_tilt = self.min_cos_tilt.min(later.min_cos_tilt);
+        for (x, y) in self.steepest.iter_mut().zip(&later.steepest) {
+            if y.0 < x.0 {
+                *x = *y;
+            }
+        }
+        self.w2_lo = self.w2_lo.min(later.w2_lo);
+        self.w2_hi = self.w2_hi.max(later.w2_hi);
+        self
     }
 
     fn note(&mut self, leg: usize, limit: Limit, value: f64, bound: f64, t: f64) {
@@ -384,4 +463,70 @@ impl<'a> Checker<'a> {
 /// A hold segment follows a segment of the same leg.
 fn is_hold(leg_of_segment: &[usize], seg: usize) -> bool {
     seg > 0 && leg_of_segment[seg - 1] == leg_of_segment[seg]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::{Corridor, Leg};
+    use crate::planner::{plan, problem::validate, PlannerConfig, StartState};
+    use morphlink_vehicle::Vehicle;
+
+    /// The paper mission's waypoints, 1.6 s legs (too fast: breaches of
+    /// several limits on several legs, so every merged figure is used).
+    fn fast_paper() -> Vec<Leg> {
+        let c = Corridor {
+            half_width: 0.15,
+            physical_half_width: 0.20,
+            samples: 0,
+        };
+        [
+            (7.5, 5.0, -1.8),
+            (4.5, 14.0, -3.3),
+            (5.0, 10.0, -5.0),
+            (6.0, 4.5, -5.5),
+            (0.0, 0.0, -1.0),
+        ]
+        .iter()
+        .enumerate()
+        .map(|(i, &(n, e, d))| Leg {
+            corridor: (i == 2).then_some(c),
+            duration: Some(1.6),
+            ..Leg::straight(i as u16 + 2, Vector3::new(n, e, d), None)
+        })
+        .collect()
+    }
+
+    #[test]
+    fn two_halves_report_what_one_pass_does() {
+        let v = Vehicle::paper();
+        let start = StartState::hover(Vector3::new(0.0, 0.0, -1.0), v.arm.max);
+        let cfg = PlannerConfig {
+            ignore_dynamics: true,
+            ..PlannerConfig::default()
+        };
+        let legs = fast_paper();
+        let p = plan(&v, &start, &legs, &cfg).expect("the paper legs plan");
+        let setup = validate(&v, &start, &legs, &cfg).expect("valid");
+        let owner: Vec<usize> = (0..legs.len()).collect();
+        let times: Vec<f64> = grid_times(&p.trajectory, 1e-3).collect();
+        assert!(times.len() >= PARALLEL_FROM, "{} points", times.len());
+        let split = verify(&setup, &p.trajectory, &owner, 1e-3, true);
+        let polys: Vec<PolySeg> = p
+            .trajectory
+            .segments
+            .iter()
+            .map(|s| PolySeg::new(s.t0, s.duration, &s.control, 4))
+            .collect();
+        let mut one = Checker::new(&setup, true);
+        one.points(&polys, &owner, p.trajectory.yaw, &times);
+        let one = one.finish();
+        assert!(
+            split.report.violations.len() >= 3,
+            "{:?}",
+            split.report.violations
+        );
+        assert_eq!(split.report, one.report);
+        assert_eq!(split.leg_factor, one.leg_factor);
+    }
 }
