@@ -352,19 +352,26 @@ pub(crate) fn evaluate_warm(
     let sol = match qp::solve(setup, durations, kinematic, warm) {
         Ok(s) => s,
         Err(e) => {
-            if let SolveError::Infeasible {
-                solves,
-                solve_ms,
-                grid_rows,
-                ..
-            } = &e
-            {
-                counts.solves += solves;
-                counts.solve_ms += solve_ms;
-                // The rows its rounds found hold at longer durations too:
-                // the next trial (a stretched timing) starts from them
-                // rather than finding them again a round at a time.
-                warm.clone_from(grid_rows);
+            match &e {
+                SolveError::Infeasible {
+                    solves,
+                    solve_ms,
+                    grid_rows,
+                    ..
+                } => {
+                    counts.solves += solves;
+                    counts.solve_ms += solve_ms;
+                    // The rows its rounds found hold at longer durations
+                    // too: the next trial (a stretched timing) starts from
+                    // them rather than finding them again a round at a time.
+                    warm.clone_from(grid_rows);
+                }
+                SolveError::Numerical {
+                    solves, solve_ms, ..
+                } => {
+                    counts.solves += solves;
+                    counts.solve_ms += solve_ms;
+                }
             }
             return Err(e);
         }
@@ -421,7 +428,7 @@ pub(crate) fn to_plan_error(setup: &Setup, e: SolveError) -> PlanError {
             item: leg.map(|l| setup.legs[l].item),
             limit,
         },
-        SolveError::Numerical(status) => PlanError::NumericalError { status },
+        SolveError::Numerical { status, .. } => PlanError::NumericalError { status },
     }
 }
 

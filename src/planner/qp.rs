@@ -64,7 +64,13 @@ pub(crate) enum SolveError {
         /// longer ones (see [`GridRow`]).
         grid_rows: Vec<GridRow>,
     },
-    Numerical(String),
+    /// The solver stopped without an answer (its status), after `solves`
+    /// rounds that took `solve_ms`: counted like any other solve.
+    Numerical {
+        status: String,
+        solves: usize,
+        solve_ms: f64,
+    },
 }
 
 /// Solve for the control points with the given durations. `kinematic`
@@ -216,7 +222,13 @@ pub(crate) fn solve(
                     grid_rows: grid_rows.iter().map(|(g, _)| *g).collect(),
                 });
             }
-            other => return Err(SolveError::Numerical(format!("{other:?}"))),
+            other => {
+                return Err(SolveError::Numerical {
+                    status: format!("{other:?}"),
+                    solves,
+                    solve_ms,
+                })
+            }
         };
         let mut added = false;
         // A leg whose arm rate breaks its bound gets every arm-rate row at

@@ -309,7 +309,7 @@ impl Trial<'_, '_, '_> {
                 None
             }
             Err(e) => {
-                self.numerical = matches!(e, SolveError::Numerical(_));
+                self.numerical = matches!(e, SolveError::Numerical { .. });
                 if let SolveError::Infeasible {
                     leg, implicated, ..
                 } = &e
