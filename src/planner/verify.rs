@@ -37,6 +37,18 @@ pub(crate) fn verify(
     step: f64,
     factors: bool,
 ) -> Verification {
+    verify_split(setup, traj, leg_of_segment, step, factors, PARALLEL_FROM)
+}
+
+/// [`verify`], in two halves from `split_from` grid points on.
+fn verify_split(
+    setup: &Setup,
+    traj: &Trajectory,
+    leg_of_segment: &[usize],
+    step: f64,
+    factors: bool,
+    split_from: usize,
+) -> Verification {
     let polys: Vec<PolySeg> = traj
         .segments
         .iter()
@@ -48,7 +60,7 @@ pub(crate) fn verify(
         check.points(&polys, leg_of_segment, traj.yaw, times);
         check
     };
-    let check = if times.len() >= PARALLEL_FROM {
+    let check = if times.len() >= split_from {
         let (early, late) = times.split_at(times.len() / 2);
         std::thread::scope(|scope| {
             let second = scope.spawn(|| pass(late));
@@ -512,15 +524,7 @@ mod tests {
         let times: Vec<f64> = grid_times(&p.trajectory, 1e-3).collect();
         assert!(times.len() >= PARALLEL_FROM, "{} points", times.len());
         let split = verify(&setup, &p.trajectory, &owner, 1e-3, true);
-        let polys: Vec<PolySeg> = p
-            .trajectory
-            .segments
-            .iter()
-            .map(|s| PolySeg::new(s.t0, s.duration, &s.control, 4))
-            .collect();
-        let mut one = Checker::new(&setup, true);
-        one.points(&polys, &owner, p.trajectory.yaw, &times);
-        let one = one.finish();
+        let one = verify_split(&setup, &p.trajectory, &owner, 1e-3, true, usize::MAX);
         assert!(
             split.report.violations.len() >= 3,
             "{:?}",
