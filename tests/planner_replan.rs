@@ -71,14 +71,19 @@ fn replans_within_limits(v: &Vehicle, s: &StartState) {
 
 #[test]
 fn a_replan_from_an_arm_still_closing_on_its_minimum_plans() {
-    // 6.3 s in: leaving the corridor, the arm 1.7 mm above its minimum and
-    // still shrinking. The pinned start rate put the first leg's second
-    // control point below the minimum for any leg over ~3 s, so no timing
-    // planned (every instant from 6.0 to 6.7 s was refused).
+    // About 6.3 s in: leaving the corridor, the arm under 2 mm above its
+    // minimum and still shrinking. The pinned start rate put the first
+    // leg's second control point below the minimum for any leg over ~3 s,
+    // so no timing planned (every instant from 6.0 to 6.7 s was refused).
+    // The first such instant of the plan, on a 1 ms grid (where exactly
+    // depends on the plan's last digits).
     let v = Vehicle::paper();
     let first = paper_plan(&v);
-    let s = state_at(&first.trajectory, 6.3);
-    assert!(s.arm - v.arm.min < 0.002 && s.arm_rate < -0.005, "{s:?}");
+    let closing = |s: &StartState| s.arm - v.arm.min < 0.002 && s.arm_rate < -0.005;
+    let s = (6000..6700)
+        .map(|ms| state_at(&first.trajectory, f64::from(ms) * 1e-3))
+        .find(closing)
+        .expect("the arm closes on its minimum between 6.0 and 6.7 s");
     replans_within_limits(&v, &s);
 }
 

@@ -224,7 +224,14 @@ pub(crate) fn allocate(
     if stopped {
         return Err(PlanError::Cancelled);
     }
-    confirm(fine, &free, base_t, &mut counts, &mut base_warm)
+    confirm(
+        fine,
+        &free,
+        base_t,
+        Some(base_plan),
+        &mut counts,
+        &mut base_warm,
+    )
 }
 
 /// Of `nl` legs, the ones in `legs` and their neighbours: a leg's curve

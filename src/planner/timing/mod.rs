@@ -214,16 +214,30 @@ fn initial(setup: &Setup, smooth_stops: bool) -> Vec<f64> {
         .collect()
 }
 
-/// The trial grid's durations on the configured grid, starting from the
-/// grid rows `warm` (the last trial's, at the same normalised times); a leg
-/// that now breaks a limit between the coarse points is stretched a little.
+/// The trial grid's durations on the configured grid: the trial's own
+/// plan `tried` when it keeps every limit there too (its QP already holds
+/// the corridor and the arm for every t; only its grid rows were on the
+/// coarser grid), else the QP solved again on that grid, starting from the
+/// grid rows `warm` (the last trial's, at the same normalised times), with
+/// a leg that now breaks a limit between the coarse points stretched a
+/// little.
 fn confirm(
     fine: &Setup,
     free: &[bool],
     mut t: Vec<f64>,
+    tried: Option<Plan>,
     counts: &mut Counts,
     warm: &mut Vec<GridRow>,
 ) -> Result<Plan, PlanError> {
+    if let Some(mut p) = tried.filter(|_| !fine.cfg.export_qp) {
+        let owner = segment_owners(fine);
+        p.report = verify::verify(fine, &p.trajectory, &owner, fine.cfg.verify_step, false).report;
+        if p.report.violations.is_empty() {
+            p.stats.qp_solves = counts.solves;
+            p.stats.solve_time_ms = counts.solve_ms;
+            return Ok(p);
+        }
+    }
     let mut reason = String::new();
     for _ in 0..8 {
         match evaluate_warm(fine, &t, true, false, counts, warm) {

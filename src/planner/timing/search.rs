@@ -103,7 +103,14 @@ pub(crate) fn allocate(
     if search.stopped {
         return Err(PlanError::Cancelled);
     }
-    confirm(fine, &free, best_t, &mut search.counts, &mut Vec::new())
+    confirm(
+        fine,
+        &free,
+        best_t,
+        None,
+        &mut search.counts,
+        &mut Vec::new(),
+    )
 }
 
 /// Evaluations in the growth part of phase 1 before giving up.
