@@ -14,7 +14,9 @@
 //!
 //! It stops when a step gains less than `STOP_GAIN` of the total, or after
 //! `MAX_MISSES` proposals in a row that broke a limit. The result is
-//! confirmed on the configured grid like the search's.
+//! confirmed on the configured grid: the last trial's plan when it keeps
+//! every limit there too, else the QP solved again there (as the search
+//! always does).
 
 use super::step::{self, Base};
 use super::{coarse_config, confirm, give_up, initial, with_config};
