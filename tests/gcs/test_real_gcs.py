@@ -431,10 +431,19 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         def shows(name, timeout=60):
             obs.wait(name, lambda: obs.mode() == name, timeout)
 
+        def held(name):
+            # A mode the vehicle holds until the test moves on: wait until
+            # MAVProxy displays it too (its "Mode X" comes up to 2 s after
+            # the change), or the next command can overtake the display.
+            shows(name)
+            mp.expect_line(lambda l: l == f"Mode {name}" or (bool(l.split()) and l.split()[0].endswith(">")
+                                                             and l.split(">")[0] == name),
+                           20, f"mode {name} on its display")
+
         # Take off (AUTO.TAKEOFF), then hover: Hold.
         set_mode("TAKEOFF")
         acked_in("TAKEOFF")
-        shows("LOITER")
+        held("LOITER")
         # From the hover: the mission, and hold again while it flies to its
         # start point (the lockstep SITL flies the whole mission in a few
         # seconds, so the hold goes out right behind the mission).
@@ -446,7 +455,7 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         acked_in("RTL")
         shows("LAND")
         mp.expect("DISARMED", 60)
-        shows("LOITER")
+        held("LOITER")
         # The whole mission from the ground, by MAVProxy's own `mode 4`
         # (DO_SET_MODE base 4, AUTO_ENABLED alone: AUTO.MISSION to PX4's
         # commander), then its NAV_LAND.
@@ -457,7 +466,7 @@ def test_mavproxy_loads_lists_arms_and_changes_modes(vehicle, tmp_path):
         mp.expect("Mission complete", 120)
         shows("LAND")
         mp.expect("DISARMED", 60)
-        shows("LOITER")
+        held("LOITER")
         # LAND on the ground: refused, with the reason.
         set_mode("LAND")
         mp.expect_all(["DO_SET_MODE: DENIED", "Mode change refused: not in flight"])
