@@ -125,6 +125,7 @@ pub(crate) fn allocate(
         let Some(step::Proposal {
             durations: cand,
             binding,
+            interior,
         }) = step::propose(&setup, &base, &free, &radius, &mut trial.counts)
         else {
             radius.iter_mut().for_each(|r| *r *= 0.5);
@@ -143,6 +144,7 @@ pub(crate) fn allocate(
         trial.warm.extend(binding);
         let mut outcome = trial.run(&cand);
         let mut cand = cand;
+        let proposed = cand.clone();
         if outcome.is_none() && trial.numerical {
             // The QP at the proposal did not settle in a trial's
             // iterations: at 100–200 legs that is a proposal just past
@@ -179,6 +181,11 @@ pub(crate) fn allocate(
         match outcome {
             Some(p) => {
                 misses = 0;
+                // The step as proposed, inside its region on every leg:
+                // the linearised optimum, kept. What another step could
+                // gain is the linearisation's error, second order (the
+                // paper's third step gained 0.1 % for 8 of its 45 ms).
+                let settled = interior && cand == proposed;
                 base_t = cand;
                 base_plan = p;
                 base_warm.clone_from(&trial.warm);
@@ -190,6 +197,9 @@ pub(crate) fn allocate(
                     } else {
                         (*r * 1.5).min(MAX_RADIUS)
                     };
+                }
+                if settled {
+                    break;
                 }
             }
             None => {
@@ -345,5 +355,64 @@ impl Trial<'_, '_, '_> {
         })
         .is_break();
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planner::problem::validate;
+    use crate::planner::{PlannerConfig, StartState};
+    use morphlink_vehicle::Vehicle;
+
+    /// What ends the steps early rests on: a step inside its trust region
+    /// on every leg is the linearised problem's optimum, and one more step
+    /// from its durations gains less than `STOP_GAIN`; a step whose region
+    /// binds is not interior.
+    #[test]
+    fn a_step_inside_its_region_leaves_nothing_for_the_next() {
+        let v = Vehicle::paper();
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
+        let m = crate::cmd::plan::load_mission(std::path::Path::new(path), &v).unwrap();
+        let start = StartState::hover(m.start, v.arm.nominal);
+        let cfg = coarse_config(&PlannerConfig::default());
+        let mut setup = validate(&v, &start, &m.legs, &cfg).unwrap();
+        setup.quick = true;
+        let free = vec![true; setup.legs.len()];
+        let mut counts = Counts::default();
+        let step_from = |t: &[f64], radius: f64, counts: &mut Counts| {
+            let mut warm = Vec::new();
+            let (plan, _) = evaluate_warm(&setup, t, true, false, counts, &mut warm).unwrap();
+            assert!(plan.report.violations.is_empty(), "{t:?}");
+            let x = control_vector(&setup, &plan);
+            let base = Base {
+                durations: t,
+                x: &x,
+                warm: &warm,
+            };
+            let radius = vec![radius; t.len()];
+            step::propose(&setup, &base, &free, &radius, counts).expect("a step")
+        };
+        // From a timing well above the shortest, a small region binds.
+        let slow: Vec<f64> = initial(&setup, true).iter().map(|t| 1.1 * t).collect();
+        let bound = step_from(&slow, 0.02, &mut counts);
+        assert!(!bound.interior);
+        let total = |t: &[f64]| t.iter().sum::<f64>();
+        assert!(total(&bound.durations) < 0.99 * total(&slow));
+        // Steps from there until one is interior; the next gains < STOP_GAIN.
+        let mut t = slow;
+        let mut settled = None;
+        for _ in 0..6 {
+            let p = step_from(&t, MAX_RADIUS, &mut counts);
+            if p.interior {
+                settled = Some(p.durations);
+                break;
+            }
+            t = p.durations;
+        }
+        let settled = settled.expect("an interior step within six");
+        let next = step_from(&settled, MAX_RADIUS, &mut counts);
+        let gain = 1.0 - total(&next.durations) / total(&settled);
+        assert!(gain < STOP_GAIN, "the next step gains {gain}");
     }
 }

@@ -72,7 +72,14 @@ fn time_power(limit: Limit) -> i32 {
 pub(crate) struct Proposal {
     pub durations: Vec<f64>,
     pub binding: Vec<GridRow>,
+    /// No free leg's duration is on its trust region's bound: the step
+    /// found the linearised problem's own optimum, so a next step from its
+    /// durations gains only what the linearisation got wrong.
+    pub interior: bool,
 }
+
+/// A duration within this fraction of its trust region's bound is on it.
+const ON_BOUND: f64 = 1e-3;
 
 /// A sampled row binds the step's curve within this fraction of its bound.
 const BINDING_NEAR: f64 = 0.02;
@@ -262,6 +269,10 @@ fn propose_with(
             (slack <= BINDING_NEAR * rows[k].row.rhs.abs()).then_some(tag)
         })
         .collect();
+    let interior = (0..nl).filter(|&i| free[i]).all(|i| {
+        let (lo, hi) = (shortest(i), tb[i] * (1.0 + radius[i]));
+        x[nv + i] > lo + ON_BOUND * tb[i] && x[nv + i] < hi - ON_BOUND * tb[i]
+    });
     let durations = (0..nl)
         .map(|i| {
             if free[i] {
@@ -271,7 +282,11 @@ fn propose_with(
             }
         })
         .collect();
-    Some(Proposal { durations, binding })
+    Some(Proposal {
+        durations,
+        binding,
+        interior,
+    })
 }
 
 /// The step solved with the points its equalities pin (start state,
