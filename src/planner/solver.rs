@@ -16,6 +16,14 @@ use std::time::Instant;
 /// about 10 to 30 when they are not close to infeasible.
 const QUICK_MAX_ITER: u32 = 50;
 
+/// Duality gap (absolute and relative) a quick solve stops at. Only the
+/// cost's optimality depends on it, a snap integral within 1e-5 of its
+/// minimum; every row still holds to `tol_feas`. From 1e-6: 1–2 fewer
+/// interior-point iterations a solve, and fewer rounds (paper 13 → 11
+/// solves, −15 % planner instructions; long_corridors −6 %; the same
+/// durations on both and on the 50- and 100-leg zig-zags).
+const QUICK_TOL_GAP: f64 = 1e-5;
+
 /// P, q, A, b and the cone sizes, kept for `export_qp`.
 pub(crate) type Problem = (CscMatrix<f64>, Vec<f64>, CscMatrix<f64>, Vec<f64>, Cones);
 
@@ -100,8 +108,8 @@ pub(crate) fn clarabel_solve(
             ..DefaultSettings::default()
         };
         if quick {
-            settings.tol_gap_abs = 1e-6;
-            settings.tol_gap_rel = 1e-6;
+            settings.tol_gap_abs = QUICK_TOL_GAP;
+            settings.tol_gap_rel = QUICK_TOL_GAP;
             settings.tol_feas = 1e-7;
         }
         if attempt >= 1 {
