@@ -34,7 +34,10 @@ const MAX_GROWTH: usize = 12;
 const GROW: f64 = 1.25;
 const GROW_OTHERS: f64 = 1.05;
 /// Trust region of the first step, and its bounds (relative to each leg).
-const FIRST_RADIUS: f64 = 0.2;
+/// As wide as any later step's: the first estimate is 10–20 % long, and
+/// from 0.2 the paper mission needed two steps to close that (with 0.3 its
+/// first lands inside its region and ends the timing: 11 → 8 solves).
+const FIRST_RADIUS: f64 = 0.3;
 const MAX_RADIUS: f64 = 0.3;
 const MIN_RADIUS: f64 = 0.01;
 /// A step that gains less than this fraction of the total ends the search.
