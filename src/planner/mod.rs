@@ -319,7 +319,7 @@ pub(crate) struct Counts {
 }
 
 /// Solve, build the trajectory and verify it; also returns, per leg, the
-/// factor by which it would have to be slowed to meet its tightest limit
+/// factors by which it would have to be slowed to meet its tightest limits
 /// (with `factors`, else zeros).
 pub(crate) fn evaluate(
     setup: &Setup,
@@ -327,7 +327,7 @@ pub(crate) fn evaluate(
     kinematic: bool,
     factors: bool,
     counts: &mut Counts,
-) -> Result<(Plan, Vec<f64>), SolveError> {
+) -> Result<(Plan, verify::Factors), SolveError> {
     evaluate_warm(
         setup,
         durations,
@@ -348,7 +348,7 @@ pub(crate) fn evaluate_warm(
     factors: bool,
     counts: &mut Counts,
     warm: &mut Vec<rows::GridRow>,
-) -> Result<(Plan, Vec<f64>), SolveError> {
+) -> Result<(Plan, verify::Factors), SolveError> {
     let sol = match qp::solve(setup, durations, kinematic, warm) {
         Ok(s) => s,
         Err(e) => {
@@ -401,7 +401,7 @@ pub(crate) fn evaluate_warm(
         },
         qp: sol.qp,
     };
-    Ok((plan, ver.leg_factor))
+    Ok((plan, ver.factors))
 }
 
 /// Breaches that refuse a plan under the configuration, binding one first.

@@ -15,7 +15,20 @@ use nalgebra::Vector3;
 /// fast; < 1: slack).
 pub(crate) struct Verification {
     pub report: FeasibilityReport,
-    pub leg_factor: Vec<f64>,
+    pub factors: Factors,
+}
+
+/// Per leg, how much slower it would have to be flown to meet its tightest
+/// limit (> 1: too fast; < 1: slack), if the leg were only slowed down
+/// (velocity ∝ 1/T, acceleration, tilt, thrust and motor-speed deviations
+/// ∝ 1/T²).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct Factors {
+    /// Over every limit.
+    pub leg: Vec<f64>,
+    /// Over the limits only the flatness map shows (tilt, thrust, motor
+    /// speeds), which the planning QP has no rows for.
+    pub dynamic: Vec<f64>,
 }
 
 /// Grid points from which the grid is checked in two halves on two
@@ -102,6 +115,16 @@ struct Point {
 struct Slowdown {
     f: f64,
     f2: f64,
+    /// The flatness map's terms of `f2` alone.
+    d2: f64,
+}
+
+impl Slowdown {
+    /// A flatness term of `f2` (kept in `d2` too).
+    fn dynamic(&mut self, term: f64) {
+        self.f2 = self.f2.max(term);
+        self.d2 = self.d2.max(term);
+    }
 }
 
 /// The report being built over the grid, with the vehicle's bounds.
@@ -113,6 +136,7 @@ struct Checker<'a> {
     /// Worst breach per (leg, limit), by excess over the bound relative to it.
     worst: Vec<[Option<(f64, Violation)>; 8]>,
     factor: Vec<f64>,
+    dynamic: Vec<f64>,
     /// Tilt is tracked through cos(tilt) = R₃₃ (its acos only where a
     /// breach is noted), and the square-root terms of the slow-down factor
     /// through their squares: the same figures without a libm call per
@@ -167,6 +191,7 @@ impl<'a> Checker<'a> {
             corridor_idx,
             worst: vec![Default::default(); nl],
             factor: vec![0.0; nl],
+            dynamic: vec![0.0; nl],
             min_cos_tilt: f64::INFINITY,
             cos_tilt_max,
             steepest: vec![(cos_tilt_max, f64::NAN); nl],
@@ -215,6 +240,7 @@ impl<'a> Checker<'a> {
             }
             if self.factors {
                 self.factor[leg] = self.factor[leg].max(slow.f).max(slow.f2.sqrt());
+                self.dynamic[leg] = self.dynamic[leg].max(slow.d2.sqrt());
             }
         }
     }
@@ -253,6 +279,9 @@ impl<'a> Checker<'a> {
             }
         }
         for (x, y) in self.factor.iter_mut().zip(&later.factor) {
+            *x = x.max(*y);
+        }
+        for (x, y) in self.dynamic.iter_mut().zip(&later.dynamic) {
             *x = x.max(*y);
         }
         self.min_cos_tilt = self.min_cos_tilt.min(later.min_cos_tilt);
@@ -364,6 +393,7 @@ impl<'a> Checker<'a> {
                 self.note(leg, Limit::Tilt, std::f64::consts::FRAC_PI_2, tilt_max, t);
                 self.note(leg, Limit::Thrust, 0.0, t_min, t);
                 slow.f = slow.f.max(10.0);
+                slow.d2 = slow.d2.max(100.0);
                 return;
             }
         };
@@ -375,9 +405,10 @@ impl<'a> Checker<'a> {
         if !self.factors {
         } else if c > 0.0 {
             // tan(tilt) from its cosine.
-            slow.f2 = slow.f2.max((1.0 - c * c).sqrt() / c / tilt_max.tan());
+            slow.dynamic((1.0 - c * c).sqrt() / c / tilt_max.tan());
         } else {
             slow.f = slow.f.max(10.0);
+            slow.d2 = slow.d2.max(100.0);
         }
         let th = st.thrust;
         self.rep.thrust_range.0 = self.rep.thrust_range.0.min(th);
@@ -388,7 +419,7 @@ impl<'a> Checker<'a> {
             self.note(leg, Limit::Thrust, th, t_min, t);
         }
         if self.factors {
-            slow.f2 = slow.f2.max(if th >= mg {
+            slow.dynamic(if th >= mg {
                 (th - mg) / (t_max - mg)
             } else {
                 (mg - th) / (mg - t_min)
@@ -413,7 +444,7 @@ impl<'a> Checker<'a> {
                 }
             }
             if self.factors {
-                slow.f2 = slow.f2.max(if w2 >= w2_hover {
+                slow.dynamic(if w2 >= w2_hover {
                     (w2 - w2_hover) / (w2_max - w2_hover)
                 } else {
                     (w2_hover - w2) / (w2_hover - w2_min)
@@ -467,7 +498,10 @@ impl<'a> Checker<'a> {
         rep.violations = violations;
         Verification {
             report: rep,
-            leg_factor: self.factor,
+            factors: Factors {
+                leg: self.factor,
+                dynamic: self.dynamic,
+            },
         }
     }
 }
@@ -531,6 +565,47 @@ mod tests {
             split.report.violations
         );
         assert_eq!(split.report, one.report);
-        assert_eq!(split.leg_factor, one.leg_factor);
+        assert_eq!(split.factors, one.factors);
+    }
+
+    /// The dynamic factor is the tilt, thrust and motor speeds' part of the
+    /// leg's factor: above 1 on exactly the legs that break one of them,
+    /// never above the factor over every limit.
+    #[test]
+    fn the_dynamic_factor_counts_tilt_thrust_and_motors_alone() {
+        let v = Vehicle::paper();
+        let start = StartState::hover(Vector3::new(0.0, 0.0, -1.0), v.arm.max);
+        let cfg = PlannerConfig {
+            ignore_dynamics: true,
+            ..PlannerConfig::default()
+        };
+        // Slower legs in between: the corridor leg keeps its tilt, thrust
+        // and motors (not its velocity bound).
+        let mut legs = fast_paper();
+        for i in [1, 3] {
+            legs[i].duration = Some(6.0);
+        }
+        let p = plan(&v, &start, &legs, &cfg).expect("the paper legs plan");
+        let setup = validate(&v, &start, &legs, &cfg).expect("valid");
+        let owner: Vec<usize> = (0..legs.len()).collect();
+        let ver = verify(&setup, &p.trajectory, &owner, 1e-3, true);
+        let flat = |l: Limit| matches!(l, Limit::Tilt | Limit::Thrust | Limit::MotorSpeed);
+        let mut seen = [false; 2];
+        for (leg, (&d, &f)) in ver.factors.dynamic.iter().zip(&ver.factors.leg).enumerate() {
+            let breaks = ver
+                .report
+                .violations
+                .iter()
+                .any(|b| b.leg == leg && flat(b.limit));
+            assert_eq!(d > 1.0, breaks, "leg {leg}: dynamic {d}");
+            assert!(d <= f, "leg {leg}: dynamic {d} > {f}");
+            seen[usize::from(breaks)] = true;
+        }
+        // Both kinds of leg are in the plan, and a leg with slack has a
+        // factor that says how much.
+        assert_eq!(seen, [true, true], "{:?}", ver.factors);
+        assert!(ver.factors.dynamic.iter().all(|&d| d > 0.0));
+        // The velocity bound, far broken here, is not in it.
+        assert!(ver.factors.leg[2] > 1.0 && ver.factors.dynamic[2] < 1.0);
     }
 }

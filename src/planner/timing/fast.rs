@@ -8,6 +8,9 @@
 //!    and their total minimised within a trust region. Every bound the QP
 //!    has (velocity, acceleration, arm rate, corridor, arm range) stays a
 //!    hard row in the step; only the continuity equalities are linearised.
+//!    Tilt, thrust and motor speeds, which it has no rows for, cap how far
+//!    each leg shortens: as far as time-scaling says the base plan's leg
+//!    keeps them.
 //! 3. Each proposal is checked by the QP itself at those durations and the
 //!    verification grid (tilt, thrust, motors): kept when it breaks
 //!    nothing (the region then grows), else the region halves.
@@ -70,6 +73,7 @@ pub(crate) fn allocate(
         best: None,
         numerical: false,
         blamed: Vec::new(),
+        dynamic: Vec::new(),
         progress,
         stopped: false,
     };
@@ -107,6 +111,7 @@ pub(crate) fn allocate(
         }
     };
     let mut base_warm = trial.warm.clone();
+    let mut base_dynamic = trial.dynamic.clone();
 
     // One trust region per leg: a leg whose proposal broke a limit the
     // linearisation does not see (thrust, motor speeds) moves less next
@@ -124,6 +129,7 @@ pub(crate) fn allocate(
             durations: &base_t,
             x: &x,
             warm: &base_warm,
+            dynamic: &base_dynamic,
         };
         let Some(step::Proposal {
             durations: cand,
@@ -192,6 +198,7 @@ pub(crate) fn allocate(
                 base_t = cand;
                 base_plan = p;
                 base_warm.clone_from(&trial.warm);
+                base_dynamic.clone_from(&trial.dynamic);
                 // The legs the repair held back shrink their region; the
                 // rest, whose step stood, grow theirs.
                 for (r, n) in radius.iter_mut().zip(&near) {
@@ -303,6 +310,9 @@ struct Trial<'a, 'b, 'p> {
     /// The legs the last trial's breaches (or its QP's infeasibility
     /// certificate) name.
     blamed: Vec<usize>,
+    /// Per leg, the last clean plan's slow-down factor of its tilt, thrust
+    /// and motor speeds.
+    dynamic: Vec<f64>,
     progress: &'p mut dyn FnMut(PlanProgress) -> ControlFlow<()>,
     /// The caller stopped the timing: no trial is solved any more.
     stopped: bool,
@@ -317,9 +327,9 @@ impl Trial<'_, '_, '_> {
         self.trials += 1;
         self.numerical = false;
         self.blamed.clear();
-        let out = match evaluate_warm(self.setup, t, true, false, &mut self.counts, &mut self.warm)
-        {
-            Ok((plan, _)) if plan.report.violations.is_empty() => {
+        let out = match evaluate_warm(self.setup, t, true, true, &mut self.counts, &mut self.warm) {
+            Ok((plan, factors)) if plan.report.violations.is_empty() => {
+                self.dynamic = factors.dynamic;
                 let total: f64 = t.iter().sum();
                 self.best = Some(self.best.map_or(total, |b| b.min(total)));
                 Some(plan)
@@ -368,6 +378,66 @@ mod tests {
     use crate::planner::{PlannerConfig, StartState};
     use morphlink_vehicle::Vehicle;
 
+    /// The paper mission as the fast timing solves its trials.
+    fn paper_setup<'a>(v: &'a Vehicle, cfg: &'a PlannerConfig) -> Setup<'a> {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
+        let m = crate::cmd::plan::load_mission(std::path::Path::new(path), v).unwrap();
+        let start = StartState::hover(m.start, v.arm.nominal);
+        let mut setup = validate(v, &start, &m.legs, cfg).unwrap();
+        setup.quick = true;
+        setup
+    }
+
+    /// One step from the plan at durations `t` (which keeps every limit).
+    fn step_with(
+        setup: &Setup,
+        t: &[f64],
+        radius: f64,
+        dynamic: &[f64],
+        counts: &mut Counts,
+    ) -> step::Proposal {
+        let mut warm = Vec::new();
+        let (plan, _) = evaluate_warm(setup, t, true, false, counts, &mut warm).unwrap();
+        assert!(plan.report.violations.is_empty(), "{t:?}");
+        let x = control_vector(setup, &plan);
+        let base = Base {
+            durations: t,
+            x: &x,
+            warm: &warm,
+            dynamic,
+        };
+        let free = vec![true; t.len()];
+        let radius = vec![radius; t.len()];
+        step::propose(setup, &base, &free, &radius, counts).expect("a step")
+    }
+
+    /// A leg whose tilt, thrust or motor speeds are at their limit in the
+    /// base plan is not shortened (the step has no rows for them); one with
+    /// half its range left is shortened by at most √½.
+    #[test]
+    fn a_step_shortens_a_leg_no_further_than_its_dynamic_factor_allows() {
+        let v = Vehicle::paper();
+        let cfg = coarse_config(&PlannerConfig::default());
+        let setup = paper_setup(&v, &cfg);
+        let mut counts = Counts::default();
+        let t: Vec<f64> = initial(&setup, true).iter().map(|t| 1.2 * t).collect();
+        let free = step_with(&setup, &t, MAX_RADIUS, &[], &mut counts);
+        assert!(
+            free.durations[1] < 0.8 * t[1] && free.durations[3] < 0.8 * t[3],
+            "{:?} from {t:?}",
+            free.durations
+        );
+        let dynamic = [0.0, 1.0, 0.0, 0.5f64.sqrt(), 0.0];
+        let held = step_with(&setup, &t, MAX_RADIUS, &dynamic, &mut counts);
+        assert!(held.durations[1] >= t[1] - 1e-9, "{:?}", held.durations);
+        assert!(
+            held.durations[3] >= 0.5f64.sqrt() * t[3] - 1e-9,
+            "{:?}",
+            held.durations
+        );
+        assert!(!held.interior);
+    }
+
     /// What ends the steps early rests on: a step inside its trust region
     /// on every leg is the linearised problem's optimum, and one more step
     /// from its durations gains less than `STOP_GAIN`; a step whose region
@@ -375,27 +445,11 @@ mod tests {
     #[test]
     fn a_step_inside_its_region_leaves_nothing_for_the_next() {
         let v = Vehicle::paper();
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/mission/paper_corridor.plan");
-        let m = crate::cmd::plan::load_mission(std::path::Path::new(path), &v).unwrap();
-        let start = StartState::hover(m.start, v.arm.nominal);
         let cfg = coarse_config(&PlannerConfig::default());
-        let mut setup = validate(&v, &start, &m.legs, &cfg).unwrap();
-        setup.quick = true;
-        let free = vec![true; setup.legs.len()];
+        let setup = paper_setup(&v, &cfg);
         let mut counts = Counts::default();
-        let step_from = |t: &[f64], radius: f64, counts: &mut Counts| {
-            let mut warm = Vec::new();
-            let (plan, _) = evaluate_warm(&setup, t, true, false, counts, &mut warm).unwrap();
-            assert!(plan.report.violations.is_empty(), "{t:?}");
-            let x = control_vector(&setup, &plan);
-            let base = Base {
-                durations: t,
-                x: &x,
-                warm: &warm,
-            };
-            let radius = vec![radius; t.len()];
-            step::propose(&setup, &base, &free, &radius, counts).expect("a step")
-        };
+        let step_from =
+            |t: &[f64], radius: f64, counts: &mut Counts| step_with(&setup, t, radius, &[], counts);
         // From a timing well above the shortest, a small region binds.
         let slow: Vec<f64> = initial(&setup, true).iter().map(|t| 1.1 * t).collect();
         let bound = step_from(&slow, 0.02, &mut counts);

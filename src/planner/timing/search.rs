@@ -153,11 +153,11 @@ impl Search<'_, '_, '_> {
 
     fn try_timing(&mut self, t: &[f64]) -> Option<(Plan, Vec<f64>)> {
         match evaluate(self.setup, t, true, true, &mut self.counts) {
-            Ok((plan, factor)) => {
+            Ok((plan, factors)) => {
                 if plan.report.violations.is_empty() {
                     let total: f64 = t.iter().sum();
                     self.best_total = Some(self.best_total.map_or(total, |b| b.min(total)));
-                    Some((plan, factor))
+                    Some((plan, factors.leg))
                 } else {
                     self.last_reason = plan.report.violations[0].to_string();
                     self.last = Some(plan);

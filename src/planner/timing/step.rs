@@ -56,7 +56,13 @@ pub(crate) struct Base<'a> {
     pub x: &'a [f64],
     /// The grid rows its QP ended with.
     pub warm: &'a [GridRow],
+    /// Per leg, the slow-down factor of its tilt, thrust and motor speeds
+    /// (`verify::Factors::dynamic`; empty: not known).
+    pub dynamic: &'a [f64],
 }
+
+/// Reserve on the shortening a leg's tilt, thrust and motor speeds allow.
+const DYNAMIC_RESERVE: f64 = 5e-3;
 
 /// Power of its leg's duration in a bound row's right-hand side.
 fn time_power(limit: Limit) -> i32 {
@@ -219,7 +225,21 @@ fn propose_with(
         push_row(&entries, rhs, &mut b);
     }
     // The trust region, for the legs the mission leaves open.
-    let shortest = |i: usize| (tb[i] * (1.0 - radius[i])).max(MIN_DURATION);
+    // The step has no rows for tilt, thrust and motor speeds: a leg is
+    // shortened no further than time-scaling says they allow (the base
+    // plan's factor for them; they grow as 1/T² when a leg is only sped
+    // up). Without it, at 100 legs, one leg at its motor speeds broke
+    // every other proposal.
+    let dynamic = |i: usize| {
+        base.dynamic
+            .get(i)
+            .map_or(0.0, |d| (d * (1.0 + DYNAMIC_RESERVE)).min(1.0))
+    };
+    let shortest = |i: usize| {
+        (tb[i] * (1.0 - radius[i]))
+            .max(MIN_DURATION)
+            .max(tb[i] * dynamic(i))
+    };
     for i in (0..nl).filter(|&i| free[i]) {
         push_row(&[(nv + i, 1.0)], tb[i] * (1.0 + radius[i]), &mut b);
         push_row(&[(nv + i, -1.0)], -shortest(i), &mut b);
