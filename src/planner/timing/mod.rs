@@ -5,7 +5,7 @@
 //! confirmation on the configured grid:
 //! - [`fast`] (the default): sequential convex programming, the QP
 //!   linearised in the durations ([`step`]), each step checked by the QP
-//!   itself: about ten trial timings, a few QP solves each;
+//!   itself: two to a dozen trial timings, a few QP solves each;
 //! - [`search`] (`--timing search`): the reference search over ~50 trial
 //!   timings, hundreds of QP solves, kept to compare against;
 //! - `first` (`--timing first`): the fast method's first timing that keeps
@@ -37,7 +37,7 @@ use std::str::FromStr;
 #[serde(rename_all = "lowercase")]
 pub enum TimingMethod {
     /// Sequential convex programming on the durations (the default): the
-    /// QP linearised in them, minimising their total; about ten trials.
+    /// QP linearised in them, minimising their total; a few trials.
     #[default]
     Fast,
     /// The reference search: ~50 trial timings, hundreds of QP solves.
