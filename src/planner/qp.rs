@@ -163,6 +163,9 @@ pub(crate) fn solve(
             })
         })
     };
+    // Each candidate row on the free control points, projected once: a row
+    // stays in the QP from the round it enters.
+    let mut projected: Vec<Option<Row>> = Vec::new();
     let mut solves = 0;
     let mut solve_ms = 0.0;
     let mut round = 0;
@@ -171,17 +174,16 @@ pub(crate) fn solve(
         if round > MAX_ROUNDS {
             active.iter_mut().for_each(|a| *a = true);
         }
-        let rows: Vec<&Ineq> = cands
-            .iter()
-            .zip(&active)
-            .filter_map(|(c, &a)| a.then_some(c))
-            .collect();
+        let in_qp: Vec<usize> = (0..cands.len()).filter(|&k| active[k]).collect();
+        let rows: Vec<&Ineq> = in_qp.iter().map(|&k| &cands[k]).collect();
         let out = match &reduced {
-            Some(r) => match solve_reduced(r, eqs.len(), &rows, setup.quick) {
-                Some(out) => out,
-                // A numerical failure on the reduced problem: the full one.
-                None => solve_once(setup, &p, &q, &eqs, &rows),
-            },
+            Some(r) => {
+                match solve_reduced(r, eqs.len(), &cands, &in_qp, &mut projected, setup.quick) {
+                    Some(out) => out,
+                    // A numerical failure on the reduced problem: the full one.
+                    None => solve_once(setup, &p, &q, &eqs, &rows),
+                }
+            }
             None => solve_once(setup, &p, &q, &eqs, &rows),
         };
         solves += 1;
@@ -323,31 +325,42 @@ struct Reduced {
     eq_index: Vec<usize>,
 }
 
-/// Solve over the free control points only; `None` on a numerical failure
-/// (after the same retries as the full problem) or a row on pinned points
-/// alone that they break (the full problem then says which). The output is
-/// in the full problem's terms: x for every control point, duals with zeros
-/// in place of the `n_eq` eliminated equalities and of the rows left out.
-fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq], quick: bool) -> Option<SolveOutput> {
+/// Solve over the free control points only, with the candidate rows
+/// `in_qp` (their projections cached in `projected`); `None` on a numerical
+/// failure (after the same retries as the full problem) or a row on pinned
+/// points alone that they break (the full problem then says which). The
+/// output is in the full problem's terms: x for every control point, duals
+/// with zeros in place of the `n_eq` eliminated equalities and of the rows
+/// left out.
+fn solve_reduced(
+    r: &Reduced,
+    n_eq: usize,
+    cands: &[Ineq],
+    in_qp: &[usize],
+    projected: &mut Vec<Option<Row>>,
+    quick: bool,
+) -> Option<SolveOutput> {
+    projected.resize(cands.len(), None);
     // A row on pinned points alone is a constant: left out when it holds.
-    let mut kept = Vec::with_capacity(ineqs.len());
-    let mut rows: Vec<Row> = Vec::with_capacity(ineqs.len());
-    for (i, c) in ineqs.iter().enumerate() {
-        let row = r.e.project_row(&c.row);
+    let mut kept = Vec::with_capacity(in_qp.len());
+    for (i, &k) in in_qp.iter().enumerate() {
+        let row = projected[k].get_or_insert_with(|| r.e.project_row(&cands[k].row));
         if !row.entries.is_empty() {
             kept.push(i);
-            rows.push(row);
         } else if row.rhs < -CHECK_TOL {
             return None;
         }
     }
-    let (a, b) = to_csc(r.e.n_free, r.eqs.iter().chain(&rows));
+    let rows = kept
+        .iter()
+        .map(|&i| projected[in_qp[i]].as_ref().expect("projected above"));
+    let (a, b) = to_csc(r.e.n_free, r.eqs.iter().chain(rows));
     let mut cones: Vec<SupportedConeT<f64>> = Vec::with_capacity(2);
     if !r.eqs.is_empty() {
         cones.push(ZeroConeT(r.eqs.len()));
     }
-    if !rows.is_empty() {
-        cones.push(NonnegativeConeT(rows.len()));
+    if !kept.is_empty() {
+        cones.push(NonnegativeConeT(kept.len()));
     }
     let t = Instant::now();
     let (status, sol) = clarabel_solve(&r.p, &r.q, &a, &b, &cones, quick)?;
@@ -358,7 +371,7 @@ fn solve_reduced(r: &Reduced, n_eq: usize, ineqs: &[&Ineq], quick: bool) -> Opti
     if is_numerical_failure(status) && !quick {
         return None;
     }
-    let mut z = vec![0.0; n_eq + ineqs.len()];
+    let mut z = vec![0.0; n_eq + in_qp.len()];
     let (z_eq, z_ineq) = sol.z.split_at(r.eqs.len());
     for (&i, &v) in r.eq_index.iter().zip(z_eq) {
         z[i] = v;
