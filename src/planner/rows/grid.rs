@@ -98,6 +98,10 @@ pub(crate) fn grid_refinement(
                     }
                 }
             };
+            if ch < 6 && hull_within(&control[ch % 3], 1 + ch / 3, t, eval(0.0).1) {
+                // No grid point can break a bound its control polygon keeps.
+                continue;
+            }
             let vals: Vec<(f64, f64)> = (0..=steps).map(|j| eval(grid(j))).collect();
             let excess = |j: usize| vals[j].0.abs() - vals[j].1;
             let any_broken = (0..=steps).any(|j| excess(j) > vals[j].1.abs() * 1e-9 + 1e-12);
@@ -147,6 +151,25 @@ pub(crate) fn grid_refinement(
         }
     }
     (broken && !extra.is_empty()).then_some(extra)
+}
+
+/// Whether the derivative of order `k` (1 or 2) of the Bernstein curve
+/// `c` on a leg of duration `t` stays within ±`bound` for every t: its
+/// control points (the k-th differences, scaled) do.
+fn hull_within(c: &[f64], k: usize, t: f64, bound: f64) -> bool {
+    let n = c.len() - 1;
+    if n < k {
+        return true;
+    }
+    let scale = falling(n, k) / t.powi(k as i32);
+    (0..=n - k).all(|i| {
+        let d = if k == 1 {
+            c[i + 1] - c[i]
+        } else {
+            c[i + 2] - 2.0 * c[i + 1] + c[i]
+        };
+        (d * scale).abs() <= bound
+    })
 }
 
 /// Grid points on either side of a breach that get a row with it.
@@ -283,5 +306,39 @@ fn kinematic_row(
         } else {
             Limit::Velocity
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The control-polygon test `grid_refinement` skips a channel on: when
+    /// it passes, the derivative keeps the bound at every sampled instant;
+    /// it fails for a bound the derivative itself breaks.
+    #[test]
+    fn a_hull_within_its_bound_keeps_the_derivative_within_it() {
+        let c = vec![0.0, 0.1, 0.5, 1.2, 2.0, 2.6, 2.9, 3.0];
+        let t = 2.0;
+        let zero = || vec![0.0; c.len()];
+        let poly = PolySeg::new(0.0, t, &[c.clone(), zero(), zero(), zero()], 2);
+        for k in 1..=2 {
+            let peak = (0..=1000)
+                .map(|j| poly.value(0, k, j as f64 / 1000.0).abs())
+                .fold(0.0f64, f64::max);
+            assert!(!hull_within(&c, k, t, 0.99 * peak), "order {k}");
+            // The polygon overstates the peak: a bound just above the peak
+            // can fail the test, one above every control point passes it.
+            let hull = (1..=20)
+                .map(|m| peak * (1.0 + 0.1 * m as f64))
+                .find(|&b| hull_within(&c, k, t, b))
+                .expect("a bound the polygon keeps");
+            assert!(hull >= peak, "order {k}: {hull} < {peak}");
+        }
+        // Exactly the largest scaled difference: 7·0.8/2 (velocity), 7·6·0.3/4.
+        for (k, edge) in [(1, 7.0 * 0.8 / 2.0), (2, 42.0 * 0.3 / 4.0)] {
+            assert!(hull_within(&c, k, t, edge + 1e-12), "order {k}");
+            assert!(!hull_within(&c, k, t, edge - 1e-9), "order {k}");
+        }
     }
 }
