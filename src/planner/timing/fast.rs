@@ -412,8 +412,8 @@ mod tests {
     }
 
     /// A leg whose tilt, thrust or motor speeds are at their limit in the
-    /// base plan is not shortened (the step has no rows for them); one with
-    /// half its range left is shortened by at most √½.
+    /// base plan is not shortened (the step has no rows for them); one that
+    /// uses half their range is shortened to no less than √½ of its duration.
     #[test]
     fn a_step_shortens_a_leg_no_further_than_its_dynamic_factor_allows() {
         let v = Vehicle::paper();
