@@ -13,8 +13,15 @@ use clarabel::solver::{
 use std::time::Instant;
 
 /// Interior-point iterations of a quick (trial) solve; these QPs take
-/// about 10 to 30 when they are not close to infeasible.
-const QUICK_MAX_ITER: u32 = 50;
+/// about 10 to 26 when they are not close to infeasible. A trial past 30
+/// is a proposal at the edge of feasible, which the timing then halves:
+/// of 13 trials that reached 50 on the 50-, 100- and 200-leg zig-zags all
+/// 13 failed (MaxIterations), and the two that settled at 40 and 41 were
+/// followed by the same timings when cut at 30. At 50 they cost about 3.5
+/// ordinary solves each (zz50: −6 % planner instructions at 30, the same
+/// durations on the paper mission, long_corridors, the zig-zags and the
+/// heavier and weaker-motor vehicles).
+const QUICK_MAX_ITER: u32 = 30;
 
 /// Duality gap (absolute and relative) a quick solve stops at. Only the
 /// cost's optimality depends on it, a snap integral within 1e-5 of its
