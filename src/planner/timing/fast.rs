@@ -15,11 +15,12 @@
 //!    verification grid (tilt, thrust, motors): kept when it breaks
 //!    nothing (the region then grows), else the region halves.
 //!
-//! It stops when a step gains less than `STOP_GAIN` of the total, or after
-//! `MAX_MISSES` proposals in a row that broke a limit. The result is
-//! confirmed on the configured grid: the last trial's plan when it keeps
-//! every limit there too, else the QP solved again there (as the search
-//! always does).
+//! It stops when a step gains less than `STOP_GAIN` of the total, after
+//! `MAX_MISSES` proposals in a row that broke a limit, or sooner when a
+//! missed proposal broke limits on the same legs as the one before. The
+//! result is confirmed on the configured grid: the last trial's plan when
+//! it keeps every limit there too, else the QP solved again there (as the
+//! search always does).
 
 use super::step::{self, Base};
 use super::{coarse_config, confirm, give_up, initial, with_config};
@@ -50,7 +51,8 @@ pub(super) const MAX_STEPS: usize = 12;
 /// Proposals in a row that break a limit before the search ends: the
 /// linear model no longer sees what binds (motor speeds under the arm's
 /// torque, say). Two stopped the bench's paper legs at 15.07 s (search
-/// 14.55 s); three reach 14.42 s, at 63 solves instead of 27.
+/// 14.55 s); three reach 14.42 s, at 63 solves instead of 27. A second
+/// miss on the same legs as the first ends it sooner (`repeats`).
 const MAX_MISSES: usize = 3;
 
 pub(crate) fn allocate(
@@ -120,6 +122,8 @@ pub(crate) fn allocate(
     // leg back with it.
     let mut radius = vec![FIRST_RADIUS; nl];
     let mut misses = 0;
+    // The legs the last missed proposal broke a limit on (sorted).
+    let mut last_miss: Option<Vec<usize>> = None;
     for _ in 0..max_steps {
         if trial.stopped {
             return Err(PlanError::Cancelled);
@@ -152,6 +156,7 @@ pub(crate) fn allocate(
         trial.warm.clone_from(&base_warm);
         trial.warm.extend(binding);
         let mut outcome = trial.run(&cand);
+        let mut broke = trial.blamed.clone();
         let mut cand = cand;
         let proposed = cand.clone();
         if outcome.is_none() && trial.numerical {
@@ -168,6 +173,7 @@ pub(crate) fn allocate(
                 .collect();
             trial.warm.clone_from(&base_warm);
             outcome = trial.run(&cand);
+            broke.extend(&trial.blamed);
         }
         let near = with_neighbours(&trial.blamed, nl);
         if outcome.is_none() && !trial.blamed.is_empty() {
@@ -184,12 +190,14 @@ pub(crate) fn allocate(
             if gain >= STOP_GAIN * before {
                 trial.warm.clone_from(&base_warm);
                 outcome = trial.run(&repaired);
+                broke.extend(&trial.blamed);
                 cand = repaired;
             }
         }
         match outcome {
             Some(p) => {
                 misses = 0;
+                last_miss = None;
                 // The step as proposed, inside its region on every leg:
                 // the linearised optimum, kept. What another step could
                 // gain is the linearisation's error, second order (the
@@ -214,9 +222,13 @@ pub(crate) fn allocate(
             }
             None => {
                 misses += 1;
-                if misses >= MAX_MISSES {
+                broke.sort_unstable();
+                broke.dedup();
+                tracing::debug!(?broke, "fast timing miss");
+                if misses >= MAX_MISSES || repeats(last_miss.as_deref(), &broke) {
                     break;
                 }
+                last_miss = Some(broke);
                 // The linearisation was too optimistic: half that step.
                 let moved = cand
                     .iter()
@@ -254,6 +266,22 @@ pub(crate) fn allocate(
         &mut counts,
         &mut base_warm,
     )
+}
+
+/// A missed proposal broke limits on no leg the one before it did not
+/// (`broke` and `last` sorted): the regions shrunk after that miss did not
+/// change what breaks, and the next steps repeat it. At 100 legs the last
+/// three proposals each broke limits on the same legs (52, 72, 81, 86, 88,
+/// 98, 99; motor speeds first), 10 solves each for nothing. Ending at the
+/// second miss saves 10 of its 64 solves (50 and 200 legs: 11 and 10; the
+/// 15 % heavier vehicle's paper and long_corridors: 5 and 4), with the same
+/// durations. The one plan it changes of the 23 measured (both mission
+/// files on every vehicle in `mission/perturbed`, the zig-zags): the paper
+/// mission on the vehicle with a 10 % lower thrust coefficient, whose third
+/// miss was followed by a step that gained 1 % (17.246 s instead of
+/// 17.075 s, in 48 solves instead of 59; the search's 17.951 s).
+fn repeats(last: Option<&[usize]>, broke: &[usize]) -> bool {
+    last.is_some_and(|l| broke.iter().all(|b| l.binary_search(b).is_ok()))
 }
 
 /// Of `nl` legs, the ones in `legs` and their neighbours: a leg's curve
@@ -409,6 +437,19 @@ mod tests {
         let free = vec![true; t.len()];
         let radius = vec![radius; t.len()];
         step::propose(setup, &base, &free, &radius, counts).expect("a step")
+    }
+
+    /// A miss repeats the last when it broke nothing on a leg the last did
+    /// not; one new leg, or no miss before it, and the steps go on.
+    #[test]
+    fn a_miss_on_the_same_legs_as_the_last_repeats_it() {
+        assert!(repeats(Some(&[52, 70, 72, 81]), &[52, 72, 81]));
+        assert!(repeats(Some(&[52, 72]), &[52, 72]));
+        assert!(!repeats(Some(&[52, 72]), &[52, 72, 89]));
+        assert!(!repeats(Some(&[52, 72]), &[3]));
+        assert!(!repeats(None, &[52]));
+        // Two numerical misses in a row (no leg named) repeat too.
+        assert!(repeats(Some(&[]), &[]));
     }
 
     /// A leg whose tilt, thrust or motor speeds are at their limit in the
