@@ -18,9 +18,10 @@ use std::time::Instant;
 /// of 13 trials that reached 50 on the 50-, 100- and 200-leg zig-zags all
 /// 13 failed (MaxIterations), and the two that settled at 40 and 41 were
 /// followed by the same timings when cut at 30. At 50 they cost about 3.5
-/// ordinary solves each (zz50: −6 % planner instructions at 30, the same
-/// durations on the paper mission, long_corridors, the zig-zags and the
-/// heavier and weaker-motor vehicles).
+/// ordinary solves each (50-leg zig-zag: −6 % planner instructions at 30;
+/// the same durations on the paper mission, long_corridors, the zig-zags
+/// and the vehicles with 15 % more mass and a 10 % lower thrust
+/// coefficient).
 const QUICK_MAX_ITER: u32 = 30;
 
 /// Duality gap (absolute and relative) a quick solve stops at. Only the

@@ -448,8 +448,10 @@ mod tests {
         assert!(!repeats(Some(&[52, 72]), &[52, 72, 89]));
         assert!(!repeats(Some(&[52, 72]), &[3]));
         assert!(!repeats(None, &[52]));
-        // Two numerical misses in a row (no leg named) repeat too.
+        // A miss that names no leg (its QPs did not settle) breaks nothing
+        // new: after any miss it repeats it.
         assert!(repeats(Some(&[]), &[]));
+        assert!(repeats(Some(&[52]), &[]));
     }
 
     /// A leg whose tilt, thrust or motor speeds are at their limit in the
